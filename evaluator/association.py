@@ -1,0 +1,47 @@
+"""Closest-object association and the per-object cap (PROTOCOL.md §4.2–4.3)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import protocol as P
+
+
+def nearest_object(points: np.ndarray, scene_points: np.ndarray, labels: np.ndarray,
+                   tree: cKDTree | None = None) -> np.ndarray:
+    """Label of the nearest scene point for each query point (first index on exact distance ties).
+
+    ``points`` (N,3) and ``scene_points`` (M,3), camera frame, metres; ``labels`` (M,) object
+    positions in the XML. No distance limit. Returns (N,) int64.
+    """
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    tree = tree if tree is not None else cKDTree(scene_points)
+    k = min(2, scene_points.shape[0])
+    dist, idx = tree.query(points, k=k)
+    if k == 1:
+        return labels[idx].astype(np.int64)
+    best = idx[:, 0].copy()
+    tie = dist[:, 0] == dist[:, 1]
+    if np.any(tie):  # resolve exact ties towards the lower scene index, as a linear scan would
+        rows = np.flatnonzero(tie)
+        for r in rows:
+            d, cand = tree.query(points[r], k=min(16, scene_points.shape[0]))
+            best[r] = int(np.min(cand[d == d[0]]))
+    return labels[best].astype(np.int64)
+
+
+def cap_per_object(obj_of_row: np.ndarray, scores: np.ndarray, n_objects: int,
+                   cap: int = P.MAX_PER_OBJECT) -> list[np.ndarray]:
+    """For each object (XML order), the indices of its first ``cap`` rows by score (stable).
+
+    ``obj_of_row`` (N,) object position of each NMS survivor, ``scores`` (N,), rows in NMS order.
+    Returns a list of index arrays (into the survivors), one per object.
+    """
+    out = []
+    for o in range(n_objects):
+        idx = np.flatnonzero(obj_of_row == o)
+        idx = idx[np.argsort(-scores[idx], kind="stable")]
+        out.append(idx[:cap])
+    return out

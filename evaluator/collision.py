@@ -1,0 +1,78 @@
+"""Scene collision of the suction cup (PROTOCOL.md §4.4).
+
+The cup is a cylinder of radius 1 cm from 1 cm to 10 cm along the approach axis ``d`` (which
+points out of the object): a suction collides when any obstacle point lies strictly inside it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import protocol as P
+
+#: radius of a sphere that contains the cup cylinder, centred halfway along it (+ safety margin)
+CUP_BOUND_RADIUS = float(np.hypot((P.CUP_MAX_DEPTH - P.CUP_MIN_DEPTH) / 2, P.CUP_RADIUS)) + 1e-4
+CUP_BOUND_OFFSET = (P.CUP_MAX_DEPTH + P.CUP_MIN_DEPTH) / 2
+
+
+def cup_frame(direction: np.ndarray) -> np.ndarray:
+    """The cup frame of §4.4 as a float32 (3,3) matrix with columns ``[x y z]``.
+
+    ``x = d/‖d‖``; ``y = (−d_y, d_x, 0)`` from the raw ``d`` (``(0,1,0)`` if that is zero), normalised;
+    ``z = x × y``. A zero ``d`` gives NaN entries (such a suction never collides).
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = d / np.linalg.norm(d)
+        y = np.array([-d[1], d[0], 0.0])
+        ny = np.linalg.norm(y)
+        if ny == 0:
+            y = np.array([0.0, 1.0, 0.0])
+        else:
+            y = y / ny
+        z = np.cross(x, y)
+    return np.stack([x, y, z], axis=1).astype(np.float32)
+
+
+def collides(point: np.ndarray, direction: np.ndarray, obstacles: np.ndarray) -> bool:
+    """Whether one suction's cup contains any of ``obstacles`` (K,3); camera frame, metres."""
+    if obstacles.shape[0] == 0:
+        return False
+    R = cup_frame(direction)
+    with np.errstate(invalid="ignore"):
+        local = (obstacles - point) @ R
+        radial = np.linalg.norm(local[:, 1:3], axis=1)
+        inside = (radial < P.CUP_RADIUS) & (local[:, 0] > P.CUP_MIN_DEPTH) & (local[:, 0] < P.CUP_MAX_DEPTH)
+    return bool(inside.any())
+
+
+def cup_bound_centers(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Centres of the spheres (radius :data:`CUP_BOUND_RADIUS`) that bound each cup, (N,3)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    return points + CUP_BOUND_OFFSET * u
+
+
+def collision_mask(points: np.ndarray, directions: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """Collision flag of each suction against one obstacle cloud (no cropping; caller crops).
+
+    ``points`` (N,3), ``directions`` (N,3), ``obstacles`` (M,3), all camera frame, metres.
+    Returns (N,) bool. Candidate obstacles come from a KD-tree; the test itself is exact.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    obstacles = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(points.shape[0], dtype=bool)
+    if obstacles.shape[0] == 0 or points.shape[0] == 0:
+        return out
+    tree = cKDTree(obstacles)
+    centers = cup_bound_centers(points, directions)
+    for n in range(points.shape[0]):
+        if not np.all(np.isfinite(centers[n])):
+            continue
+        idx = tree.query_ball_point(centers[n], CUP_BOUND_RADIUS)
+        if idx:
+            out[n] = collides(points[n], directions[n], obstacles[np.asarray(idx)])
+    return out

@@ -1,0 +1,255 @@
+"""The per-view and per-scene scoring pipeline (PROTOCOL.md §4): NMS → association → cap →
+collision → seal → wrench → precision@k, with the details kept for breakdowns.
+
+Per-object data (KD-trees over the dense clouds, voxelised models) live in the object frame and
+are shared by every view; only the few candidate points near each kept suction are mapped into
+the camera frame, with the official arithmetic, before the exact tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import protocol as P
+from .aggregate import metrics as _metrics
+from .association import cap_per_object, nearest_object
+from .collision import CUP_BOUND_RADIUS, collides, cup_bound_centers
+from .dataset import SceneGT, table_points
+from .geometry import transform_points
+from .nms import nms, order_by_score
+from .precision import precision_at_k
+from .seal import CANDIDATE_RADIUS, line_candidates, seal_score
+from .wrench import gravity_in_camera, wrench_scores
+
+#: margin added to candidate searches done in the object frame (float32 poses are not exactly
+#: orthonormal; 1e-4 m is orders of magnitude above that error)
+_FRAME_MARGIN = 1e-4
+_TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
+
+
+@dataclass
+class ViewDetail:
+    """Outcome of one view.
+
+    ``rows`` (K,7) the kept suctions (objects in XML order, each object's rows in its top-10
+    order), ``obj_index`` (K,) XML position of each row's object, ``seal``/``wrench`` (K,)
+    (0 for collided rows), ``collision`` (K,) bool, ``precision`` (50,4). ``nms`` (M,7) the NMS
+    survivors in score order, only when requested.
+    """
+
+    view: int
+    n_rows: int
+    rows: np.ndarray
+    obj_index: np.ndarray
+    seal: np.ndarray
+    wrench: np.ndarray
+    collision: np.ndarray
+    precision: np.ndarray
+    n_survivors: int = 0
+    nms: np.ndarray | None = None
+
+    @property
+    def quality(self) -> np.ndarray:
+        return self.seal * self.wrench
+
+    def ranked(self) -> np.ndarray:
+        """Indices of ``rows`` in the order precision@k ranks them (score descending, stable)."""
+        return order_by_score(self.rows[:, P.COL_SCORE])
+
+
+def _empty_detail(view: int, n_rows: int, keep_nms: bool) -> ViewDetail:
+    z = np.zeros(0)
+    return ViewDetail(view, n_rows, np.zeros((0, 7)), np.zeros(0, np.int64), z, z, np.zeros(0, bool),
+                      np.zeros((P.TOP_K, len(P.THRESHOLDS))), 0, np.zeros((0, 7)) if keep_nms else None)
+
+
+def _table_candidates(center_cam: np.ndarray, camera_to_table: np.ndarray) -> np.ndarray:
+    """Indices of table-grid points (see :func:`geometry.table_grid` order) near a cup's bounding
+    sphere: the grid is regular in the table frame, so no search structure is needed."""
+    c = camera_to_table[:3, :3] @ center_cam + camera_to_table[:3, 3]
+    r = CUP_BOUND_RADIUS + _FRAME_MARGIN
+    lo_z, hi_z = P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3]
+    if not np.all(np.isfinite(c)) or c[2] - r > hi_z or c[2] + r < lo_z:
+        return np.zeros(0, dtype=np.int64)
+    nx, ny, nz = P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]
+    ix0 = max(int(np.floor((c[0] - r - P.TABLE_X[3]) / _TABLE_STEP)) - 1, 0)
+    ix1 = min(int(np.ceil((c[0] + r - P.TABLE_X[3]) / _TABLE_STEP)) + 1, nx - 1)
+    iy0 = max(int(np.floor((c[1] - r - P.TABLE_Y[3]) / _TABLE_STEP)) - 1, 0)
+    iy1 = min(int(np.ceil((c[1] + r - P.TABLE_Y[3]) / _TABLE_STEP)) + 1, ny - 1)
+    if ix0 > ix1 or iy0 > iy1:
+        return np.zeros(0, dtype=np.int64)
+    ix, iy, iz = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1), np.arange(nz), indexing="ij")
+    return ((ix * ny + iy) * nz + iz).ravel()
+
+
+def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool = False) -> ViewDetail:
+    """Score one view's suctions (N,≥7): score, direction, point (camera frame, metres)."""
+    arr = np.asarray(suctions)
+    if arr.ndim != 2 or (arr.shape[0] > 0 and arr.shape[1] < P.MIN_COLUMNS):
+        raise ValueError(f"view {view}: expected an (N, >=7) array, got shape {arr.shape}")
+    n_rows = arr.shape[0]
+    if n_rows == 0:
+        return _empty_detail(view, 0, keep_nms)
+    rows = arr[:, : P.MIN_COLUMNS].astype(np.float64)
+    rows = rows[order_by_score(rows[:, P.COL_SCORE])]
+    surv = rows[nms(rows)]
+
+    poses = gt.poses[view]
+    n_obj = len(gt.objects)
+    models_cam = [transform_points(o.model, poses[i]) for i, o in enumerate(gt.objects)]
+    scene_pts = np.concatenate(models_cam) if models_cam else np.zeros((0, 3))
+    labels = np.repeat(np.arange(n_obj), [m.shape[0] for m in models_cam])
+    if scene_pts.shape[0] == 0:
+        return _empty_detail(view, n_rows, keep_nms)
+    tree = cKDTree(scene_pts)
+    obj_of = nearest_object(surv[:, P.COL_POINT], scene_pts, labels, tree)
+    per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], n_obj)
+    kept_idx = np.concatenate(per_obj).astype(np.int64)
+    kept = surv[kept_idx]
+    kept_obj = obj_of[kept_idx]
+    K = kept.shape[0]
+    pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
+
+    # --- collision (§4.4): models via the scene KD-tree, table via its regular grid
+    T_tc = gt.table_to_camera[view]
+    T_ct = np.linalg.inv(T_tc)
+    lo = np.stack([m.min(axis=0) for m in models_cam]) - P.COLLISION_BOX_MARGIN
+    hi = np.stack([m.max(axis=0) for m in models_cam]) + P.COLLISION_BOX_MARGIN
+    table = table_points()
+    centers = cup_bound_centers(pts, dirs)
+    finite = np.all(np.isfinite(centers), axis=1)
+    near = tree.query_ball_point(np.where(finite[:, None], centers, 0.0), CUP_BOUND_RADIUS, return_sorted=False)
+    collision = np.zeros(K, dtype=bool)
+    for k in range(K):
+        if not finite[k]:
+            continue
+        o = kept_obj[k]
+        cand_m = scene_pts[np.asarray(near[k], dtype=np.int64)]
+        t_idx = _table_candidates(centers[k], T_ct)
+        cand_t = transform_points(table[t_idx], T_tc) if t_idx.size else np.zeros((0, 3))
+        cand = np.concatenate([cand_m, cand_t])
+        cand = cand[np.all((cand > lo[o]) & (cand < hi[o]), axis=1)]
+        collision[k] = collides(pts[k], dirs[k], cand)
+
+    # --- seal (§4.5) and wrench (§4.6) for rows that do not collide
+    seal = np.zeros(K)
+    wrench = np.zeros(K)
+    gravity = gravity_in_camera(T_tc)
+    for o in range(n_obj):
+        rows_o = np.flatnonzero((kept_obj == o) & ~collision)
+        if rows_o.size == 0:
+            continue
+        obj = gt.objects[o]
+        pose = poses[o]
+        inv = np.linalg.inv(pose.astype(np.float64))
+        center_cam = transform_points(obj.dense_mean[None, :], pose)[0]
+        wrench[rows_o] = wrench_scores(pts[rows_o], dirs[rows_o], center_cam, gravity)
+        tree_o = obj.dense_tree
+        for k in rows_o:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                u = inv[:3, :3] @ dirs[k]
+                u = u / np.linalg.norm(u)
+            if not np.all(np.isfinite(u)):
+                continue
+            p_o = inv[:3, :3] @ pts[k] + inv[:3, 3]
+            idx = line_candidates(tree_o, obj.dense_mean, obj.dense_radius, p_o, u,
+                                  CANDIDATE_RADIUS + _FRAME_MARGIN)
+            if idx.size:
+                seal[k] = seal_score(pts[k], dirs[k], transform_points(obj.dense[idx], pose))
+
+    with np.errstate(invalid="ignore"):
+        quality = seal * wrench
+    precision = precision_at_k(kept[:, P.COL_SCORE], quality)
+    return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
+                      int(surv.shape[0]), surv if keep_nms else None)
+
+
+@dataclass
+class SceneResult:
+    """Scores of one scene: ``res`` (V,50,4) P@k per view, and every view's details."""
+
+    scene_id: int
+    camera: str
+    obj_ids: list[int]
+    res: np.ndarray
+    views: list[ViewDetail] = field(default_factory=list)
+
+    def metrics(self) -> dict[str, float]:
+        return _metrics(self.res)
+
+    def failures(self) -> dict[str, int]:
+        """Outcome of each ranked slot among the top 50 of every view (loosest threshold 0.2)."""
+        out = {"success": 0, "below_threshold": 0, "wrench_failed": 0, "seal_failed": 0,
+               "collided": 0, "missing": 0}
+        t = P.THRESHOLDS[0]
+        for v in self.views:
+            r = v.ranked()[: P.TOP_K]
+            col, seal, wr = v.collision[r], v.seal[r], v.wrench[r]
+            with np.errstate(invalid="ignore"):
+                q = seal * wr
+                ok = q >= t
+            out["collided"] += int(col.sum())
+            out["seal_failed"] += int((~col & (seal <= 0)).sum())
+            wfail = ~col & (seal > 0) & ~(wr > 0)
+            out["wrench_failed"] += int(wfail.sum())
+            out["success"] += int(ok.sum())
+            out["below_threshold"] += int((~col & (seal > 0) & (wr > 0) & ~ok).sum())
+            out["missing"] += P.TOP_K - len(r)
+        return out
+
+    def per_object(self) -> dict[str, dict[str, float]]:
+        """Per-object AP: P@k (k = 1…10) on that object's own kept rows, averaged over views and
+        thresholds; plus how many rows were kept for it and how many collided."""
+        n_obj = len(self.obj_ids)
+        cap = P.MAX_PER_OBJECT
+        acc = np.zeros((n_obj, cap, len(P.THRESHOLDS)))
+        kept = np.zeros(n_obj, dtype=np.int64)
+        collided = np.zeros(n_obj, dtype=np.int64)
+        for v in self.views:
+            for o in range(n_obj):
+                m = v.obj_index == o
+                kept[o] += int(m.sum())
+                collided[o] += int(v.collision[m].sum())
+                if m.any():
+                    with np.errstate(invalid="ignore"):
+                        acc[o] += precision_at_k(v.rows[m, P.COL_SCORE], v.quality[m], top_k=cap)
+        nv = max(len(self.views), 1)
+        return {
+            str(oid): {"AP": float(acc[o].mean() / nv), "kept": int(kept[o]), "collided": int(collided[o])}
+            for o, oid in enumerate(self.obj_ids)
+        }
+
+    def breakdown(self) -> dict:
+        """JSON-able summary for storage and plots: metrics, per-object AP, failure causes and the
+        mean precision@k curve (50×4)."""
+        return {
+            "scene_id": self.scene_id,
+            "camera": self.camera,
+            "n_views": int(self.res.shape[0]),
+            "metrics": self.metrics(),
+            "per_object": self.per_object(),
+            "failures": self.failures(),
+            "curve": self.res.mean(axis=0).tolist() if self.res.shape[0] else [],
+        }
+
+
+def score_scene(gt: SceneGT, suctions: Mapping[int, np.ndarray] | Callable[[int], np.ndarray],
+                views: Sequence[int] | None = None, *, keep_nms: bool = False,
+                on_view: Callable[[int], None] | None = None) -> SceneResult:
+    """Score every view of a scene. ``suctions`` maps (or a function returns) a view id to its
+    (N,≥7) array. Returns the (V,50,4) results in the order of ``views`` (default 0…V−1)."""
+    views = list(range(gt.num_views)) if views is None else list(views)
+    get = suctions.__getitem__ if isinstance(suctions, Mapping) else suctions
+    details = []
+    res = np.zeros((len(views), P.TOP_K, len(P.THRESHOLDS)))
+    for i, v in enumerate(views):
+        d = score_view(get(v), gt, v, keep_nms=keep_nms)
+        details.append(d)
+        res[i] = d.precision
+        if on_view is not None:
+            on_view(v)
+    return SceneResult(gt.scene_id, gt.camera, list(gt.obj_ids), res, details)

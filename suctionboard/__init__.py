@@ -1,0 +1,1 @@
+"""The ``suctionboard`` command: one entry point, subcommands contributed by each package."""

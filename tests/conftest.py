@@ -1,0 +1,3 @@
+"""Root test configuration: paths to the read-only golden data and shared dataset fixtures."""
+
+pytest_plugins = ["tests.fixtures.datasets"]
