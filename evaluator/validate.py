@@ -1,0 +1,223 @@
+"""The submission validator (PROTOCOL.md §6): one function, used by the CLI, the upload path and
+the worker. It reads every view file once and returns a structured report naming files and counts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import protocol as P
+from .submission import SubmissionError, SubmissionReader, open_submission, parse_member, view_member
+
+MAX_LISTED_FILES = 20
+
+
+@dataclass
+class Finding:
+    """One kind of problem: a stable ``code``, a human message, how many files, and the first files."""
+
+    code: str
+    message: str
+    count: int
+    files: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ValidationReport:
+    errors: list[Finding] = field(default_factory=list)
+    warnings: list[Finding] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    camera: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+    def to_dict(self) -> dict:
+        return {
+            "ok": self.ok,
+            "camera": self.camera,
+            "errors": [asdict(f) for f in self.errors],
+            "warnings": [asdict(f) for f in self.warnings],
+            "counts": dict(self.counts),
+        }
+
+    def summary(self) -> str:
+        """One line naming every error kind and its count (for a submission's status reason)."""
+        if self.ok:
+            return "valid"
+        return "; ".join(f"{f.message}" for f in self.errors)
+
+    def format_text(self) -> str:
+        lines = [f"Submission {'VALID' if self.ok else 'INVALID'} for camera {self.camera}: "
+                 + ", ".join(f"{k}={v}" for k, v in self.counts.items())]
+        for label, items in (("ERROR", self.errors), ("WARNING", self.warnings)):
+            for f in items:
+                lines.append(f"{label} [{f.code}] {f.message}")
+                for name in f.files:
+                    lines.append(f"    {name}")
+                if f.count > len(f.files):
+                    lines.append(f"    ... and {f.count - len(f.files)} more")
+        return "\n".join(lines)
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.items: dict[str, tuple[str, list[str], int]] = {}
+
+    def add(self, code: str, what: str, name: str, n: int = 1) -> None:
+        _, files, count = self.items.get(code, (what, [], 0))
+        if len(files) < MAX_LISTED_FILES:
+            files.append(name)
+        self.items[code] = (what, files, count + n)
+
+    def findings(self) -> list[Finding]:
+        out = []
+        for code, (what, files, count) in self.items.items():
+            out.append(Finding(code, what.format(n=count), count, files))
+        return out
+
+
+_ERR = {
+    "unexpected_files": "{n} file(s) do not follow the layout <split>/scene_XXXX/<camera>/suction/XXXX.npz",
+    "wrong_split": "{n} file(s) sit under the wrong split folder for their scene",
+    "missing_views": "{n} expected view file(s) are missing",
+    "extra_views": "{n} view file(s) are not part of the evaluated scenes/views",
+    "unreadable": "{n} file(s) are not readable .npz files",
+    "wrong_key": "{n} file(s) lack the array key 'arr_0'",
+    "not_2d": "{n} file(s) hold an array that is not 2-D",
+    "too_few_columns": "{n} file(s) have fewer than 7 columns (score, direction×3, point×3)",
+    "non_numeric": "{n} file(s) hold a non-numeric array",
+    "non_finite": "{n} file(s) contain NaN or Inf in columns 0-6",
+    "too_many_rows": "{n} file(s) have more rows than the limit",
+    "zero_direction": "{n} file(s) contain zero-length directions",
+    "non_unit_direction": "{n} file(s) contain directions whose norm differs from 1 by more than 1e-3",
+}
+_WARN = {
+    "tied_scores": "{n} view(s) contain tied scores (ties are broken by row order)",
+    "empty_views": "{n} view(s) have no suctions (they score 0)",
+    "other_camera_ignored": "{n} file(s) of another camera are ignored",
+}
+
+
+def validate_submission(source: str | Path | SubmissionReader, *, camera: str, scenes: Mapping[int, int],
+                        max_rows: int = P.DEFAULT_MAX_ROWS, manifest=None,
+                        on_file: Callable[[int, int], None] | None = None) -> ValidationReport:
+    """Validate a submission for one camera against the expected ``scenes`` (scene id → views).
+
+    ``manifest`` maps scenes to split folders (official ranges without one). ``on_file(done, total)``
+    reports progress. Never raises for bad content: every problem becomes a finding.
+    """
+    report = ValidationReport(camera=camera)
+    errs, warns = _Collector(), _Collector()
+    split_of = manifest.split_of if manifest is not None else P.split_of_scene
+    if camera not in P.CAMERAS:
+        report.errors.append(Finding("bad_camera", f"unknown camera {camera!r}; expected one of {', '.join(P.CAMERAS)}", 1))
+        return report
+    try:
+        reader = source if isinstance(source, SubmissionReader) else open_submission(source)
+    except SubmissionError as exc:
+        report.errors.append(Finding("unreadable_submission", str(exc), 1))
+        return report
+    close = not isinstance(source, SubmissionReader)
+    try:
+        expected = {view_member(s, camera, v, split_of(s)) for s, nv in scenes.items() for v in range(nv)}
+        present: set[str] = set()
+        to_check: list[str] = []
+        for m in reader.members():
+            parsed = parse_member(m)
+            if parsed is None:
+                if m.split("/")[-1].startswith(".") or m.endswith("/"):
+                    continue  # hidden files such as .DS_Store are ignored
+                errs.add("unexpected_files", _ERR["unexpected_files"], m)
+                continue
+            split, scene, cam, view = parsed
+            if cam != camera:
+                if cam in P.CAMERAS:
+                    warns.add("other_camera_ignored", _WARN["other_camera_ignored"], m)
+                else:
+                    errs.add("unexpected_files", _ERR["unexpected_files"], m)
+                continue
+            expected_split = split_of(scene) if scene in scenes else None
+            if expected_split is None:
+                try:
+                    expected_split = split_of(scene)
+                except ValueError:
+                    expected_split = None
+            if split != expected_split:
+                errs.add("wrong_split", _ERR["wrong_split"], f"{m} (scene {scene} belongs to {expected_split})")
+                continue
+            if m not in expected:
+                errs.add("extra_views", _ERR["extra_views"], m)
+                continue
+            present.add(m)
+            to_check.append(m)
+        for m in sorted(expected - present):
+            errs.add("missing_views", _ERR["missing_views"], m)
+
+        rows_total = 0
+        for i, m in enumerate(to_check):
+            if on_file is not None:
+                on_file(i + 1, len(to_check))
+            try:
+                arr = reader.load(m)
+            except SubmissionError as exc:
+                code = "wrong_key" if "no array 'arr_0'" in str(exc) else "unreadable"
+                errs.add(code, _ERR[code], str(exc) if code == "wrong_key" else m)
+                continue
+            rows_total += _check_array(arr, m, max_rows, errs, warns)
+        report.counts = {
+            "expected_views": len(expected),
+            "found_views": len(present),
+            "checked_files": len(to_check),
+            "rows": rows_total,
+            "max_rows": max_rows,
+        }
+    finally:
+        if close:
+            reader.close()
+    report.errors = errs.findings()
+    report.warnings = warns.findings()
+    for f in report.errors:
+        if f.code == "too_many_rows":
+            f.message = f"{f.count} file(s) have more than {max_rows} rows"
+    return report
+
+
+def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector, warns: _Collector) -> int:
+    if arr.ndim != 2:
+        errs.add("not_2d", _ERR["not_2d"], f"{name} (shape {arr.shape})")
+        return 0
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_) or np.iscomplexobj(arr):
+        errs.add("non_numeric", _ERR["non_numeric"], f"{name} (dtype {arr.dtype})")
+        return 0
+    n, c = arr.shape
+    if n == 0:
+        warns.add("empty_views", _WARN["empty_views"], name)
+        return 0
+    if c < P.MIN_COLUMNS:
+        errs.add("too_few_columns", _ERR["too_few_columns"], f"{name} (shape {arr.shape})")
+        return n
+    if n > max_rows:
+        errs.add("too_many_rows", _ERR["too_many_rows"], f"{name} ({n} rows)")
+    a = arr[:, : P.MIN_COLUMNS].astype(np.float64)
+    finite = np.isfinite(a).all(axis=1)
+    if not finite.all():
+        errs.add("non_finite", _ERR["non_finite"], f"{name} ({int((~finite).sum())} rows)")
+    d = a[finite, 1:4]
+    norm = np.sqrt((d * d).sum(axis=1))
+    zero = norm == 0
+    if zero.any():
+        errs.add("zero_direction", _ERR["zero_direction"], f"{name} ({int(zero.sum())} rows)")
+    off = ~zero & (np.abs(norm - 1.0) > P.DIRECTION_NORM_TOL)
+    if off.any():
+        errs.add("non_unit_direction", _ERR["non_unit_direction"],
+                 f"{name} ({int(off.sum())} rows, norms {norm[off].min():.4g}..{norm[off].max():.4g})")
+    s = a[finite, 0]
+    if s.size != np.unique(s).size:
+        warns.add("tied_scores", _WARN["tied_scores"], f"{name} ({s.size - np.unique(s).size} tied rows)")
+    return n
