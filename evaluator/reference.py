@@ -1,0 +1,162 @@
+"""A literal, deliberately simple reference implementation of PROTOCOL.md §4 for one view.
+
+Plain per-suction loops and brute-force searches over whole point clouds, no KD-trees, no
+candidate pruning, and none of the fast pipeline's helpers: it exists to cross-check
+:mod:`evaluator.scene` (tests) and as the speed baseline of ``bench/eval_speed.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import protocol as P
+from .dataset import SceneGT
+
+
+def _to_camera(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    homo = np.concatenate([points, np.ones((points.shape[0], 1))], axis=1)
+    return (homo @ T.T)[:, :3]
+
+
+def _table() -> np.ndarray:
+    xs = np.linspace(0, 1, 100) - 0.5
+    ys = np.linspace(0, 1, 100) - 0.5
+    zs = np.linspace(0, 0.05, 5) - 0.05
+    return np.array([[x, y, z] for x in xs for y in ys for z in zs])
+
+
+def reference_view(suctions: np.ndarray, gt: SceneGT, view: int) -> dict:
+    """Score one view literally. Returns dict(nms, rows, obj_index, seal, wrench, collision, precision)."""
+    rows = np.asarray(suctions)[:, :7].astype(np.float64)
+    n = rows.shape[0]
+    out_prec = np.zeros((50, 4))
+    if n == 0:
+        return dict(nms=np.zeros((0, 7)), rows=np.zeros((0, 7)), obj_index=np.zeros(0, int), seal=np.zeros(0),
+                    wrench=np.zeros(0), collision=np.zeros(0, bool), precision=out_prec)
+    # sort (stable descending) — a simple insertion of indices by score
+    order = sorted(range(n), key=lambda i: -rows[i, 0])
+    rows = rows[order]
+    # NMS
+    removed = [False] * n
+    keep = []
+    for i in range(n):
+        if removed[i]:
+            continue
+        keep.append(i)
+        for j in range(i + 1, n):
+            if removed[j]:
+                continue
+            t = math.sqrt(((0.0 + (rows[i, 4] - rows[j, 4]) ** 2) + (rows[i, 5] - rows[j, 5]) ** 2)
+                          + (rows[i, 6] - rows[j, 6]) ** 2)
+            dot = ((0.0 + rows[i, 1] * rows[j, 1]) + rows[i, 2] * rows[j, 2]) + rows[i, 3] * rows[j, 3]
+            if t < 0.02 and -1.0 <= dot <= 1.0:
+                removed[j] = True
+    surv = rows[keep]
+    # scene
+    poses = gt.poses[view]
+    models = [_to_camera(o.model, poses[i]) for i, o in enumerate(gt.objects)]
+    scene = np.concatenate(models)
+    labels = np.concatenate([np.full(len(m), i) for i, m in enumerate(models)])
+    obj_of = []
+    for s in surv:
+        d2 = ((scene - s[4:7]) ** 2).sum(axis=1)
+        obj_of.append(int(labels[int(np.argmin(d2))]))
+    obj_of = np.array(obj_of)
+    kept_rows, kept_obj = [], []
+    for o in range(len(models)):
+        mine = [k for k in range(len(surv)) if obj_of[k] == o]
+        mine = sorted(mine, key=lambda k: -surv[k, 0])[:10]
+        kept_rows.extend(surv[mine])
+        kept_obj.extend([o] * len(mine))
+    kept = np.array(kept_rows).reshape(-1, 7)
+    T_tc = gt.table_to_camera[view]
+    obstacles = np.concatenate(models + [_to_camera(_table(), T_tc)])
+    g = (np.array([0.0, 0.0, -1.0, 1.0]) @ T_tc.T)[:3]
+    g = g / np.linalg.norm(g) * 9.8
+    seal, wrench, coll = [], [], []
+    for k in range(len(kept)):
+        o = kept_obj[k]
+        p, d = kept[k, 4:7], kept[k, 1:4]
+        lo, hi = models[o].min(0) - 0.05, models[o].max(0) + 0.05
+        crop = obstacles[np.all((obstacles > lo) & (obstacles < hi), axis=1)]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x = d / np.linalg.norm(d)
+            y = np.array([-d[1], d[0], 0.0])
+            y = np.array([0.0, 1.0, 0.0]) if np.linalg.norm(y) == 0 else y / np.linalg.norm(y)
+            R = np.stack([x, y, np.cross(x, y)], axis=1).astype(np.float32)
+            loc = (crop - p) @ R
+            hit = bool(np.any((np.linalg.norm(loc[:, 1:3], axis=1) < 0.01) & (loc[:, 0] > 0.01) & (loc[:, 0] < 0.1)))
+        coll.append(hit)
+        if hit:
+            seal.append(0.0)
+            wrench.append(0.0)
+            continue
+        dense = _to_camera(gt.objects[o].dense, poses[o])
+        seal.append(_seal_literal(p, d, dense))
+        wrench.append(_wrench_literal(p, d, dense.mean(axis=0), g))
+    seal_a, wrench_a = np.array(seal), np.array(wrench)
+    with np.errstate(invalid="ignore"):
+        q = seal_a * wrench_a
+    rank = sorted(range(len(kept)), key=lambda k: -kept[k, 0])
+    for ti, t in enumerate((0.2, 0.4, 0.6, 0.8)):
+        for k in range(1, 51):
+            top = rank[: min(k, len(rank))]
+            out_prec[k - 1, ti] = sum(1 for r in top if q[r] >= t) / k
+    return dict(nms=surv, rows=kept, obj_index=np.array(kept_obj, dtype=int), seal=seal_a, wrench=wrench_a,
+                collision=np.array(coll, dtype=bool), precision=out_prec)
+
+
+def _seal_literal(p: np.ndarray, d: np.ndarray, dense: np.ndarray) -> float:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = d / np.linalg.norm(d)
+        y = np.array([z[1], -z[0], 0.0])
+        y = y / np.linalg.norm(y)
+        x = np.cross(y, z)
+        x = x / np.linalg.norm(x)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.isfinite(z))):
+        return 0.0
+    loc = (dense - p) @ np.stack([x, y, z], axis=1)
+    r = np.linalg.norm(loc[:, :2], axis=1)
+    if np.any((loc[:, 2] > 0.005) & (r < 0.01)):
+        return 0.0
+    ring = loc[(r > 0.009) & (r < 0.011)]
+    if len(ring) == 0:
+        return 0.0
+    ring = ring.copy()
+    ring[:, 2] -= 10
+    edges = [2 * np.pi * i / 72 - np.pi for i in range(72)] + [np.pi]
+    theta = np.arctan2(ring[:, 1], ring[:, 0])
+    verts = []
+    for j in range(1, 73):
+        sel = (theta > edges[j - 1]) & (theta < edges[j])
+        if not sel.any():
+            return 0.0
+        phi = edges[j - 1] + np.pi / 72
+        verts.append([0.01 * np.cos(phi), 0.01 * np.sin(phi), ring[sel, 2].max()])
+    V = np.array(verts)
+    ideal_v = V[:, :2]
+    ratios = []
+    for j in range(72):
+        nxt = (j + 1) % 72
+        ratios.append(np.linalg.norm(ideal_v[nxt] - ideal_v[j]) / np.linalg.norm(V[nxt] - V[j]))
+    deform = min(ratios)
+    vz = V[:, 2]
+    s = 1e5 * (1 / 72) * np.sum((vz - vz.mean()) ** 2)
+    return float(math.exp(-s) * deform)
+
+
+def _wrench_literal(p: np.ndarray, d: np.ndarray, center: np.ndarray, g: np.ndarray) -> float:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = d / np.linalg.norm(d)
+        y = np.array([-d[1], d[0], 0.0])
+        y = y / np.linalg.norm(y)
+        z = np.cross(x, y)
+        M = np.stack([x, y, z], axis=1)
+        c = (center - p) @ M
+        G = g @ M
+        ty = G[0] * c[2] - G[2] * c[0]
+        tz = -G[0] * c[1] + G[1] * c[0]
+        tau = max(abs(ty), abs(tz)) if not (math.isnan(ty) or math.isnan(tz)) else float("nan")
+    return float(1 - min(tau / (15.6 * 0.01 * math.pi), 1)) if not math.isnan(tau) else float("nan")
