@@ -161,8 +161,8 @@ class ObjectGT:
     """Per-object ground truth in the OBJECT frame (metres), shared by every scene it appears in.
 
     ``model`` voxelised ``nontextured.ply`` (M,3); ``dense`` (D,3) dense cloud as stored;
-    ``dense_mean`` (3,) mean of the dense cloud; ``dense_tree`` KD-tree over ``dense`` (built lazily);
-    ``dense_radius`` max distance of a dense point from ``dense_mean``.
+    ``dense_mean`` (3,) mean of the dense cloud; ``dense_index`` a :class:`evaluator.spatial.VoxelIndex`
+    over ``dense`` (built lazily); ``dense_radius`` max distance of a dense point from ``dense_mean``.
     """
 
     obj_id: int
@@ -170,22 +170,22 @@ class ObjectGT:
     dense: np.ndarray
     dense_mean: np.ndarray
     dense_radius: float
-    _tree: object = None
+    _index: object = None
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
-    def dense_tree(self):
-        if self._tree is None:
-            from scipy.spatial import cKDTree
+    def dense_index(self):
+        if self._index is None:
+            from .spatial import VoxelIndex
 
             with self._lock:
-                if self._tree is None:
-                    self._tree = cKDTree(self.dense, leafsize=32, balanced_tree=False)
-        return self._tree
+                if self._index is None:
+                    self._index = VoxelIndex(self.dense)
+        return self._index
 
     @property
     def nbytes(self) -> int:
-        return self.model.nbytes + self.dense.nbytes * 3  # tree ~ 2× points
+        return self.model.nbytes + self.dense.nbytes * 2 + 64 * 1024  # dense + its voxel-ordered copy
 
 
 def load_object(root: str | Path, obj_id: int) -> ObjectGT:

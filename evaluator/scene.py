@@ -22,7 +22,7 @@ from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
-from .seal import CANDIDATE_RADIUS, line_candidates, seal_score
+from .seal import CANDIDATE_RADIUS, seal_scores_batch
 from .wrench import gravity_in_camera, wrench_scores
 
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
@@ -145,21 +145,18 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
             continue
         obj = gt.objects[o]
         pose = poses[o]
-        inv = np.linalg.inv(pose.astype(np.float64))
         center_cam = transform_points(obj.dense_mean[None, :], pose)[0]
         wrench[rows_o] = wrench_scores(pts[rows_o], dirs[rows_o], center_cam, gravity)
-        tree_o = obj.dense_tree
-        for k in rows_o:
-            with np.errstate(invalid="ignore", divide="ignore"):
-                u = inv[:3, :3] @ dirs[k]
-                u = u / np.linalg.norm(u)
-            if not np.all(np.isfinite(u)):
-                continue
-            p_o = inv[:3, :3] @ pts[k] + inv[:3, 3]
-            idx = line_candidates(tree_o, obj.dense_mean, obj.dense_radius, p_o, u,
-                                  CANDIDATE_RADIUS + _FRAME_MARGIN)
-            if idx.size:
-                seal[k] = seal_score(pts[k], dirs[k], transform_points(obj.dense[idx], pose))
+        # candidates near each approach line, searched in the object frame, then mapped to the
+        # camera frame with the official arithmetic before the exact seal test
+        inv = np.linalg.inv(pose.astype(np.float64))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = dirs[rows_o] @ inv[:3, :3].T
+            u = u / np.linalg.norm(u, axis=1, keepdims=True)
+        p_o = pts[rows_o] @ inv[:3, :3].T + inv[:3, 3]
+        index = obj.dense_index
+        idx, owner = index.near_lines(p_o, u, CANDIDATE_RADIUS + _FRAME_MARGIN)
+        seal[rows_o] = seal_scores_batch(pts[rows_o], dirs[rows_o], transform_points(index.points[idx], pose), owner)
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench

@@ -7,8 +7,6 @@ score combines how flat the rim's height profile is (``fit``) and how much its e
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from . import protocol as P
@@ -76,56 +74,83 @@ def seal_score(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> f
     return float(np.exp(-s) * deform)
 
 
-def line_candidates(tree, center: np.ndarray, radius: float, point: np.ndarray,
-                    unit_dir: np.ndarray, rho: float = CANDIDATE_RADIUS) -> np.ndarray:
-    """Indices of the points of ``tree`` that may lie within ``rho`` of the line ``point + t·unit_dir``.
+def seal_frames(directions: np.ndarray) -> np.ndarray:
+    """:func:`seal_frame` of many directions at once, (K,3,3)."""
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = d / np.linalg.norm(d, axis=1, keepdims=True)
+        y = np.stack([z[:, 1], -z[:, 0], np.zeros(len(z))], axis=1)
+        y = y / np.linalg.norm(y, axis=1, keepdims=True)
+        x = np.cross(y, z)
+        x = x / np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, y, z], axis=2)
 
-    ``center``/``radius``: a sphere containing all of the tree's points (same frame as the tree).
-    Sphere queries are placed along the chord of the line through that sphere; the result is a
-    superset (filter exactly afterwards) and may repeat an index, which is harmless to the seal
-    test (it only asks "any point inside" and "highest point per bin"). Returns int64 indices.
+
+def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
+                      owner: np.ndarray) -> np.ndarray:
+    """Seal scores of K suctions from one pooled candidate cloud, (K,) float64.
+
+    ``points``/``directions`` (K,3); ``cloud`` (M,3) candidate dense points and ``owner`` (M,)
+    the suction each candidate belongs to (a point may appear once per suction). Each suction's
+    candidates must include every dense point within :data:`CANDIDATE_RADIUS` of its line.
+    All camera frame, metres. Same arithmetic as :func:`seal_score`, vectorised.
     """
-    rel = center - point
-    t_c = float(rel @ unit_dir)
-    h2 = float(rel @ rel) - t_c * t_c
-    reach = radius + rho
-    if not np.isfinite(t_c) or h2 > reach * reach:
-        return np.zeros(0, dtype=np.int64)
-    half = np.sqrt(max(reach * reach - h2, 0.0))
-    step = 1.5 * rho
-    n = int(np.ceil(2 * half / step)) + 1
-    ts = np.linspace(t_c - half, t_c + half, n)
-    centres = point + ts[:, None] * unit_dir
-    ball = np.hypot(rho, step / 2) + 1e-6
-    hits = tree.query_ball_point(centres, ball, return_sorted=False)
-    parts = [h for h in hits if h]
-    if not parts:
-        return np.zeros(0, dtype=np.int64)
-    return np.fromiter(itertools.chain.from_iterable(parts), dtype=np.int64)
+    K = points.shape[0]
+    out = np.zeros(K)
+    if K == 0 or cloud.shape[0] == 0:
+        return out
+    F = seal_frames(directions)
+    frame_ok = np.all(np.isfinite(F.reshape(K, 9)), axis=1)
+    rx = cloud[:, 0] - points[:, 0][owner]
+    ry = cloud[:, 1] - points[:, 1][owner]
+    rz = cloud[:, 2] - points[:, 2][owner]
+    Fc = [[np.ascontiguousarray(F[:, a, b])[owner] for b in range(3)] for a in range(3)]
+    # local = rel @ F, one column at a time: l_c = (rx·F0c + ry·F1c) + rz·F2c
+    lx = (rx * Fc[0][0] + ry * Fc[1][0]) + rz * Fc[2][0]
+    ly = (rx * Fc[0][1] + ry * Fc[1][1]) + rz * Fc[2][1]
+    lzz = (rx * Fc[0][2] + ry * Fc[1][2]) + rz * Fc[2][2]
+    r = np.sqrt(lx * lx + ly * ly)
+    inner = (lzz > P.SEAL_INSIDE_HEIGHT) & (r < P.SEAL_RADIUS)
+    failed = np.bincount(owner[inner], minlength=K) > 0
+    ring = (r > P.SEAL_RING_INNER) & (r < P.SEAL_RING_OUTER)
+    rown = owner[ring]
+    lz = lzz[ring] - P.SEAL_Z_OFFSET
+    theta = np.arctan2(ly[ring], lx[ring])
+    j = np.searchsorted(BIN_EDGES, theta, side="left")
+    valid = (j >= 1) & (j <= P.SEAL_BINS)
+    valid[valid] = theta[valid] < BIN_EDGES[j[valid]]
+    vz = np.full(K * P.SEAL_BINS, -np.inf)
+    np.maximum.at(vz, rown[valid] * P.SEAL_BINS + (j[valid] - 1), lz[valid])
+    vz = vz.reshape(K, P.SEAL_BINS)
+    good = frame_ok & ~failed & ~np.isneginf(vz).any(axis=1)
+    if not good.any():
+        return out
+    vz = vz[good]
+    dz = np.roll(vz, -1, axis=1) - vz
+    dx = np.roll(RIM_X, -1) - RIM_X
+    dy = np.roll(RIM_Y, -1) - RIM_Y
+    lengths = np.sqrt((dx * dx + dy * dy) + dz * dz)
+    deform = np.min(IDEAL_EDGES / lengths, axis=1)
+    s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.sum((vz - np.mean(vz, axis=1, keepdims=True)) ** 2, axis=1)
+    out[good] = np.exp(-s) * deform
+    return out
 
 
-def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, tree=None) -> np.ndarray:
+def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, index=None) -> np.ndarray:
     """Seal score of each suction against one object's dense cloud, (N,) float64.
 
     ``points`` (N,3), ``directions`` (N,3) raw, ``dense`` (M,3) — all camera frame, metres.
-    ``tree``: an optional ``cKDTree`` over ``dense`` (built when omitted).
+    ``index``: an optional :class:`evaluator.spatial.VoxelIndex` over ``dense`` (built when omitted).
     """
-    from scipy.spatial import cKDTree
+    from .spatial import VoxelIndex
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     dense = np.asarray(dense, dtype=np.float64).reshape(-1, 3)
-    out = np.zeros(points.shape[0])
-    if dense.shape[0] == 0:
-        return out
-    tree = tree if tree is not None else cKDTree(dense)
-    center = dense.mean(axis=0)
-    radius = float(np.sqrt(((dense - center) ** 2).sum(1).max()))
-    for n in range(points.shape[0]):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = directions[n] / np.linalg.norm(directions[n])
-        if not np.all(np.isfinite(u)):
-            continue
-        idx = line_candidates(tree, center, radius, points[n], u)
-        out[n] = seal_score(points[n], directions[n], dense[idx])
-    return out
+    if dense.shape[0] == 0 or points.shape[0] == 0:
+        return np.zeros(points.shape[0])
+    index = index if index is not None else VoxelIndex(dense)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    idx, owner = index.near_lines(points, u, CANDIDATE_RADIUS)
+    return seal_scores_batch(points, directions, index.points[idx], owner)

@@ -1,0 +1,74 @@
+"""``suctionboard synth``: generate a synthetic benchmark, export its public part, print realism stats.
+
+    suctionboard synth --out DIR --preset {tiny,mini,standard} --seed S
+    suctionboard synth export-public --data DIR --out PUBLIC
+    suctionboard synth stats --data DIR [--camera realsense] [--max-per-object 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from evaluator.synth.presets import PRESETS
+
+ACTIONS = ("generate", "export-public", "stats")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "synth", help="synthetic SuctionNet-style benchmark: generate / export-public / stats",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("action", nargs="?", choices=ACTIONS, default="generate",
+                   help="what to do (default: generate)")
+    p.add_argument("--out", help="output folder (generate, export-public)")
+    p.add_argument("--data", help="dataset folder (export-public, stats)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="benchmark size (generate)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (generate)")
+    p.add_argument("--camera", default="realsense", help="camera for stats")
+    p.add_argument("--max-per-object", type=int, default=400, help="stats: candidates sampled per object")
+    p.add_argument("--json", action="store_true", help="stats: print JSON instead of the table")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _need(args: argparse.Namespace, *names: str) -> bool:
+    missing = [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is None]
+    if missing:
+        print(f"error: synth {args.action} needs {', '.join(missing)}", file=sys.stderr)
+        return False
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    progress = not args.no_progress
+    if args.action == "generate":
+        if not _need(args, "out"):
+            return 2
+        from evaluator.synth import generate
+
+        t0 = time.perf_counter()
+        out = generate(args.out, preset=args.preset, seed=args.seed, progress=progress)
+        print(f"wrote {out} ({args.preset}, seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
+        return 0
+    if args.action == "export-public":
+        if not _need(args, "data", "out"):
+            return 2
+        from evaluator.synth.export import export_public
+
+        try:
+            out = export_public(args.data, args.out, progress=progress)
+        except (FileExistsError, FileNotFoundError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(f"wrote public export {out}")
+        return 0
+    if not _need(args, "data"):
+        return 2
+    from evaluator.synth.stats import format_table, realism_stats
+
+    stats = realism_stats(args.data, camera=args.camera, max_per_object=args.max_per_object, progress=progress)
+    print(json.dumps(stats, indent=2) if args.json else format_table(stats))
+    return 0

@@ -1,0 +1,205 @@
+"""Build a synthetic benchmark in the official SuctionNet layout (PROTOCOL.md §2).
+
+Output tree (``out``)::
+
+    benchmark.json
+    models/NNN/nontextured.ply, textured.obj
+    dense_point_clouds/NNN.npz                    points, normals (object frame, m)
+    scenes/scene_XXXX/object_id_list.txt, rs_wrt_kn.npy
+    scenes/scene_XXXX/<camera>/camK.npy, camera_poses.npy, cam0_wrt_table.npy
+    scenes/scene_XXXX/<camera>/{annotations/XXXX.xml, depth/, rgb/, label/ XXXX.png, meta/XXXX.mat}
+
+Everything is a function of (preset, seed): random streams are keyed by (seed, scene, purpose), so a
+scene is the same in every preset that contains it, and the catalogue objects never depend on the seed.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from evaluator import protocol as P
+from evaluator.synth import cameras, catalogue, physics, writers
+from evaluator.synth.mesh import Mesh
+from evaluator.synth.presets import Preset, get_preset, pool_of_split
+from evaluator.synth.render import SceneRenderer
+from evaluator.synth.sampling import dense_cloud, model_cloud
+
+GENERATOR_VERSION = "1"
+MIN_OBJECTS_KEPT = 3
+
+
+@dataclass(frozen=True)
+class ObjectAssets:
+    """One catalogue object ready to write: mesh, dense cloud (points, normals) and model cloud (m)."""
+
+    obj_id: int
+    mesh: Mesh
+    dense_points: np.ndarray
+    dense_normals: np.ndarray
+    model_points: np.ndarray
+
+
+@lru_cache(maxsize=24)
+def object_assets(obj_id: int) -> ObjectAssets:
+    """Mesh and clouds of one catalogue object (deterministic, cached per process)."""
+    mesh = catalogue.build_mesh(obj_id)
+    rng = np.random.default_rng([catalogue.CATALOGUE_VERSION, obj_id, 7])
+    points, normals = dense_cloud(mesh, rng)
+    return ObjectAssets(obj_id, mesh, points, normals, model_cloud(points))
+
+
+@dataclass(frozen=True)
+class SceneLayout:
+    """A settled scene: object ids (XML order) and their (n,4,4) object->table poses (m)."""
+
+    scene_id: int
+    obj_ids: list[int]
+    poses: np.ndarray
+
+
+def layout_scene(scene_id: int, split: str, preset: Preset, seed: int) -> SceneLayout:
+    """Pick objects from the split's pool and settle them on the table (pybullet)."""
+    rng = np.random.default_rng([seed, scene_id, 0])
+    pool = catalogue.pool_ids(pool_of_split(split))
+    lo, hi = preset.objects_per_scene
+    for _attempt in range(5):
+        n = int(min(rng.integers(lo, hi + 1), len(pool)))
+        ids = [int(i) for i in rng.choice(pool, size=n, replace=False)]
+        kept, poses = physics.settle([object_assets(i).mesh for i in ids], rng)
+        if len(kept) >= min(MIN_OBJECTS_KEPT, n):
+            return SceneLayout(scene_id, [ids[k] for k in kept], poses)
+    raise RuntimeError(f"scene {scene_id}: objects kept falling off the table")
+
+
+def write_object(out: Path, assets: ObjectAssets) -> None:
+    d = out / "models" / f"{assets.obj_id:03d}"
+    d.mkdir(parents=True, exist_ok=True)
+    writers.write_point_ply(d / "nontextured.ply", assets.model_points)
+    writers.write_obj(d / "textured.obj", assets.mesh)
+    (out / "dense_point_clouds").mkdir(exist_ok=True)
+    writers.write_dense_npz(out / "dense_point_clouds" / f"{assets.obj_id:03d}.npz",
+                            assets.dense_points, assets.dense_normals)
+
+
+def camera_trajectory(scene_id: int, camera: str, preset: Preset, seed: int) -> np.ndarray:
+    """(V,4,4) camera->table poses of one scene and camera."""
+    rng = np.random.default_rng([seed, scene_id, 1 + P.CAMERAS.index(camera)])
+    return cameras.trajectory(camera, preset.views, rng)
+
+
+def write_camera(out: Path, layout: SceneLayout, camera: str, cam_to_table: np.ndarray,
+                 preset: Preset, seed: int, renderer: SceneRenderer) -> None:
+    """Write one scene's camera folder: poses, intrinsics, annotations, images and meta."""
+    d = out / "scenes" / P.scene_dir(layout.scene_id) / camera
+    for sub in ("annotations", "depth", "rgb", "label", "meta"):
+        (d / sub).mkdir(parents=True, exist_ok=True)
+    K = cameras.intrinsics(camera, preset.image_size)
+    writers.write_npy(d / "camK.npy", K)
+    writers.write_npy(d / "camera_poses.npy", cameras.relative_to_first(cam_to_table))
+    writers.write_npy(d / "cam0_wrt_table.npy", cam_to_table[0])
+    cls = np.asarray(layout.obj_ids, dtype=np.int64)[None, :] + 1
+    for v in range(preset.views):
+        obj_to_cam = np.linalg.inv(cam_to_table[v])[None] @ layout.poses  # (n,4,4)
+        name = P.view_name(v)
+        (d / "annotations" / f"{name}.xml").write_text(writers.annotation_xml(layout.obj_ids, obj_to_cam))
+        noise = np.random.default_rng([seed, layout.scene_id, 10 + P.CAMERAS.index(camera), v]) if preset.noise else None
+        frame = renderer.render(cam_to_table[v], K, preset.image_size, noise)
+        depth_mm = np.clip(np.round(frame.depth * 1000.0), 0, 65535).astype(np.uint16)
+        writers.write_png(d / "depth" / f"{name}.png", depth_mm)
+        writers.write_png(d / "rgb" / f"{name}.png", frame.rgb)
+        writers.write_png(d / "label" / f"{name}.png", frame.label)
+        writers.write_mat(d / "meta" / f"{name}.mat", {
+            "intrinsic_matrix": K,
+            "factor_depth": np.array([[1000.0]]),
+            "cls_indexes": cls,
+            "poses": np.transpose(obj_to_cam[:, :3, :], (1, 2, 0)),
+        })
+
+
+def build_manifest(preset: Preset, seed: int, objects: list[int], layouts: dict[int, SceneLayout]) -> dict:
+    """The ``benchmark.json`` content (without ``gt_sha256``)."""
+    cat = catalogue.catalogue()
+    return {
+        "name": f"suctionboard-synth-{preset.name}",
+        "version": f"synth-{GENERATOR_VERSION}.{catalogue.CATALOGUE_VERSION}",
+        "protocol": P.PROTOCOL_ID,
+        "seed": seed,
+        "preset": preset.name,
+        "cameras": list(preset.cameras),
+        "splits": {k: list(v) for k, v in preset.splits.items()},
+        "views_per_scene": preset.views,
+        "image_size": list(preset.image_size),
+        "gt_sha256": None,
+        "extra": {
+            "generator": "suctionboard synth",
+            "generator_version": GENERATOR_VERSION,
+            "catalogue_version": catalogue.CATALOGUE_VERSION,
+            "noise": preset.noise,
+            "objects": {f"{i:03d}": {"name": cat[i].name, "pool": cat[i].pool, "source": cat[i].kind}
+                        for i in objects},
+            "scene_objects": {P.scene_dir(s): lay.obj_ids for s, lay in sorted(layouts.items())},
+        },
+    }
+
+
+def write_manifest(out: Path, manifest: dict) -> str:
+    """Compute the GT hash over the written files, store it, write ``benchmark.json``; return the hash."""
+    from evaluator.dataset import MANIFEST_NAME, Manifest, ground_truth_sha256
+
+    manifest = dict(manifest)
+    manifest["gt_sha256"] = ground_truth_sha256(out, Manifest.from_dict(manifest))
+    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+    return manifest["gt_sha256"]
+
+
+def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, progress: bool = True) -> Path:
+    """Generate a synthetic benchmark into ``out_dir`` and return its path.
+
+    ``preset`` is a name in :data:`~evaluator.synth.presets.PRESETS` or a :class:`Preset`. The
+    manifest is written last, so a folder with ``benchmark.json`` is complete.
+    """
+    from tqdm import tqdm
+
+    cfg = get_preset(preset) if isinstance(preset, str) else preset
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "benchmark.json").unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    scenes = [(split, s) for split, ids in cfg.splits.items() for s in ids]
+    layouts: dict[int, SceneLayout] = {}
+    bar = tqdm(total=len(scenes) * (1 + len(cfg.cameras)), desc=f"synth {cfg.name}", unit="step",
+               disable=not progress)
+    for split, scene_id in scenes:
+        bar.set_postfix_str(f"scene {scene_id} layout")
+        layouts[scene_id] = layout_scene(scene_id, split, cfg, seed)
+        bar.update(1)
+        lay = layouts[scene_id]
+        meshes = [object_assets(i).mesh for i in lay.obj_ids]
+        renderer = SceneRenderer(meshes, lay.poses, lay.obj_ids)
+        sdir = out / "scenes" / P.scene_dir(scene_id)
+        sdir.mkdir(parents=True, exist_ok=True)
+        (sdir / "object_id_list.txt").write_text("".join(f"{i}\n" for i in lay.obj_ids))
+        trajs = {}
+        for cam in cfg.cameras:
+            bar.set_postfix_str(f"scene {scene_id} {cam}")
+            trajs[cam] = camera_trajectory(scene_id, cam, cfg, seed)
+            write_camera(out, lay, cam, trajs[cam], cfg, seed, renderer)
+            bar.update(1)
+        if "realsense" in trajs and "kinect" in trajs:
+            writers.write_npy(sdir / "rs_wrt_kn.npy", np.linalg.inv(trajs["kinect"]) @ trajs["realsense"])
+    bar.close()
+    used = sorted({i for lay in layouts.values() for i in lay.obj_ids})
+    objects = list(range(len(catalogue.catalogue()))) if cfg.all_objects else used
+    for obj_id in tqdm(objects, desc="objects", unit="obj", disable=not progress):
+        write_object(out, object_assets(obj_id))
+    gt = write_manifest(out, build_manifest(cfg, seed, objects, layouts))
+    if progress:
+        print(f"synth {cfg.name}: {len(scenes)} scenes, {len(objects)} objects, "
+              f"{cfg.views} views x {len(cfg.cameras)} cameras in {time.perf_counter() - t0:.1f} s; gt_sha256 {gt[:12]}")
+    return out

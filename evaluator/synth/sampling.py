@@ -1,0 +1,94 @@
+"""Surface sampling of object meshes: the dense clouds (seal scoring) and the ~2 mm model clouds.
+
+Dense clouds are blue-noise-like: a heavy uniform over-sampling thinned to one point per small voxel,
+so a flat face gets an even spread of >= 6 points/mm^2 and every seal-ring bin is populated.
+All arrays are float64, metres, object frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evaluator.synth.mesh import Mesh, triangle_areas, triangle_normals
+
+#: minimum dense-cloud density on any face, points per square millimetre (PROTOCOL seal ring needs ~6)
+DENSE_MIN_DENSITY = 6.0
+#: voxel edge of the blue-noise thinning (m): at most one point per voxel, ~1/cell^2 points per area
+DENSE_CELL = 0.00038
+#: uniform over-sampling before thinning, points per square millimetre
+OVERSAMPLE_DENSITY = 45.0
+#: spacing of the ``nontextured.ply`` model cloud (m), like the official models
+MODEL_SPACING = 0.002
+
+
+def orient_outward(mesh: Mesh) -> Mesh:
+    """Flip triangles whose winding points into the object (ray parity votes, open3d ray casting).
+
+    For each triangle two rays leave its centroid: along the normal from just outside (an outward
+    normal sees an even number of hits) and against it from just inside (odd). A tie is broken by
+    the direction from the mesh centre.
+    """
+    import open3d as o3d
+
+    normals = triangle_normals(mesh)
+    cent = mesh.vertices[mesh.triangles].mean(axis=1)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    jitter = np.array([1.3e-3, -0.7e-3, 0.9e-3])
+    d_out = normals + jitter
+    eps = 2e-5
+    rays = np.concatenate([
+        np.hstack([cent + eps * normals, d_out]),
+        np.hstack([cent - eps * normals, -d_out]),
+    ]).astype(np.float32)
+    counts = scene.count_intersections(o3d.core.Tensor(rays)).numpy().astype(np.int64)
+    f = len(cent)
+    vote = np.where(counts[:f] % 2 == 0, 1, -1) + np.where(counts[f:] % 2 == 1, 1, -1)
+    centre = 0.5 * (mesh.vertices.max(axis=0) + mesh.vertices.min(axis=0))
+    tie = np.where(((cent - centre) * normals).sum(axis=1) >= 0, 1, -1)
+    flip = (vote < 0) | ((vote == 0) & (tie < 0))
+    tri = mesh.triangles.copy()
+    tri[flip] = tri[flip][:, [0, 2, 1]]
+    return Mesh(mesh.vertices, tri)
+
+
+def sample_uniform(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points uniform over the surface area, with their triangle's unit normal.
+
+    Returns ``(points (count,3), normals (count,3))``, metres, object frame.
+    """
+    areas = triangle_areas(mesh)
+    tri = rng.choice(len(areas), size=count, p=areas / areas.sum())
+    u, v = rng.random(count), rng.random(count)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    corners = mesh.vertices[mesh.triangles[tri]]
+    points = corners[:, 0] + u[:, None] * (corners[:, 1] - corners[:, 0]) + v[:, None] * (corners[:, 2] - corners[:, 0])
+    return points, triangle_normals(mesh)[tri]
+
+
+def thin_to_voxels(points: np.ndarray, cell: float) -> np.ndarray:
+    """Indices of the first point in each occupied voxel of edge ``cell`` (m), in input order."""
+    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return np.sort(first)
+
+
+def dense_cloud(mesh: Mesh, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Blue-noise-like dense cloud of the surface: ``(points (M,3), normals (M,3))``, object frame.
+
+    Uniform over-sampling at :data:`OVERSAMPLE_DENSITY`, then one random point per
+    :data:`DENSE_CELL` voxel (the points are in random order, so "first" is a random pick).
+    """
+    area_mm2 = float(triangle_areas(mesh).sum()) * 1e6
+    points, normals = sample_uniform(mesh, int(np.ceil(area_mm2 * OVERSAMPLE_DENSITY)), rng)
+    keep = thin_to_voxels(points, DENSE_CELL)
+    return points[keep], normals[keep]
+
+
+def model_cloud(dense_points: np.ndarray) -> np.ndarray:
+    """The ``nontextured.ply`` point cloud: the dense cloud thinned to ~:data:`MODEL_SPACING` (m)."""
+    return dense_points[thin_to_voxels(dense_points, MODEL_SPACING)]
