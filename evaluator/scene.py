@@ -28,6 +28,8 @@ from .wrench import gravity_in_camera, wrench_scores
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
 #: orthonormal; 1e-4 m is orders of magnitude above that error)
 _FRAME_MARGIN = 1e-4
+#: pass-1 seal candidates cover the approach line from this far behind the suction point (m)
+_BACK_REACH = 0.02
 _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
 
 
@@ -155,8 +157,23 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
             u = u / np.linalg.norm(u, axis=1, keepdims=True)
         p_o = pts[rows_o] @ inv[:3, :3].T + inv[:3, 3]
         index = obj.dense_index
-        idx, owner = index.near_lines(p_o, u, CANDIDATE_RADIUS + _FRAME_MARGIN)
-        seal[rows_o] = seal_scores_batch(pts[rows_o], dirs[rows_o], transform_points(index.points[idx], pose), owner)
+        # pass 1: only the part of each line in front of -_BACK_REACH (the far side of the
+        # object rarely matters); pass 2: the whole line for the suctions where it might
+        idx, owner = index.near_lines(p_o, u, CANDIDATE_RADIUS + _FRAME_MARGIN, t_min=-_BACK_REACH)
+        s1, redo = seal_scores_batch(pts[rows_o], dirs[rows_o], transform_points(index.points[idx], pose),
+                                     owner, z_floor=-_BACK_REACH + _FRAME_MARGIN)
+        if redo.any():
+            r = np.flatnonzero(redo)
+            back, back_owner = index.near_lines(p_o[r], u[r], CANDIDATE_RADIUS + _FRAME_MARGIN,
+                                                t_max=-_BACK_REACH)
+            front = np.isin(owner, r)
+            remap = np.full(len(rows_o), -1)
+            remap[r] = np.arange(r.size)
+            idx2 = np.concatenate([idx[front], back])
+            own2 = np.concatenate([remap[owner[front]], back_owner])
+            s1[r] = seal_scores_batch(pts[rows_o[r]], dirs[rows_o[r]],
+                                      transform_points(index.points[idx2], pose), own2)
+        seal[rows_o] = s1
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench

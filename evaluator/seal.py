@@ -87,17 +87,26 @@ def seal_frames(directions: np.ndarray) -> np.ndarray:
 
 
 def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
-                      owner: np.ndarray) -> np.ndarray:
+                      owner: np.ndarray, z_floor: float | None = None):
     """Seal scores of K suctions from one pooled candidate cloud, (K,) float64.
 
     ``points``/``directions`` (K,3); ``cloud`` (M,3) candidate dense points and ``owner`` (M,)
     the suction each candidate belongs to (a point may appear once per suction). Each suction's
     candidates must include every dense point within :data:`CANDIDATE_RADIUS` of its line.
     All camera frame, metres. Same arithmetic as :func:`seal_score`, vectorised.
+
+    With ``z_floor`` the candidates are only guaranteed complete for local heights
+    ``z ≥ z_floor``; the function then returns ``(seal, incomplete)`` where ``incomplete`` marks
+    the suctions whose result could depend on points below the floor (some rim bin empty or
+    topped by a point under the floor) and must be recomputed with complete candidates.
     """
     K = points.shape[0]
     out = np.zeros(K)
+    incomplete = np.zeros(K, dtype=bool)
     if K == 0 or cloud.shape[0] == 0:
+        if z_floor is not None:
+            incomplete[:] = True
+            return out, incomplete
         return out
     F = seal_frames(directions)
     frame_ok = np.all(np.isfinite(F.reshape(K, 9)), axis=1)
@@ -123,8 +132,13 @@ def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndar
     np.maximum.at(vz, rown[valid] * P.SEAL_BINS + (j[valid] - 1), lz[valid])
     vz = vz.reshape(K, P.SEAL_BINS)
     good = frame_ok & ~failed & ~np.isneginf(vz).any(axis=1)
+    if z_floor is not None:
+        # a fail found among the covered points is final; otherwise every bin's top must be
+        # above the floor, or unseen points below it could change the result
+        incomplete = frame_ok & ~failed & ~(vz.min(axis=1) >= z_floor - P.SEAL_Z_OFFSET)
+        good &= ~incomplete
     if not good.any():
-        return out
+        return (out, incomplete) if z_floor is not None else out
     vz = vz[good]
     dz = np.roll(vz, -1, axis=1) - vz
     dx = np.roll(RIM_X, -1) - RIM_X
@@ -133,7 +147,7 @@ def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndar
     deform = np.min(IDEAL_EDGES / lengths, axis=1)
     s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.sum((vz - np.mean(vz, axis=1, keepdims=True)) ** 2, axis=1)
     out[good] = np.exp(-s) * deform
-    return out
+    return (out, incomplete) if z_floor is not None else out
 
 
 def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, index=None) -> np.ndarray:

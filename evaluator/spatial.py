@@ -45,47 +45,60 @@ class VoxelIndex:
         offsets = np.repeat(self.starts[voxels] - np.cumsum(counts) + counts, counts)
         return offsets + np.arange(total)
 
-    def near_lines(self, points: np.ndarray, dirs: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
+    def near_lines(self, points: np.ndarray, dirs: np.ndarray, rho: float,
+                   t_min: float | None = None, t_max: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Points within ``rho`` of each line ``points[k] + t·dirs[k]`` (``dirs`` unit), filtered
-        exactly in this (object) frame.
+        exactly in this (object) frame. With ``t_min``/``t_max``, only the part of the line with
+        ``t_min ≤ t ≤ t_max`` is guaranteed to be covered (points a little outside it may be
+        included too).
 
-        Returns ``(idx, owner)``: indices into ``self.points`` and the line each belongs to.
+        Returns ``(idx, owner)``: indices into ``self.points`` and the line each belongs to,
+        grouped by line in increasing order.
         """
+        empty = np.zeros(0, np.int64), np.zeros(0, np.int64)
         reach = self.radius + rho + self.half_diag
         rel = self.center - points
-        t_c = (rel * dirs).sum(1)
-        h2 = (rel * rel).sum(1) - t_c * t_c
-        ok = np.isfinite(t_c) & (h2 <= reach * reach)
-        half = np.sqrt(np.maximum(reach * reach - h2, 0.0))
+        t_c = rel[:, 0] * dirs[:, 0] + rel[:, 1] * dirs[:, 1] + rel[:, 2] * dirs[:, 2]
+        h2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1] + rel[:, 2] * rel[:, 2] - t_c * t_c
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(t_c) & (h2 <= reach * reach)
+        half = np.sqrt(np.maximum(reach * reach - np.where(ok, h2, 0.0), 0.0))
+        t0, t1 = t_c - half, t_c + half
+        if t_min is not None:
+            t0 = np.maximum(t0, t_min)
+        if t_max is not None:
+            t1 = np.minimum(t1, t_max)
+        ok &= t0 <= t1
+        ks = np.flatnonzero(ok)
+        if ks.size == 0:
+            return empty
         r_vox = rho + self.half_diag
         step = 1.2 * r_vox
         ball = float(np.hypot(r_vox, step / 2)) + 1e-6
-        centres, owners = [], []
-        for k in np.flatnonzero(ok):
-            n = int(np.ceil(2 * half[k] / step)) + 1
-            ts = np.linspace(t_c[k] - half[k], t_c[k] + half[k], n)
-            centres.append(points[k] + ts[:, None] * dirs[k])
-            owners.append(np.full(n, k))
-        if not centres:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        C = np.concatenate(centres)
-        O = np.concatenate(owners)
+        n = (np.ceil((t1[ks] - t0[ks]) / step).astype(np.int64) + 1)
+        O = np.repeat(ks, n)
+        first = np.repeat(np.cumsum(n) - n, n)
+        frac = (np.arange(O.size) - first) / np.maximum(np.repeat(n, n) - 1, 1)
+        ts = t0[O] + frac * (t1[O] - t0[O])
+        C = points[O] + ts[:, None] * dirs[O]
         hits = self.tree.query_ball_point(C, ball, return_sorted=False)
         lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
-        if lens.sum() == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        vox = np.fromiter((v for h in hits for v in h), dtype=np.int64, count=int(lens.sum()))
+        total = int(lens.sum())
+        if total == 0:
+            return empty
+        vox = np.fromiter((v for h in hits for v in h), dtype=np.int64, count=total)
         vown = np.repeat(O, lens)
-        # one voxel per (line, voxel) pair
-        pair = np.unique(vown * (len(self.counts) + 1) + vox)
-        vown, vox = pair // (len(self.counts) + 1), pair % (len(self.counts) + 1)
+        # one entry per (line, voxel) pair
+        base = len(self.counts) + 1
+        pair = np.unique(vown * base + vox)
+        vown, vox = pair // base, pair % base
         idx = self.gather(vox)
         owner = np.repeat(vown, self.counts[vox])
         # column-wise arithmetic on the structure-of-arrays copy (faster than (M,3) reductions)
-        qx = self.xyz[0][idx] - points[owner, 0]
-        qy = self.xyz[1][idx] - points[owner, 1]
-        qz = self.xyz[2][idx] - points[owner, 2]
-        along = qx * dirs[owner, 0] + qy * dirs[owner, 1] + qz * dirs[owner, 2]
+        qx = self.xyz[0][idx] - points[:, 0][owner]
+        qy = self.xyz[1][idx] - points[:, 1][owner]
+        qz = self.xyz[2][idx] - points[:, 2][owner]
+        along = qx * dirs[:, 0][owner] + qy * dirs[:, 1][owner] + qz * dirs[:, 2][owner]
         d2 = qx * qx + qy * qy + qz * qz - along * along
         keep = d2 < rho * rho
         return idx[keep], owner[keep]

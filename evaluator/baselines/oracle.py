@@ -104,30 +104,6 @@ def approximate_seal(points: np.ndarray, normals: np.ndarray, cloud: np.ndarray,
     return out
 
 
-def points_near_lines(tree, center: np.ndarray, radius: float, points: np.ndarray, directions: np.ndarray,
-                      reach: float = SEAL_RING_OUTER + 1e-3) -> np.ndarray:
-    """Sorted indices of the tree's points within ``reach`` metres of any line ``p + t·d`` (d unit), or more.
-
-    ``center``/``radius``: a sphere holding all the tree's points. Balls are queried along each line's chord
-    through that sphere, so the result is a superset. The seal score only uses points within 1.1 cm of the
-    approach axis, so scoring against this subset gives the same result as against the whole cloud.
-    """
-    found: list[np.ndarray] = []
-    step = reach
-    ball = float(np.hypot(reach, step / 2)) + 1e-9
-    for p, d in zip(points, directions):
-        t_c = float((center - p) @ d)
-        h2 = float(((center - p) ** 2).sum()) - t_c * t_c
-        span = (radius + reach) ** 2 - h2
-        if span <= 0:
-            continue
-        half = float(np.sqrt(span))
-        ts = np.linspace(t_c - half, t_c + half, int(np.ceil(2 * half / step)) + 1)
-        for hit in tree.query_ball_point(p + ts[:, None] * d, ball, return_sorted=False):
-            found.append(np.asarray(hit, dtype=np.int64))
-    return np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=np.int64)
-
-
 def spread_best(points: np.ndarray, priority: np.ndarray, count: int, spacing: float = NMS_DIST) -> np.ndarray:
     """Greedy pick of up to ``count`` indices by descending ``priority``, each ≥ ``spacing`` metres from
     the picked ones (so the protocol's NMS keeps them all); returned sorted."""
@@ -157,15 +133,7 @@ class OracleScene:
         self.dense_normals = [self._dense_normals(obj_id, dense) for obj_id, dense in zip(self.gt.obj_ids, self.gt.dense)]
         self.table = table_grid()
         self.sparse_clouds = [self._sparse_cloud(dense) for dense in self.gt.dense]
-        self.dense_search = [self._search(dense) for dense in self.gt.dense]
-
-    @staticmethod
-    def _search(dense: np.ndarray) -> tuple[object, np.ndarray, float]:
-        """KD-tree over a dense cloud (object frame) with its bounding sphere (centre, radius in metres)."""
-        from scipy.spatial import cKDTree
-
-        center = dense.mean(axis=0)
-        return cKDTree(dense), center, float(np.sqrt(((dense - center) ** 2).sum(axis=1).max()))
+        self.dense_centers = [dense.mean(axis=0) for dense in self.gt.dense]
 
     @staticmethod
     def _sparse_cloud(dense: np.ndarray) -> tuple[np.ndarray, object]:
@@ -217,7 +185,7 @@ class OracleScene:
                 continue
             pick = np.sort(rng.choice(candidates, size=min(self.candidates_per_object, candidates.size), replace=False))
             p, d = p_sub[pick], n_sub[pick]
-            center = transform_points(self.dense_search[i][1][None, :], pose)[0]
+            center = transform_points(self.dense_centers[i][None, :], pose)[0]
             wrench = np.nan_to_num(wrench_scores(p, d, center, gravity), nan=0.0)
             collided = collision_mask(p, d, crop_to_box(obstacles_all, models[i]))
             sparse, tree = self.sparse_clouds[i]
@@ -227,9 +195,7 @@ class OracleScene:
             seal = np.zeros(best.size)
             free = ~collided
             if free.any():
-                chosen = subset[pick[best[free]]]  # the dense points themselves, object frame
-                near = points_near_lines(*self.dense_search[i], dense[chosen], self.dense_normals[i][chosen])
-                seal[free] = seal_scores(p[free], d[free], transform_points(dense[near], pose))
+                seal[free] = seal_scores(p[free], d[free], transform_points(dense, pose))
             scores.append(np.where(collided, 0.0, np.nan_to_num(seal * wrench, nan=0.0)))
             directions.append(d)
             points.append(p)

@@ -1,0 +1,115 @@
+"""Speed of the fast evaluator vs the literal reference implementation, in the same run.
+
+Prints ms/view (wall and CPU) for both, their ratio, and each one's peak RSS (each measured in its
+own child process). Defaults to the first golden case; ``--root/--dump/--camera/--scene`` pick
+another dataset. The literal reference is slow (seconds per view), so it scores a sample of views.
+
+    python bench/eval_speed.py [--views 256] [--ref-views 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import resource
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+OFFICIAL_S_PER_VIEW = (0.27, 0.29)  # shared/golden/README.md, official code on this machine class
+
+
+def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[int], q) -> None:
+    import numpy as np
+
+    from evaluator.dataset import Dataset
+    from evaluator.reference import reference_view
+    from evaluator.scene import score_view
+    from evaluator.submission import open_submission, view_member
+
+    ds = Dataset(root)
+    gt = ds.load_scene(scene, camera)
+    split = ds.manifest.split_of(scene)
+    with open_submission(dump) as r:
+        arrays = {v: r.load(view_member(scene, camera, v, split)) for v in views}
+    fn = score_view if kind == "fast" else reference_view
+    # warm-up on the first view (builds the per-object caches, as any real run does once per object)
+    t_first = time.perf_counter()
+    fn(arrays[views[0]], gt, views[0])
+    t_first = time.perf_counter() - t_first
+    rest = views[1:] or views
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = []
+    for v in rest:
+        d = fn(arrays[v], gt, v)
+        out.append(d.precision if kind == "fast" else d["precision"])
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    q.put({"kind": kind, "views": len(rest), "ms_wall": 1000 * wall / len(rest), "ms_cpu": 1000 * cpu / len(rest),
+           "first_view_ms": 1000 * t_first, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+           "res": np.stack(out).tolist()})
+
+
+def measure(kind: str, *args) -> dict:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_run, args=(kind, *args, q))
+    p.start()
+    out = q.get()
+    p.join()
+    return out
+
+
+def main() -> int:
+    golden = REPO.parent / "shared" / "golden" / "tiny"
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", default=str(golden / "dataset"))
+    ap.add_argument("--dump", default=str(golden / "submissions" / "clean"))
+    ap.add_argument("--camera", default="realsense")
+    ap.add_argument("--scene", type=int, default=100)
+    ap.add_argument("--views", type=int, default=256, help="views scored by the fast evaluator")
+    ap.add_argument("--ref-views", type=int, default=6, help="views scored by the literal reference")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    common = (a.root, a.dump, a.camera, a.scene)
+    fast = measure("fast", *common, list(range(a.views)))
+    step = max(a.views // a.ref_views, 1)
+    ref_views = list(range(0, a.views, step))[: a.ref_views + 1]
+    ref = measure("reference", *common, ref_views)
+    # same numbers on the views both scored
+    import numpy as np
+
+    fast_res = np.array(fast["res"])
+    idx = [v - 1 for v in ref_views[1:] if 1 <= v < a.views]
+    agree = bool(np.allclose(fast_res[idx], np.array(ref["res"])[: len(idx)], atol=1e-12, rtol=0)) if idx else None
+    ratio = ref["ms_cpu"] / fast["ms_cpu"]
+    report = {
+        "fast_ms_per_view_wall": fast["ms_wall"], "fast_ms_per_view_cpu": fast["ms_cpu"],
+        "fast_views_per_s": 1000 / fast["ms_wall"], "fast_first_view_ms": fast["first_view_ms"],
+        "fast_peak_rss_mib": fast["peak_rss_mib"],
+        "reference_ms_per_view_wall": ref["ms_wall"], "reference_ms_per_view_cpu": ref["ms_cpu"],
+        "reference_peak_rss_mib": ref["peak_rss_mib"],
+        "speedup_vs_reference_cpu": ratio,
+        "speedup_vs_official_published": 1000 * sum(OFFICIAL_S_PER_VIEW) / 2 / fast["ms_cpu"],
+        "results_agree": agree,
+    }
+    if a.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"fast evaluator     : {fast['ms_wall']:8.2f} ms/view wall, {fast['ms_cpu']:8.2f} ms/view CPU "
+          f"({1000 / fast['ms_wall']:.1f} views/s) over {fast['views']} views; first view {fast['first_view_ms']:.0f} ms "
+          f"(builds per-object caches); peak RSS {fast['peak_rss_mib']:.0f} MiB")
+    print(f"literal reference  : {ref['ms_wall']:8.1f} ms/view wall, {ref['ms_cpu']:8.1f} ms/view CPU over "
+          f"{ref['views']} views; peak RSS {ref['peak_rss_mib']:.0f} MiB")
+    print(f"speed-up (CPU time): {ratio:.0f}x vs the literal reference measured in this run")
+    print(f"vs official code   : {report['speedup_vs_official_published']:.0f}x (official 0.27-0.29 s/view, "
+          "figure from shared/golden/README.md, not measured here)")
+    print(f"results agree on the views both scored: {agree}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
