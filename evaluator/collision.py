@@ -46,6 +46,41 @@ def collides(point: np.ndarray, direction: np.ndarray, obstacles: np.ndarray) ->
     return bool(inside.any())
 
 
+def cup_frames(directions: np.ndarray) -> np.ndarray:
+    """:func:`cup_frame` of many directions, (K,3,3) float32."""
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = d / np.linalg.norm(d, axis=1, keepdims=True)
+        y = np.stack([-d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)
+        ny = np.linalg.norm(y, axis=1, keepdims=True)
+        y = np.where(ny == 0, np.array([[0.0, 1.0, 0.0]]), y / np.where(ny == 0, 1.0, ny))
+        z = np.cross(x, y)
+    return np.stack([x, y, z], axis=2).astype(np.float32)
+
+
+def collision_batch(points: np.ndarray, directions: np.ndarray, obstacles: np.ndarray,
+                    owner: np.ndarray) -> np.ndarray:
+    """Collision flags of K suctions from pooled obstacle candidates, (K,) bool.
+
+    ``obstacles`` (M,3) with ``owner`` (M,) the suction each candidate is tested against (already
+    cropped). Same arithmetic as :func:`collides`: ``local = (q − p) @ R`` with the float32 frame.
+    """
+    K = points.shape[0]
+    if K == 0 or obstacles.shape[0] == 0:
+        return np.zeros(K, dtype=bool)
+    R = cup_frames(directions).astype(np.float64)
+    rx = obstacles[:, 0] - points[:, 0][owner]
+    ry = obstacles[:, 1] - points[:, 1][owner]
+    rz = obstacles[:, 2] - points[:, 2][owner]
+    Rc = [[np.ascontiguousarray(R[:, a, b])[owner] for b in range(3)] for a in range(3)]
+    with np.errstate(invalid="ignore"):
+        l0 = (rx * Rc[0][0] + ry * Rc[1][0]) + rz * Rc[2][0]
+        l1 = (rx * Rc[0][1] + ry * Rc[1][1]) + rz * Rc[2][1]
+        l2 = (rx * Rc[0][2] + ry * Rc[1][2]) + rz * Rc[2][2]
+        inside = (np.sqrt(l1 * l1 + l2 * l2) < P.CUP_RADIUS) & (l0 > P.CUP_MIN_DEPTH) & (l0 < P.CUP_MAX_DEPTH)
+    return np.bincount(owner[inside], minlength=K) > 0
+
+
 def cup_bound_centers(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Centres of the spheres (radius :data:`CUP_BOUND_RADIUS`) that bound each cup, (N,3)."""
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -180,12 +180,16 @@ class ObjectGT:
 
             with self._lock:
                 if self._index is None:
-                    self._index = VoxelIndex(self.dense)
+                    index = VoxelIndex(self.dense)
+                    # the index holds the same points in voxel order; keep one copy only
+                    # (the order of a dense cloud carries no meaning in the protocol)
+                    self.dense = index.points
+                    self._index = index
         return self._index
 
     @property
     def nbytes(self) -> int:
-        return self.model.nbytes + self.dense.nbytes * 2 + 64 * 1024  # dense + its voxel-ordered copy
+        return self.model.nbytes + self.dense.nbytes + 64 * 1024
 
 
 def load_object(root: str | Path, obj_id: int) -> ObjectGT:

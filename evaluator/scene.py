@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from . import protocol as P
 from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object
-from .collision import CUP_BOUND_RADIUS, collides, cup_bound_centers
+from .collision import CUP_BOUND_RADIUS, collision_batch, cup_bound_centers
 from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
@@ -69,23 +69,35 @@ def _empty_detail(view: int, n_rows: int, keep_nms: bool) -> ViewDetail:
                       np.zeros((P.TOP_K, len(P.THRESHOLDS))), 0, np.zeros((0, 7)) if keep_nms else None)
 
 
-def _table_candidates(center_cam: np.ndarray, camera_to_table: np.ndarray) -> np.ndarray:
-    """Indices of table-grid points (see :func:`geometry.table_grid` order) near a cup's bounding
-    sphere: the grid is regular in the table frame, so no search structure is needed."""
-    c = camera_to_table[:3, :3] @ center_cam + camera_to_table[:3, 3]
+def _table_candidates(centers_cam: np.ndarray, camera_to_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Table-grid points (indices in :func:`geometry.table_grid` order) near each cup's bounding
+    sphere, with the suction each belongs to. The grid is regular in the table frame, so a fixed
+    index window around each centre replaces a search structure."""
+    K = centers_cam.shape[0]
+    empty = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if K == 0:
+        return empty
+    c = centers_cam @ camera_to_table[:3, :3].T + camera_to_table[:3, 3]
     r = CUP_BOUND_RADIUS + _FRAME_MARGIN
     lo_z, hi_z = P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3]
-    if not np.all(np.isfinite(c)) or c[2] - r > hi_z or c[2] + r < lo_z:
-        return np.zeros(0, dtype=np.int64)
     nx, ny, nz = P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]
-    ix0 = max(int(np.floor((c[0] - r - P.TABLE_X[3]) / _TABLE_STEP)) - 1, 0)
-    ix1 = min(int(np.ceil((c[0] + r - P.TABLE_X[3]) / _TABLE_STEP)) + 1, nx - 1)
-    iy0 = max(int(np.floor((c[1] - r - P.TABLE_Y[3]) / _TABLE_STEP)) - 1, 0)
-    iy1 = min(int(np.ceil((c[1] + r - P.TABLE_Y[3]) / _TABLE_STEP)) + 1, ny - 1)
-    if ix0 > ix1 or iy0 > iy1:
-        return np.zeros(0, dtype=np.int64)
-    ix, iy, iz = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1), np.arange(nz), indexing="ij")
-    return ((ix * ny + iy) * nz + iz).ravel()
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.isfinite(c), axis=1) & (c[:, 2] - r <= hi_z) & (c[:, 2] + r >= lo_z)
+    if not ok.any():
+        return empty
+    c = np.where(ok[:, None], c, 0.0)
+    ix0 = np.floor((c[:, 0] - r - P.TABLE_X[3]) / _TABLE_STEP).astype(np.int64) - 1
+    iy0 = np.floor((c[:, 1] - r - P.TABLE_Y[3]) / _TABLE_STEP).astype(np.int64) - 1
+    w = int(np.ceil(2 * r / _TABLE_STEP)) + 3
+    a = np.arange(w)
+    ix = ix0[:, None, None, None] + a[None, :, None, None]
+    iy = iy0[:, None, None, None] + a[None, None, :, None]
+    iz = np.arange(nz)[None, None, None, :]
+    valid = ok[:, None, None, None] & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    flat = (ix * ny + iy) * nz + iz
+    owner = np.broadcast_to(np.arange(K)[:, None, None, None], flat.shape)
+    valid = np.broadcast_to(valid, flat.shape)
+    return flat[valid], owner[valid]
 
 
 def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool = False) -> ViewDetail:
@@ -125,17 +137,16 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     centers = cup_bound_centers(pts, dirs)
     finite = np.all(np.isfinite(centers), axis=1)
     near = tree.query_ball_point(np.where(finite[:, None], centers, 0.0), CUP_BOUND_RADIUS, return_sorted=False)
-    collision = np.zeros(K, dtype=bool)
-    for k in range(K):
-        if not finite[k]:
-            continue
-        o = kept_obj[k]
-        cand_m = scene_pts[np.asarray(near[k], dtype=np.int64)]
-        t_idx = _table_candidates(centers[k], T_ct)
-        cand_t = transform_points(table[t_idx], T_tc) if t_idx.size else np.zeros((0, 3))
-        cand = np.concatenate([cand_m, cand_t])
-        cand = cand[np.all((cand > lo[o]) & (cand < hi[o]), axis=1)]
-        collision[k] = collides(pts[k], dirs[k], cand)
+    lens = np.fromiter((len(h) if finite[k] else 0 for k, h in enumerate(near)), dtype=np.int64, count=K)
+    m_idx = np.fromiter((i for k, h in enumerate(near) if finite[k] for i in h), dtype=np.int64,
+                        count=int(lens.sum()))
+    m_own = np.repeat(np.arange(K), lens)
+    t_idx, t_own = _table_candidates(centers, T_ct)
+    cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])
+    owner = np.concatenate([m_own, t_own])
+    box = kept_obj[owner]
+    inbox = np.all((cand > lo[box]) & (cand < hi[box]), axis=1)
+    collision = collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
     # --- seal (§4.5) and wrench (§4.6) for rows that do not collide
     seal = np.zeros(K)

@@ -30,7 +30,6 @@ class VoxelIndex:
         lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
         order = np.argsort(lin, kind="stable")
         self.points = P[order]
-        self.xyz = np.ascontiguousarray(self.points.T)
         uniq, self.starts, self.counts = np.unique(lin[order], return_index=True, return_counts=True)
         k = np.stack([uniq // (dims[1] * dims[2]), (uniq // dims[2]) % dims[1], uniq % dims[2]], axis=1)
         self.tree = cKDTree((k + 0.5) * cell + lo)
@@ -94,10 +93,11 @@ class VoxelIndex:
         vown, vox = pair // base, pair % base
         idx = self.gather(vox)
         owner = np.repeat(vown, self.counts[vox])
-        # column-wise arithmetic on the structure-of-arrays copy (faster than (M,3) reductions)
-        qx = self.xyz[0][idx] - points[:, 0][owner]
-        qy = self.xyz[1][idx] - points[:, 1][owner]
-        qz = self.xyz[2][idx] - points[:, 2][owner]
+        # column-wise arithmetic (faster than reductions over (M,3) rows)
+        Q = self.points[idx]
+        qx = Q[:, 0] - points[:, 0][owner]
+        qy = Q[:, 1] - points[:, 1][owner]
+        qz = Q[:, 2] - points[:, 2][owner]
         along = qx * dirs[:, 0][owner] + qy * dirs[:, 1][owner] + qz * dirs[:, 2][owner]
         d2 = qx * qx + qy * qy + qz * qz - along * along
         keep = d2 < rho * rho

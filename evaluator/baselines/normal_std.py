@@ -26,7 +26,7 @@ class NormalStdParams:
     window_radius_m: float = CUP_RADIUS  #: σ window half-size in metres at the objects' median depth
     min_radius: int = 2
     max_radius: int = 25
-    grid_cell: int = 6  #: grid-sampling cell size
+    grid_cell: int = 6  #: grid-sampling cell size (halved while it yields fewer than ``rows`` candidates)
     normal_step: int = 2  #: central-difference half-step for normals
     max_jump: float = 0.01  #: metres; no normal across larger depth steps
     smooth: int = 1  #: point-map smoothing radius before normals
@@ -67,7 +67,11 @@ def score_map(view: ViewImages, params: NormalStdParams = NormalStdParams()) -> 
 def normal_std_view(view: ViewImages, params: NormalStdParams = NormalStdParams()) -> np.ndarray:
     """Submission rows (N ≤ params.rows, 7) float32 for one view; see :mod:`evaluator.baselines.rows`."""
     score, points, normals = score_map(view, params)
-    v, u = grid_best_pixels(score, params.grid_cell)
+    cell = params.grid_cell
+    v, u = grid_best_pixels(score, cell)
+    while v.size < params.rows and cell > 1:  # small objects in the image: sample finer
+        cell = max(1, cell // 2)
+        v, u = grid_best_pixels(score, cell)
     values = score[v, u]
     pick = top_k_order(values, params.rows)
     v, u = v[pick], u[pick]

@@ -1,11 +1,18 @@
 """The ground-truth oracle: an upper-bound sanity entry, NOT a method.
 
-It reads the hidden ground truth (object poses, dense clouds with normals), so it can only run on the
-server side. For each view it samples visible surface points of every object (dense points moved into
-the camera frame that face the camera and agree with the depth image), takes their true normals as
-directions, and scores them with the evaluator's own seal × wrench, zeroed where the evaluator's
-collision check fires — the analogue of BOP's "ground truth as predictions" check. Its AP shows how far
-the protocol's ceiling is from 1 on a dataset; a real method far above it means a scoring bug.
+It reads the hidden ground truth (object poses, dense clouds with their normals), so it can only run on
+the server side — the analogue of BOP's "ground truth as predictions" check. Per view and object:
+
+1. sample dense points, move them into the camera frame; keep those facing the camera and agreeing with
+   the depth image (visible); draw ``CANDIDATES_PER_OBJECT`` of them, true normals as directions;
+2. compute the evaluator's wrench score and collision check (against all voxelised models and the table
+   grid, cropped as in PROTOCOL §4.4) for all, and a cheap seal estimate (:func:`approximate_seal`);
+3. pick up to ``SEALED_PER_OBJECT`` collision-free ones by wrench × estimate, at least the NMS distance
+   apart (:func:`spread_best`), and score them exactly: score = seal · wrench from ``evaluator.seal`` /
+   ``evaluator.wrench`` (0 if colliding).
+
+Its AP shows the protocol's attainable ceiling on a dataset (well below 1 on curved, thin or spiky objects);
+a real method far above it would point at a scoring bug.
 """
 
 from __future__ import annotations

@@ -4,6 +4,6 @@
 ``suctionboard synth`` is the command line (see :mod:`evaluator.synth.cli`).
 """
 
-from evaluator.synth.generate import generate
+from evaluator.synth.builder import generate
 
 __all__ = ["generate"]
