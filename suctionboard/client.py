@@ -1,0 +1,298 @@
+"""Submission client subcommands against a running server: ``submit``, ``status``,
+``leaderboard`` and ``pack``. Each prints a readable table, or JSON with ``--json``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from evaluator import protocol as P
+
+API = "/api/v1"
+
+
+class ClientError(RuntimeError):
+    pass
+
+
+def _client(server: str, token: str | None):
+    import httpx
+
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=server.rstrip("/"), headers=headers, timeout=httpx.Timeout(60.0, read=600.0))
+
+
+def _check(resp) -> dict:
+    if resp.status_code >= 400:
+        try:
+            detail = resp.json().get("detail")
+        except ValueError:
+            detail = resp.text
+        raise ClientError(f"HTTP {resp.status_code}: {detail}")
+    return resp.json()
+
+
+class _ProgressFile:
+    """A file object whose reads advance a progress bar (httpx streams multipart from it)."""
+
+    def __init__(self, path: Path, bar) -> None:
+        self._fh = open(path, "rb")
+        self._bar = bar
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._fh.read(n)
+        if self._bar is not None:
+            self._bar.update(len(data))
+        return data
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _archive_of(dump: Path, camera: str) -> tuple[Path, bool]:
+    """The dump as an archive (zip a folder to a temporary file); (path, is_temporary)."""
+    if dump.is_file():
+        return dump, False
+    from .pack import pack_submission
+
+    fd, name = tempfile.mkstemp(suffix=".zip", prefix="suctionboard-")
+    os.close(fd)
+    pack_submission(dump, name, camera=camera)
+    return Path(name), True
+
+
+def _scene_views(client, benchmark: str, camera: str) -> tuple[dict[int, int], object]:
+    from evaluator.dataset import Manifest
+
+    info = _check(client.get(f"{API}/benchmarks/{benchmark}"))
+    views = int(info.get("views_per_scene") or P.OFFICIAL_VIEWS)
+    splits = info.get("splits") or {}
+    manifest = Manifest(name=info.get("name", benchmark), splits={k: list(v) for k, v in splits.items()},
+                        views_per_scene=views)
+    if camera not in info.get("cameras", P.CAMERAS):
+        raise ClientError(f"benchmark {benchmark} has no camera {camera!r} (has {', '.join(info.get('cameras', []))})")
+    return {s: views for ids in splits.values() for s in ids}, manifest
+
+
+def print_results(sub: dict) -> None:
+    splits = (sub.get("results") or {}).get("splits") or {}
+    if not splits:
+        return
+    names = P.PAPER_METRICS
+    print(f"{'split':<14}" + "".join(f"{n:>13}" for n in names))
+    for split, r in splits.items():
+        m = r.get("metrics") or {}
+        print(f"{split:<14}" + "".join(f"{100 * m.get(n, float('nan')):>13.2f}" for n in names))
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from evaluator.validate import validate_submission
+
+    dump = Path(args.dump)
+    quiet = args.json or args.quiet
+    with _client(args.server, args.token) as c:
+        scenes, manifest = _scene_views(c, args.benchmark, args.camera)
+        report = validate_submission(dump, camera=args.camera, scenes=scenes, manifest=manifest)
+        if not report.ok:
+            print(report.format_text(), file=sys.stderr)
+            print("error: the submission is invalid; nothing was uploaded", file=sys.stderr)
+            return 1
+        archive, temporary = _archive_of(dump, args.camera)
+        try:
+            size = archive.stat().st_size
+            bar = None
+            if not quiet:
+                from tqdm import tqdm
+
+                bar = tqdm(total=size, unit="B", unit_scale=True, desc="uploading")
+            fh = _ProgressFile(archive, bar)
+            data = {"benchmark": args.benchmark, "camera": args.camera, "method_name": args.method,
+                    "description": args.description or "", "is_public": "false" if args.private else "true"}
+            if args.paper:
+                data["paper_url"] = args.paper
+            if args.code:
+                data["code_url"] = args.code
+            try:
+                created = _check(c.post(f"{API}/submissions", data=data,
+                                        files={"file": (archive.name, fh, "application/zip")}))
+            finally:
+                fh.close()
+                if bar is not None:
+                    bar.close()
+        finally:
+            if temporary:
+                archive.unlink(missing_ok=True)
+        sid = created["id"]
+        if not quiet:
+            print(f"submission {sid}: {created.get('message', created.get('status'))}")
+        if not args.wait:
+            print(json.dumps(created) if args.json else f"status: {args.server.rstrip('/')}{API}/submissions/{sid}")
+            return 0
+        sub = _wait(c, sid, quiet=quiet, timeout=args.timeout)
+    if args.json:
+        print(json.dumps(sub, indent=1))
+    else:
+        print(f"submission {sid}: {sub['status']}" + (f" — {sub.get('status_reason')}" if sub.get("status_reason") else ""))
+        print_results(sub)
+    return 0 if sub["status"] == "finished" else 1
+
+
+def _wait(c, sid: int, *, quiet: bool, timeout: float) -> dict:
+    bar = None
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            sub = _check(c.get(f"{API}/submissions/{sid}"))
+            prog = sub.get("progress") or {}
+            if not quiet:
+                if bar is None and prog.get("total"):
+                    from tqdm import tqdm
+
+                    bar = tqdm(total=prog["total"], unit="scene", desc="evaluating")
+                if bar is not None:
+                    bar.n = prog.get("done", 0)
+                    bar.set_postfix_str(sub["status"])
+                    bar.refresh()
+            if sub["status"] in ("finished", "failed", "cancelled"):
+                return sub
+            if time.monotonic() > deadline:
+                raise ClientError(f"submission {sid} still {sub['status']} after {timeout:.0f} s")
+            time.sleep(1.0)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    with _client(args.server, args.token) as c:
+        sub = _check(c.get(f"{API}/submissions/{args.id}"))
+    if args.json:
+        print(json.dumps(sub, indent=1))
+        return 0
+    prog = sub.get("progress") or {}
+    print(f"submission {sub['id']} ({sub.get('method_name')}) on {sub.get('benchmark')}/{sub.get('camera')}: "
+          f"{sub['status']} {prog.get('done', 0)}/{prog.get('total', 0)} scenes")
+    if sub.get("status_reason"):
+        print(f"reason: {sub['status_reason']}")
+    print_results(sub)
+    return 0
+
+
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    params = {"camera": args.camera, "split": args.split, "sort": args.sort}
+    with _client(args.server, args.token) as c:
+        board = _check(c.get(f"{API}/leaderboards/{args.benchmark}", params=params))
+    if args.json:
+        print(json.dumps(board, indent=1))
+        return 0
+    rows = board.get("rows", []) if isinstance(board, dict) else board
+    split = args.split
+    names = P.PAPER_METRICS
+    print(f"{'#':>3} {'method':<28}" + "".join(f"{n:>13}" for n in names))
+    for r in rows:
+        m = (r.get("splits") or {}).get(split) or {}
+        vals = "".join(f"{100 * (m.get(n) or {}).get('value', float('nan')):>13.2f}" for n in names)
+        flag = " (baseline)" if r.get("is_baseline") else ""
+        print(f"{r.get('rank', ''):>3} {(r.get('method_name', '') + flag)[:28]:<28}{vals}")
+    return 0
+
+
+def cmd_pack(args: argparse.Namespace) -> int:
+    from evaluator.validate import validate_submission
+    from evaluator.dataset import load_manifest
+
+    from .pack import pack_submission
+
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(unit="file", desc="packing")
+
+    def on_file(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(1)
+
+    figures = pack_submission(args.dump, args.out, camera=args.camera, on_file=on_file)
+    if bar is not None:
+        bar.close()
+    if args.root:
+        manifest = load_manifest(args.root)
+        cams = [args.camera] if args.camera else list(manifest.cameras)
+        for cam in cams:
+            report = validate_submission(args.out, camera=cam, scenes={s: manifest.views_per_scene
+                                                                        for s in manifest.test_scenes()},
+                                         manifest=manifest)
+            if not report.ok:
+                print(report.format_text(), file=sys.stderr)
+                return 1
+    ratio = figures["bytes_out"] / max(figures["bytes_in"], 1)
+    print(f"packed {figures['files']} views: rows {figures['rows_in']} -> {figures['rows_out']}, "
+          f"bytes {figures['bytes_in']} -> {figures['bytes_out']} ({100 * ratio:.1f} %) into {args.out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    def server_args(p: argparse.ArgumentParser, token_required: bool = False) -> None:
+        p.add_argument("--server", default=os.environ.get("SUCTIONBOARD_SERVER", "http://127.0.0.1:8000"))
+        p.add_argument("--token", default=os.environ.get("SUCTIONBOARD_TOKEN"), required=False)
+        p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = sub.add_parser("submit", help="validate locally, upload a submission, optionally wait for its scores")
+    server_args(p)
+    p.add_argument("--benchmark", required=True)
+    p.add_argument("--camera", required=True, choices=P.CAMERAS)
+    p.add_argument("--dump", required=True, help="dump folder or archive")
+    p.add_argument("--method", required=True, help="method name shown on the leaderboard")
+    p.add_argument("--description", default="")
+    p.add_argument("--paper", default=None, help="paper URL")
+    p.add_argument("--code", default=None, help="code URL")
+    p.add_argument("--private", action="store_true", help="keep it off the public leaderboard")
+    p.add_argument("--wait", action="store_true", help="wait for the evaluation and print the results")
+    p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait with --wait")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_guard(cmd_submit))
+
+    p = sub.add_parser("status", help="a submission's status, progress and results")
+    server_args(p)
+    p.add_argument("id", type=int)
+    p.set_defaults(func=_guard(cmd_status))
+
+    p = sub.add_parser("leaderboard", help="print a leaderboard")
+    server_args(p)
+    p.add_argument("--benchmark", required=True)
+    p.add_argument("--camera", default=None, choices=P.CAMERAS)
+    p.add_argument("--split", default="all", choices=("all",) + P.TEST_SPLITS)
+    p.add_argument("--sort", default="AP")
+    p.set_defaults(func=_guard(cmd_leaderboard))
+
+    p = sub.add_parser("pack", help="apply the ground-truth-free NMS step and zip a dump (smaller upload)")
+    p.add_argument("--dump", required=True)
+    p.add_argument("--out", required=True, help="FILE.zip")
+    p.add_argument("--camera", default=None, choices=P.CAMERAS, help="only this camera's views")
+    p.add_argument("--root", default=None, help="dataset (manifest) to validate the packed result against")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_pack)
+
+
+def _guard(fn):
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except ClientError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # network errors: say so plainly
+            import httpx
+
+            if isinstance(exc, httpx.HTTPError):
+                print(f"error: cannot reach {args.server}: {exc}", file=sys.stderr)
+                return 2
+            raise
+    return run
