@@ -22,7 +22,7 @@ from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
-from .seal import CANDIDATE_RADIUS, seal_scores_batch
+from .seal import CANDIDATE_RADIUS, rim_heights, seal_from_heights
 from .wrench import gravity_in_camera, wrench_scores
 
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
@@ -169,21 +169,20 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
         p_o = pts[rows_o] @ inv[:3, :3].T + inv[:3, 3]
         index = obj.dense_index
         # pass 1: only the part of each line in front of -_BACK_REACH (the far side of the
-        # object rarely matters); pass 2: the whole line for the suctions where it might
+        # object rarely matters); pass 2: the rest of the line, for the suctions whose rim
+        # profile is incomplete or could be topped by a point further back
         idx, owner = index.near_lines(p_o, u, CANDIDATE_RADIUS + _FRAME_MARGIN, t_min=-_BACK_REACH)
-        s1, redo = seal_scores_batch(pts[rows_o], dirs[rows_o], transform_points(index.points[idx], pose),
-                                     owner, z_floor=-_BACK_REACH + _FRAME_MARGIN)
-        if redo.any():
-            r = np.flatnonzero(redo)
-            back, back_owner = index.near_lines(p_o[r], u[r], CANDIDATE_RADIUS + _FRAME_MARGIN,
-                                                t_max=-_BACK_REACH)
-            front = np.isin(owner, r)
-            remap = np.full(len(rows_o), -1)
-            remap[r] = np.arange(r.size)
-            idx2 = np.concatenate([idx[front], back])
-            own2 = np.concatenate([remap[owner[front]], back_owner])
-            s1[r] = seal_scores_batch(pts[rows_o[r]], dirs[rows_o[r]],
-                                      transform_points(index.points[idx2], pose), own2)
+        heights, failed, frame_ok = rim_heights(pts[rows_o], dirs[rows_o],
+                                                transform_points(index.points[idx], pose), owner)
+        floor = -_BACK_REACH + _FRAME_MARGIN - P.SEAL_Z_OFFSET
+        redo = np.flatnonzero(frame_ok & ~failed & ~(heights.min(axis=1) >= floor))
+        if redo.size:
+            idx, owner = index.near_lines(p_o[redo], u[redo], CANDIDATE_RADIUS + _FRAME_MARGIN, t_max=-_BACK_REACH)
+            h2, f2, _ = rim_heights(pts[rows_o[redo]], dirs[rows_o[redo]],
+                                    transform_points(index.points[idx], pose), owner)
+            heights[redo] = np.maximum(heights[redo], h2)
+            failed[redo] |= f2
+        s1 = seal_from_heights(heights, failed, frame_ok)
         seal[rows_o] = s1
 
     with np.errstate(invalid="ignore"):

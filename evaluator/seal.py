@@ -75,41 +75,34 @@ def seal_score(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> f
 
 
 def seal_frames(directions: np.ndarray) -> np.ndarray:
-    """:func:`seal_frame` of many directions at once, (K,3,3)."""
+    """:func:`seal_frame` of many directions at once, (K,3,3) (columns x, y, z)."""
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     with np.errstate(invalid="ignore", divide="ignore"):
-        z = d / np.linalg.norm(d, axis=1, keepdims=True)
+        z = d / np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])[:, None]
         y = np.stack([z[:, 1], -z[:, 0], np.zeros(len(z))], axis=1)
-        y = y / np.linalg.norm(y, axis=1, keepdims=True)
-        x = np.cross(y, z)
-        x = x / np.linalg.norm(x, axis=1, keepdims=True)
+        y = y / np.sqrt(y[:, 0] * y[:, 0] + y[:, 1] * y[:, 1])[:, None]
+        x = np.stack([y[:, 1] * z[:, 2] - y[:, 2] * z[:, 1],
+                      y[:, 2] * z[:, 0] - y[:, 0] * z[:, 2],
+                      y[:, 0] * z[:, 1] - y[:, 1] * z[:, 0]], axis=1)
+        x = x / np.sqrt(x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1] + x[:, 2] * x[:, 2])[:, None]
     return np.stack([x, y, z], axis=2)
 
 
-def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
-                      owner: np.ndarray, z_floor: float | None = None):
-    """Seal scores of K suctions from one pooled candidate cloud, (K,) float64.
+def rim_heights(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
+                owner: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rim profile of K suctions from pooled candidate points (§4.5 steps 2–5).
 
-    ``points``/``directions`` (K,3); ``cloud`` (M,3) candidate dense points and ``owner`` (M,)
-    the suction each candidate belongs to (a point may appear once per suction). Each suction's
-    candidates must include every dense point within :data:`CANDIDATE_RADIUS` of its line.
-    All camera frame, metres. Same arithmetic as :func:`seal_score`, vectorised.
-
-    With ``z_floor`` the candidates are only guaranteed complete for local heights
-    ``z ≥ z_floor``; the function then returns ``(seal, incomplete)`` where ``incomplete`` marks
-    the suctions whose result could depend on points below the floor (some rim bin empty or
-    topped by a point under the floor) and must be recomputed with complete candidates.
+    ``cloud`` (M,3) candidates (camera frame, metres) and ``owner`` (M,) the suction each belongs
+    to. Returns ``heights`` (K,72): highest ring point per bin, minus 10 (``-inf`` = empty bin);
+    ``failed`` (K,): a point inside the cup higher than 5 mm; ``frame_ok`` (K,): finite frame.
+    Profiles of disjoint candidate sets combine with ``np.maximum`` / ``|``.
     """
     K = points.shape[0]
-    out = np.zeros(K)
-    incomplete = np.zeros(K, dtype=bool)
-    if K == 0 or cloud.shape[0] == 0:
-        if z_floor is not None:
-            incomplete[:] = True
-            return out, incomplete
-        return out
+    heights = np.full(K * P.SEAL_BINS, -np.inf)
     F = seal_frames(directions)
-    frame_ok = np.all(np.isfinite(F.reshape(K, 9)), axis=1)
+    frame_ok = np.isfinite(F).all(axis=(1, 2))
+    if K == 0 or cloud.shape[0] == 0:
+        return heights.reshape(K, P.SEAL_BINS), np.zeros(K, dtype=bool), frame_ok
     rx = cloud[:, 0] - points[:, 0][owner]
     ry = cloud[:, 1] - points[:, 1][owner]
     rz = cloud[:, 2] - points[:, 2][owner]
@@ -119,27 +112,27 @@ def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndar
     ly = (rx * Fc[0][1] + ry * Fc[1][1]) + rz * Fc[2][1]
     lzz = (rx * Fc[0][2] + ry * Fc[1][2]) + rz * Fc[2][2]
     r = np.sqrt(lx * lx + ly * ly)
-    inner = (lzz > P.SEAL_INSIDE_HEIGHT) & (r < P.SEAL_RADIUS)
+    with np.errstate(invalid="ignore"):
+        inner = (lzz > P.SEAL_INSIDE_HEIGHT) & (r < P.SEAL_RADIUS)
+        ring = (r > P.SEAL_RING_INNER) & (r < P.SEAL_RING_OUTER)
     failed = np.bincount(owner[inner], minlength=K) > 0
-    ring = (r > P.SEAL_RING_INNER) & (r < P.SEAL_RING_OUTER)
     rown = owner[ring]
     lz = lzz[ring] - P.SEAL_Z_OFFSET
     theta = np.arctan2(ly[ring], lx[ring])
-    j = np.searchsorted(BIN_EDGES, theta, side="left")
+    j = np.searchsorted(BIN_EDGES, theta, side="left")  # edges strictly below theta
     valid = (j >= 1) & (j <= P.SEAL_BINS)
-    valid[valid] = theta[valid] < BIN_EDGES[j[valid]]
-    vz = np.full(K * P.SEAL_BINS, -np.inf)
-    np.maximum.at(vz, rown[valid] * P.SEAL_BINS + (j[valid] - 1), lz[valid])
-    vz = vz.reshape(K, P.SEAL_BINS)
-    good = frame_ok & ~failed & ~np.isneginf(vz).any(axis=1)
-    if z_floor is not None:
-        # a fail found among the covered points is final; otherwise every bin's top must be
-        # above the floor, or unseen points below it could change the result
-        incomplete = frame_ok & ~failed & ~(vz.min(axis=1) >= z_floor - P.SEAL_Z_OFFSET)
-        good &= ~incomplete
+    valid[valid] = theta[valid] < BIN_EDGES[j[valid]]  # strictly below the upper edge
+    np.maximum.at(heights, rown[valid] * P.SEAL_BINS + (j[valid] - 1), lz[valid])
+    return heights.reshape(K, P.SEAL_BINS), failed, frame_ok
+
+
+def seal_from_heights(heights: np.ndarray, failed: np.ndarray, frame_ok: np.ndarray) -> np.ndarray:
+    """Seal scores (K,) from rim profiles (§4.5 steps 6–8): 0 for any failure."""
+    out = np.zeros(heights.shape[0])
+    good = frame_ok & ~failed & ~np.isneginf(heights).any(axis=1)
     if not good.any():
-        return (out, incomplete) if z_floor is not None else out
-    vz = vz[good]
+        return out
+    vz = heights[good]
     dz = np.roll(vz, -1, axis=1) - vz
     dx = np.roll(RIM_X, -1) - RIM_X
     dy = np.roll(RIM_Y, -1) - RIM_Y
@@ -147,7 +140,19 @@ def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndar
     deform = np.min(IDEAL_EDGES / lengths, axis=1)
     s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.sum((vz - np.mean(vz, axis=1, keepdims=True)) ** 2, axis=1)
     out[good] = np.exp(-s) * deform
-    return (out, incomplete) if z_floor is not None else out
+    return out
+
+
+def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
+                      owner: np.ndarray) -> np.ndarray:
+    """Seal scores of K suctions from one pooled candidate cloud, (K,) float64.
+
+    ``points``/``directions`` (K,3); ``cloud`` (M,3) candidate dense points and ``owner`` (M,)
+    the suction each candidate belongs to (repeats are harmless). Each suction's candidates must
+    include every dense point within :data:`CANDIDATE_RADIUS` of its line. Camera frame, metres.
+    Same arithmetic as :func:`seal_score`, vectorised.
+    """
+    return seal_from_heights(*rim_heights(points, directions, cloud, owner))
 
 
 def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, index=None) -> np.ndarray:

@@ -32,7 +32,8 @@ class VoxelIndex:
         self.points = P[order]
         uniq, self.starts, self.counts = np.unique(lin[order], return_index=True, return_counts=True)
         k = np.stack([uniq // (dims[1] * dims[2]), (uniq // dims[2]) % dims[1], uniq % dims[2]], axis=1)
-        self.tree = cKDTree((k + 0.5) * cell + lo)
+        self.centres = (k + 0.5) * cell + lo
+        self.tree = cKDTree(self.centres)
         self.half_diag = cell * np.sqrt(3) / 2
 
     def gather(self, voxels: np.ndarray) -> np.ndarray:
@@ -91,6 +92,18 @@ class VoxelIndex:
         base = len(self.counts) + 1
         pair = np.unique(vown * base + vox)
         vown, vox = pair // base, pair % base
+        # keep the voxels whose centre is within rho + half-diagonal of the line (the sphere
+        # queries overshoot) before touching their points
+        V = self.centres[vox] - points[vown]
+        dv = dirs[vown]
+        va = V[:, 0] * dv[:, 0] + V[:, 1] * dv[:, 1] + V[:, 2] * dv[:, 2]
+        vd2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2] - va * va
+        close = vd2 <= r_vox * r_vox
+        if t_min is not None:
+            close &= va >= t_min - self.half_diag
+        if t_max is not None:
+            close &= va <= t_max + self.half_diag
+        vown, vox = vown[close], vox[close]
         idx = self.gather(vox)
         owner = np.repeat(vown, self.counts[vox])
         # column-wise arithmetic (faster than reductions over (M,3) rows)

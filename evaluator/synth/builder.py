@@ -45,10 +45,15 @@ class ObjectAssets:
     model_points: np.ndarray
 
 
-@lru_cache(maxsize=24)
+@lru_cache(maxsize=None)
+def object_mesh(obj_id: int) -> Mesh:
+    """The catalogue mesh of one object (deterministic; cached per process, meshes are small)."""
+    return catalogue.build_mesh(obj_id)
+
+
 def object_assets(obj_id: int) -> ObjectAssets:
-    """Mesh and clouds of one catalogue object (deterministic, cached per process)."""
-    mesh = catalogue.build_mesh(obj_id)
+    """Mesh and clouds of one catalogue object (deterministic; the clouds are not cached)."""
+    mesh = object_mesh(obj_id)
     rng = np.random.default_rng([catalogue.CATALOGUE_VERSION, obj_id, 7])
     points, normals = dense_cloud(mesh, rng)
     return ObjectAssets(obj_id, mesh, points, normals, model_cloud(points))
@@ -71,7 +76,7 @@ def layout_scene(scene_id: int, split: str, preset: Preset, seed: int) -> SceneL
     for _attempt in range(5):
         n = int(min(rng.integers(lo, hi + 1), len(pool)))
         ids = [int(i) for i in rng.choice(pool, size=n, replace=False)]
-        kept, poses = physics.settle([object_assets(i).mesh for i in ids], rng)
+        kept, poses = physics.settle([object_mesh(i) for i in ids], rng)
         if len(kept) >= min(MIN_OBJECTS_KEPT, n):
             return SceneLayout(scene_id, [ids[k] for k in kept], poses)
     raise RuntimeError(f"scene {scene_id}: objects kept falling off the table")
@@ -122,6 +127,21 @@ def write_camera(out: Path, layout: SceneLayout, camera: str, cam_to_table: np.n
         })
 
 
+def write_scene(out: Path, lay: SceneLayout, cfg: Preset, seed: int) -> None:
+    """Write one scene folder: object list, both cameras' folders and ``rs_wrt_kn.npy``."""
+    renderer = SceneRenderer([object_mesh(i) for i in lay.obj_ids], lay.poses, lay.obj_ids)
+    sdir = out / "scenes" / P.scene_dir(lay.scene_id)
+    sdir.mkdir(parents=True, exist_ok=True)
+    (sdir / "object_id_list.txt").write_text("".join(f"{i}\n" for i in lay.obj_ids))
+    trajs = {}
+    for cam in cfg.cameras:
+        trajs[cam] = camera_trajectory(lay.scene_id, cam, cfg, seed)
+        write_camera(out, lay, cam, trajs[cam], cfg, seed, renderer)
+    if "realsense" in trajs and "kinect" in trajs:
+        # realsense camera i -> kinect camera i, per view
+        writers.write_npy(sdir / "rs_wrt_kn.npy", np.linalg.inv(trajs["kinect"]) @ trajs["realsense"])
+
+
 def build_manifest(preset: Preset, seed: int, objects: list[int], layouts: dict[int, SceneLayout]) -> dict:
     """The ``benchmark.json`` content (without ``gt_sha256``)."""
     cat = catalogue.catalogue()
@@ -162,42 +182,31 @@ def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, 
     """Generate a synthetic benchmark into ``out_dir`` and return its path.
 
     ``preset`` is a name in :data:`~evaluator.synth.presets.PRESETS` or a :class:`Preset`. The
-    manifest is written last, so a folder with ``benchmark.json`` is complete.
+    manifest is written last, so a folder with ``benchmark.json`` is complete. An existing
+    ``benchmark.json``, ``models/``, ``dense_point_clouds/`` and ``scenes/`` in ``out_dir`` are replaced
+    (nothing else there is touched), so stale files never enter the ground-truth hash.
     """
+    import shutil
+
     from tqdm import tqdm
 
     cfg = get_preset(preset) if isinstance(preset, str) else preset
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "benchmark.json").unlink(missing_ok=True)
+    for sub in ("models", "dense_point_clouds", "scenes"):
+        if (out / sub).is_dir():
+            shutil.rmtree(out / sub)
     t0 = time.perf_counter()
     scenes = [(split, s) for split, ids in cfg.splits.items() for s in ids]
-    layouts: dict[int, SceneLayout] = {}
-    bar = tqdm(total=len(scenes) * (1 + len(cfg.cameras)), desc=f"synth {cfg.name}", unit="step",
-               disable=not progress)
-    for split, scene_id in scenes:
-        bar.set_postfix_str(f"scene {scene_id} layout")
-        layouts[scene_id] = layout_scene(scene_id, split, cfg, seed)
-        bar.update(1)
-        lay = layouts[scene_id]
-        meshes = [object_assets(i).mesh for i in lay.obj_ids]
-        renderer = SceneRenderer(meshes, lay.poses, lay.obj_ids)
-        sdir = out / "scenes" / P.scene_dir(scene_id)
-        sdir.mkdir(parents=True, exist_ok=True)
-        (sdir / "object_id_list.txt").write_text("".join(f"{i}\n" for i in lay.obj_ids))
-        trajs = {}
-        for cam in cfg.cameras:
-            bar.set_postfix_str(f"scene {scene_id} {cam}")
-            trajs[cam] = camera_trajectory(scene_id, cam, cfg, seed)
-            write_camera(out, lay, cam, trajs[cam], cfg, seed, renderer)
-            bar.update(1)
-        if "realsense" in trajs and "kinect" in trajs:
-            writers.write_npy(sdir / "rs_wrt_kn.npy", np.linalg.inv(trajs["kinect"]) @ trajs["realsense"])
-    bar.close()
+    layouts = {scene_id: layout_scene(scene_id, split, cfg, seed)
+               for split, scene_id in tqdm(scenes, desc="settle", unit="scene", disable=not progress)}
     used = sorted({i for lay in layouts.values() for i in lay.obj_ids})
     objects = list(range(len(catalogue.catalogue()))) if cfg.all_objects else used
     for obj_id in tqdm(objects, desc="objects", unit="obj", disable=not progress):
         write_object(out, object_assets(obj_id))
+    for _split, scene_id in tqdm(scenes, desc="render", unit="scene", disable=not progress):
+        write_scene(out, layouts[scene_id], cfg, seed)
     gt = write_manifest(out, build_manifest(cfg, seed, objects, layouts))
     if progress:
         print(f"synth {cfg.name}: {len(scenes)} scenes, {len(objects)} objects, "

@@ -57,38 +57,52 @@ class SceneRenderer:
         self.labels_arr = np.asarray(self.labels + [0], dtype=np.uint8)  # last: miss
         self.colours_arr = np.asarray(self.colours + [np.zeros(3)])
 
+    def _pixel_rays(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """(H*W,3) float32 camera-frame ray directions with z = 1 (pixel centres), cached."""
+        key = (tuple(np.round(K.ravel(), 9)), size)
+        if getattr(self, "_rays_key", None) != key:
+            w, h = size
+            u, v = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
+            d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+            self._rays_key, self._rays = key, d.reshape(-1, 3).astype(np.float32)
+        return self._rays
+
     def render(self, cam_to_table: np.ndarray, K: np.ndarray, size: tuple[int, int],
                rng: np.random.Generator | None = None) -> Frame:
         """Render one view of ``size`` = (width, height); ``rng`` enables the sensor-noise model."""
         o3d = self._o3d
         w, h = size
-        u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-        cam_dirs = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-        R, origin = cam_to_table[:3, :3], cam_to_table[:3, 3]
-        dirs = cam_dirs.reshape(-1, 3) @ R.T  # camera z component 1 => t_hit is the depth
-        rays = np.hstack([np.broadcast_to(origin, dirs.shape), dirs]).astype(np.float32)
+        cam_dirs = self._pixel_rays(K, size)
+        R = cam_to_table[:3, :3].astype(np.float32)
+        origin = cam_to_table[:3, 3].astype(np.float32)
+        # camera z component 1 => t_hit is the depth (explicit sum: BLAS is slow for K=3 on a busy box)
+        dirs = cam_dirs[:, 0:1] * R[:, 0] + cam_dirs[:, 1:2] * R[:, 1] + cam_dirs[:, 2:3] * R[:, 2]
+        rays = np.empty((len(dirs), 6), dtype=np.float32)
+        rays[:, :3] = origin
+        rays[:, 3:] = dirs
         ans = self.scene.cast_rays(o3d.core.Tensor(rays))
-        t_hit = ans["t_hit"].numpy().astype(np.float64)
+        t_hit = ans["t_hit"].numpy()
         geom = ans["geometry_ids"].numpy().astype(np.int64)
-        normals = ans["primitive_normals"].numpy().astype(np.float64)
+        normals = ans["primitive_normals"].numpy()
         hit = np.isfinite(t_hit) & (t_hit < MAX_DEPTH)
-        geom = np.where(hit, geom, len(self.labels))
-        depth = np.where(hit, t_hit, 0.0)
+        geom[~hit] = len(self.labels)
+        depth = np.where(hit, t_hit, 0.0).astype(np.float64)
         # Lambert shading with a head light, plus ambient; a faint checker on the table
-        unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
-        cos = np.abs((normals * unit).sum(axis=1))
-        base = self.colours_arr[geom]
-        pts = origin + dirs * np.where(hit, t_hit, 0.0)[:, None]
-        checker = ((np.floor(pts[:, 0] / 0.05) + np.floor(pts[:, 1] / 0.05)) % 2) * 0.06
-        base = base + np.where(geom == 0, checker, 0.0)[:, None]
-        shade = np.where(hit, 0.35 + 0.65 * cos, 0.0)
+        inv_len = 1.0 / np.sqrt(np.einsum("ij,ij->i", cam_dirs, cam_dirs))
+        cos = np.abs(np.einsum("ij,ij->i", normals, dirs)) * inv_len
+        shade = np.where(hit, 0.35 + 0.65 * cos, 0.0).astype(np.float32)
+        base = self.colours_arr.astype(np.float32)[geom]
+        table = np.flatnonzero(geom == 0)
+        if len(table):
+            pts = origin + dirs[table] * t_hit[table, None]
+            checker = ((np.floor(pts[:, 0] / 0.05) + np.floor(pts[:, 1] / 0.05)) % 2) * 0.06
+            base[table] += checker[:, None].astype(np.float32)
         rgb = base * shade[:, None]
         if rng is not None:
             # depth noise grows with distance; grazing rays drop out; pixel noise on rgb
             sigma = 0.0008 + 0.0015 * depth**2
-            depth = np.where(hit, depth + rng.normal(size=depth.shape) * sigma, 0.0)
-            dropout = hit & (cos < 0.12) & (rng.random(depth.shape) < 0.7)
-            depth[dropout] = 0.0
-            rgb = rgb + rng.normal(scale=0.015, size=rgb.shape)
+            depth = np.where(hit, depth + rng.standard_normal(depth.shape) * sigma, 0.0)
+            depth[hit & (cos < 0.12) & (rng.random(depth.shape) < 0.7)] = 0.0
+            rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(0.015)
         rgb8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
         return Frame(depth.reshape(h, w), self.labels_arr[geom].reshape(h, w), rgb8.reshape(h, w, 3))

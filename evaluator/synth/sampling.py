@@ -59,7 +59,8 @@ def sample_uniform(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np
     Returns ``(points (count,3), normals (count,3))``, metres, object frame.
     """
     areas = triangle_areas(mesh)
-    tri = rng.choice(len(areas), size=count, p=areas / areas.sum())
+    cdf = np.cumsum(areas)
+    tri = np.minimum(np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right"), len(areas) - 1)
     u, v = rng.random(count), rng.random(count)
     flip = u + v > 1
     u[flip], v[flip] = 1 - u[flip], 1 - v[flip]

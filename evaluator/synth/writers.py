@@ -70,7 +70,7 @@ def write_obj(path: Path, mesh: Mesh) -> None:
     path.write_text(buf.getvalue())
 
 
-def encode_png(image: np.ndarray, level: int = 3) -> bytes:
+def encode_png(image: np.ndarray, level: int = 2) -> bytes:
     """PNG bytes of a uint8 (H,W) / (H,W,3) or uint16 (H,W) array (filter 0 rows, zlib; no Pillow needed)."""
     import struct
     import zlib
