@@ -20,6 +20,7 @@ AREAS: tuple[tuple[str, str], ...] = (
     ("server.cli", "server"),
     ("worker.cli", "server"),
     ("suctionboard.client", "server"),
+    ("suctionboard.launcher", "server"),
 )
 
 
