@@ -1,0 +1,67 @@
+# Production-like deployment: PostgreSQL + Redis + the HTTP server + a scalable worker service.
+#   docker compose up -d --scale worker=4
+# Datasets (the hidden test sets) live in the `datasets` volume, mounted read-only at /datasets;
+# register one with:
+#   docker compose run --rm server suctionboard admin add-benchmark --name NAME --root /datasets/NAME
+# Every variable below maps to a field of server/settings.py (prefix SUCTIONBOARD_).
+x-suctionboard-env: &sb-env
+  SUCTIONBOARD_DATABASE_URL: postgresql+psycopg2://suctionboard:suctionboard@postgres:5432/suctionboard
+  SUCTIONBOARD_BROKER_URL: redis://redis:6379/0
+  SUCTIONBOARD_DATA_DIR: /data
+  SUCTIONBOARD_STORAGE_DIR: /data/archives
+
+services:
+  postgres:
+    image: postgres:15
+    environment:
+      POSTGRES_USER: suctionboard
+      POSTGRES_PASSWORD: suctionboard
+      POSTGRES_DB: suctionboard
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U suctionboard"]
+      interval: 5s
+      retries: 20
+
+  redis:
+    image: redis:7
+    command: ["redis-server", "--appendonly", "yes"]
+    volumes:
+      - redisdata:/data
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      retries: 20
+
+  server:
+    build: .
+    environment: *sb-env
+    # migrations run on start (`serve` applies them unless --no-upgrade)
+    command: ["suctionboard", "serve", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
+    ports:
+      - "8000:8000"
+    volumes:
+      - archives:/data
+      - datasets:/datasets:ro
+    depends_on:
+      postgres: { condition: service_healthy }
+      redis: { condition: service_healthy }
+
+  worker:
+    build: .
+    environment: *sb-env
+    command: ["suctionboard", "worker", "--concurrency", "2"]
+    volumes:
+      - archives:/data
+      - datasets:/datasets:ro
+    depends_on:
+      postgres: { condition: service_healthy }
+      redis: { condition: service_healthy }
+      server: { condition: service_started }
+
+volumes:
+  pgdata:
+  redisdata:
+  archives:
+  datasets:
