@@ -24,11 +24,10 @@ def nearest_object(points: np.ndarray, scene_points: np.ndarray, labels: np.ndar
         return labels[idx].astype(np.int64)
     best = idx[:, 0].copy()
     tie = dist[:, 0] == dist[:, 1]
-    if np.any(tie):  # resolve exact ties towards the lower scene index, as a linear scan would
-        rows = np.flatnonzero(tie)
-        for r in rows:
-            d, cand = tree.query(points[r], k=min(16, scene_points.shape[0]))
-            best[r] = int(np.min(cand[d == d[0]]))
+    if np.any(tie):  # exact ties (rare): the lowest scene index wins, as a linear scan's would
+        for r in np.flatnonzero(tie):
+            d = np.sqrt(((scene_points - points[r]) ** 2).sum(axis=1))
+            best[r] = int(np.flatnonzero(d == d.min())[0])
     return labels[best].astype(np.int64)
 
 

@@ -33,6 +33,24 @@ _BACK_REACH = 0.02
 _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
 
 
+#: outcome labels of a scored suction, best first (see :func:`classify_outcomes`)
+OUTCOMES: tuple[str, ...] = ("success", "below_threshold", "wrench_failed", "seal_failed", "collided")
+
+
+def classify_outcomes(seal: np.ndarray, wrench: np.ndarray, collision: np.ndarray,
+                      threshold: float = P.THRESHOLDS[0]) -> np.ndarray:
+    """Outcome label of each scored suction, (K,) str: ``collided``; else ``seal_failed``
+    (seal ≤ 0); else ``wrench_failed`` (wrench not > 0, NaN included); else ``success`` when
+    seal × wrench ≥ ``threshold`` (default the loosest protocol threshold), else ``below_threshold``."""
+    seal = np.asarray(seal, dtype=np.float64)
+    wrench = np.asarray(wrench, dtype=np.float64)
+    collision = np.asarray(collision, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        ok = seal * wrench >= threshold
+        conds = [collision, ~(seal > 0), ~(wrench > 0), ok]
+    return np.select(conds, ["collided", "seal_failed", "wrench_failed", "success"], default="below_threshold")
+
+
 @dataclass
 class ViewDetail:
     """Outcome of one view.
@@ -61,6 +79,10 @@ class ViewDetail:
     def ranked(self) -> np.ndarray:
         """Indices of ``rows`` in the order precision@k ranks them (score descending, stable)."""
         return order_by_score(self.rows[:, P.COL_SCORE])
+
+    def outcomes(self) -> np.ndarray:
+        """:func:`classify_outcomes` of every kept row (in ``rows`` order)."""
+        return classify_outcomes(self.seal, self.wrench, self.collision)
 
 
 def _empty_detail(view: int, n_rows: int, keep_nms: bool) -> ViewDetail:
@@ -206,22 +228,15 @@ class SceneResult:
         return _metrics(self.res)
 
     def failures(self) -> dict[str, int]:
-        """Outcome of each ranked slot among the top 50 of every view (loosest threshold 0.2)."""
-        out = {"success": 0, "below_threshold": 0, "wrench_failed": 0, "seal_failed": 0,
-               "collided": 0, "missing": 0}
-        t = P.THRESHOLDS[0]
+        """Outcome counts of the ranked slots among the top 50 of every view (see
+        :func:`classify_outcomes`); ``missing`` counts slots with no kept suction."""
+        out = {name: 0 for name in OUTCOMES}
+        out["missing"] = 0
         for v in self.views:
             r = v.ranked()[: P.TOP_K]
-            col, seal, wr = v.collision[r], v.seal[r], v.wrench[r]
-            with np.errstate(invalid="ignore"):
-                q = seal * wr
-                ok = q >= t
-            out["collided"] += int(col.sum())
-            out["seal_failed"] += int((~col & (seal <= 0)).sum())
-            wfail = ~col & (seal > 0) & ~(wr > 0)
-            out["wrench_failed"] += int(wfail.sum())
-            out["success"] += int(ok.sum())
-            out["below_threshold"] += int((~col & (seal > 0) & (wr > 0) & ~ok).sum())
+            labels, counts = np.unique(v.outcomes()[r], return_counts=True)
+            for label, n in zip(labels, counts):
+                out[str(label)] += int(n)
             out["missing"] += P.TOP_K - len(r)
         return out
 

@@ -63,7 +63,9 @@ class SubmissionReader:
 
     @staticmethod
     def _strip_common_top(names: list[str]) -> tuple[str, list[str]]:
-        """Accept archives whose tree sits inside one top folder (``dump/test_seen/...``)."""
+        """Accept archives whose tree sits inside one top folder (``dump/test_seen/...``).
+        macOS Finder's ``__MACOSX/`` metadata folder is dropped."""
+        names = [n for n in names if not n.startswith("__MACOSX/")]
         splits = set(P.OFFICIAL_SPLITS)
         if not names or any(n.split("/", 1)[0] in splits for n in names):
             return "", names
@@ -104,8 +106,8 @@ class ZipSubmission(SubmissionReader):
     def _read(self, member: str) -> bytes:
         try:
             return self._zip.read(self.prefix + member)
-        except (KeyError, zipfile.BadZipFile, OSError, EOFError) as exc:
-            raise SubmissionError(f"{member}: cannot read from the archive ({exc})") from exc
+        except Exception as exc:  # BadZipFile, zlib.error, RuntimeError (encrypted), NotImplementedError, ...
+            raise SubmissionError(f"{member}: cannot read from the archive ({exc.__class__.__name__}: {exc})") from exc
 
     def close(self) -> None:
         self._zip.close()
@@ -118,7 +120,7 @@ class TarSubmission(SubmissionReader):
             infos = self._tar.getmembers()
         except (tarfile.TarError, OSError, EOFError) as exc:
             raise SubmissionError(f"{path.name}: not a readable tar archive ({exc})") from exc
-        self._infos = {i.name.lstrip("./") if i.name.startswith("./") else i.name: i for i in infos if i.isreg()}
+        self._infos = {_strip_dot_slash(i.name): i for i in infos if i.isreg()}
         self.prefix, self._names = self._strip_common_top(sorted(self._infos))
 
     def members(self) -> list[str]:
@@ -131,11 +133,17 @@ class TarSubmission(SubmissionReader):
         try:
             fh = self._tar.extractfile(info)
             return fh.read() if fh is not None else b""
-        except (tarfile.TarError, OSError, EOFError) as exc:
-            raise SubmissionError(f"{member}: cannot read from the archive ({exc})") from exc
+        except Exception as exc:  # TarError, zlib.error, OSError, EOFError, ...
+            raise SubmissionError(f"{member}: cannot read from the archive ({exc.__class__.__name__}: {exc})") from exc
 
     def close(self) -> None:
         self._tar.close()
+
+
+def _strip_dot_slash(name: str) -> str:
+    while name.startswith("./"):
+        name = name[2:]
+    return name
 
 
 def open_submission(path: str | Path) -> SubmissionReader:
@@ -145,13 +153,19 @@ def open_submission(path: str | Path) -> SubmissionReader:
         return FolderSubmission(path)
     if not path.is_file():
         raise SubmissionError(f"submission not found: {path}")
-    if zipfile.is_zipfile(path):
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    # Decide by the leading bytes first: a tar of .npz files contains zip records near its end, so
+    # zipfile.is_zipfile (which looks for the end-of-archive record) would claim it.
+    if head in (b"PK\x03\x04", b"PK\x05\x06"):
         return ZipSubmission(path)
     try:
         if tarfile.is_tarfile(path):
             return TarSubmission(path)
     except OSError:
         pass
+    if zipfile.is_zipfile(path):  # zips with a prefix (e.g. self-extracting)
+        return ZipSubmission(path)
     raise SubmissionError(f"{path.name}: not a folder, zip or tar archive")
 
 

@@ -131,8 +131,8 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
         for m in reader.members():
             parsed = parse_member(m)
             if parsed is None:
-                if m.split("/")[-1].startswith(".") or m.endswith("/"):
-                    continue  # hidden files such as .DS_Store are ignored
+                if m.split("/")[-1].startswith(".") or m.endswith("/") or m.startswith("__MACOSX/"):
+                    continue  # hidden files such as .DS_Store and macOS metadata are ignored
                 errs.add("unexpected_files", _ERR["unexpected_files"], m)
                 continue
             split, scene, cam, view = parsed
@@ -142,12 +142,11 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
                 else:
                     errs.add("unexpected_files", _ERR["unexpected_files"], m)
                 continue
-            expected_split = split_of(scene) if scene in scenes else None
-            if expected_split is None:
-                try:
-                    expected_split = split_of(scene)
-                except ValueError:
-                    expected_split = None
+            try:
+                expected_split = split_of(scene)
+            except ValueError:  # a scene id outside the benchmark altogether
+                errs.add("extra_views", _ERR["extra_views"], m)
+                continue
             if split != expected_split:
                 errs.add("wrong_split", _ERR["wrong_split"], f"{m} (scene {scene} belongs to {expected_split})")
                 continue
@@ -196,12 +195,12 @@ def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector, wa
         errs.add("non_numeric", _ERR["non_numeric"], f"{name} (dtype {arr.dtype})")
         return 0
     n, c = arr.shape
-    if n == 0:
-        warns.add("empty_views", _WARN["empty_views"], name)
-        return 0
     if c < P.MIN_COLUMNS:
         errs.add("too_few_columns", _ERR["too_few_columns"], f"{name} (shape {arr.shape})")
         return n
+    if n == 0:
+        warns.add("empty_views", _WARN["empty_views"], name)
+        return 0
     if n > max_rows:
         errs.add("too_many_rows", _ERR["too_many_rows"], f"{name} ({n} rows)")
     a = arr[:, : P.MIN_COLUMNS].astype(np.float64)
