@@ -1,0 +1,12 @@
+"""HTTP API under ``/api/v1``: one router per resource, assembled in ``api_router``."""
+
+from fastapi import APIRouter
+
+from server.api import benchmarks, health, leaderboards, submissions, users
+
+api_router = APIRouter(prefix="/api/v1")
+api_router.include_router(health.router)
+api_router.include_router(users.router)
+api_router.include_router(benchmarks.router)
+api_router.include_router(submissions.router)
+api_router.include_router(leaderboards.router)

@@ -1,0 +1,135 @@
+"""Server subcommands of ``suctionboard``: ``db upgrade``, ``admin ...``, ``serve``.
+
+Settings come from the environment (``SUCTIONBOARD_*``) / ``.env``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from server.models import DETAIL_LEVELS
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    db = subparsers.add_parser("db", help="database migrations")
+    db_sub = db.add_subparsers(dest="db_command", metavar="ACTION")
+    db_sub.required = True
+    up = db_sub.add_parser("upgrade", help="apply the Alembic migrations (default: to head)")
+    up.add_argument("--revision", default="head")
+    up.set_defaults(func=_db_upgrade)
+
+    admin = subparsers.add_parser("admin", help="accounts and benchmarks")
+    a_sub = admin.add_subparsers(dest="admin_command", metavar="ACTION")
+    a_sub.required = True
+    cu = a_sub.add_parser("create-user", help="create a user; prints its API token alone on the last line")
+    cu.add_argument("name")
+    cu.add_argument("--admin", action="store_true", help="grant administrator rights")
+    cu.set_defaults(func=_create_user)
+    tk = a_sub.add_parser("token", help="issue a new API token for an existing user (last line)")
+    tk.add_argument("name")
+    tk.set_defaults(func=_token)
+    ab = a_sub.add_parser("add-benchmark", help="register a dataset folder as a benchmark")
+    ab.add_argument("--name", required=True)
+    ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
+    ab.add_argument("--detail-level", default="per_scene", choices=DETAIL_LEVELS)
+    ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
+    ab.set_defaults(func=_add_benchmark)
+
+    serve = subparsers.add_parser("serve", help="run the HTTP server (uvicorn)")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--workers", type=int, default=1)
+    serve.add_argument("--no-upgrade", action="store_true", help="do not apply migrations at start")
+    serve.set_defaults(func=_serve)
+
+
+def _err(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 1
+
+
+def _db_upgrade(args: argparse.Namespace) -> int:
+    from server import db
+    from server.settings import get_settings
+
+    url = get_settings().database_url
+    db.upgrade(url, args.revision)
+    print(f"database at revision {args.revision}: {_safe_url(url)}")
+    return 0
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def _create_user(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from server.db import session_scope
+    from server.models import User
+    from server.security import issue_token
+    from server.settings import get_settings
+
+    settings = get_settings()
+    with session_scope(settings) as s:
+        if s.scalar(select(User).where(User.name == args.name)) is not None:
+            return _err(f"user {args.name!r} already exists (use 'admin token {args.name}' for a new token)")
+        user = User(name=args.name, is_admin=bool(args.admin))
+        s.add(user)
+        s.flush()
+        token = issue_token(s, user, settings)
+    print(f"created {'admin' if args.admin else 'user'} {args.name!r}; API token (shown once):")
+    print(token)
+    return 0
+
+
+def _token(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from server.db import session_scope
+    from server.models import User
+    from server.security import issue_token
+    from server.settings import get_settings
+
+    settings = get_settings()
+    with session_scope(settings) as s:
+        user = s.scalar(select(User).where(User.name == args.name))
+        if user is None:
+            return _err(f"no user {args.name!r}")
+        token = issue_token(s, user, settings)
+    print(f"new API token for {args.name!r} (shown once):")
+    print(token)
+    return 0
+
+
+def _add_benchmark(args: argparse.Namespace) -> int:
+    from server.benchmarks import BenchmarkError, register_benchmark
+    from server.db import session_scope
+    from server.settings import get_settings
+
+    try:
+        with session_scope(get_settings()) as s:
+            bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update)
+            summary = (f"benchmark {bench.name!r}: cameras {', '.join(bench.cameras)}; "
+                       + ", ".join(f"{k} {len(v)} scenes" for k, v in bench.splits.items())
+                       + f"; {bench.views_per_scene} views/scene; gt {bench.gt_sha256}")
+    except BenchmarkError as exc:
+        return _err(str(exc))
+    print(summary)
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server import db
+    from server.settings import get_settings
+
+    if not args.no_upgrade:
+        db.upgrade(get_settings().database_url)
+    uvicorn.run("server.main:app_factory", factory=True, host=args.host, port=args.port, workers=args.workers,
+                log_level="info", proxy_headers=False)
+    return 0

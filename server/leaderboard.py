@@ -1,0 +1,225 @@
+"""Leaderboards: one row per method (its best public finished submission), JSON or CSV, cached.
+
+A method is (owner, method name case-insensitively). Each row carries, for every result split
+("all" = the overall test AP, then each test split), the paper metrics with their bootstrap CI.
+Rendered bodies are cached per (benchmark, camera, split, sort, order, format): served without
+any query for ``ttl_seconds``, then re-validated against a cheap stamp of the board's
+submissions (count, max id, max updated_at), so results written by the worker process show up
+within the TTL; changes made through the API clear the cache at once.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import hashlib
+import io
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import and_, func, select
+from sqlalchemy.orm import Session
+
+from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
+from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
+
+SORT_FIELDS: tuple[str, ...] = (*METRIC_NAMES, "submitted_at", "method_name")
+#: columns of every split in a row
+COLUMNS: tuple[str, ...] = PAPER_METRICS
+GZIP_MIN_BYTES = 1024
+
+
+@dataclass(frozen=True)
+class Query:
+    benchmark: str
+    camera: str
+    split: str = "all"
+    sort: str = "AP"
+    order: str = "desc"
+    format: str = "json"
+
+
+@dataclass
+class Rendered:
+    body: bytes
+    media_type: str
+    etag: str
+    gzip_body: bytes | None = None  # compressed once, served to clients sending Accept-Encoding: gzip
+
+
+def _finite(value: Any) -> float | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, name: str) -> dict[str, Any]:
+    interval = (ci or {}).get(name)
+    return {"value": _finite(metrics.get(name)),
+            "ci": None if not interval else [_finite(interval[0]), _finite(interval[-1])]}
+
+
+def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
+    """Leaderboard rows (dicts, ranked) for ``benchmark``/``camera``; ``sort`` refers to ``split``.
+
+    A method's row is its best submission by ``sort`` (by ``AP`` when sorting by date or name).
+    """
+    q = (
+        select(Submission.id, Submission.owner_id, User.name, Submission.method_name, Submission.paper_url,
+               Submission.code_url, Submission.is_baseline, Submission.submitted_at, Submission.evaluator_version,
+               SplitResult.split, SplitResult.metrics, SplitResult.ci)
+        .join(User, User.id == Submission.owner_id)
+        .join(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
+        .where(Submission.benchmark_id == benchmark.id, Submission.camera == camera,
+               Submission.status == "finished", Submission.is_public.is_(True), Submission.hidden.is_(False))
+    )
+    subs: dict[int, dict[str, Any]] = {}
+    for (sid, owner_id, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
+        row = subs.get(sid)
+        if row is None:
+            row = subs[sid] = {
+                "submission_id": sid, "method_name": method, "owner": owner, "paper_url": paper, "code_url": code,
+                "is_baseline": bool(baseline), "submitted_at": submitted.strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "evaluator_version": ev, "splits": {}, "_key": (owner_id, method.strip().lower()),
+                "_raw": {},
+            }
+        row["_raw"][sp] = metrics or {}
+        row["splits"][sp] = {name: _metric_cell(metrics or {}, ci, name) for name in COLUMNS}
+
+    best_metric = sort if sort in METRIC_NAMES else "AP"  # a method's best submission is by a metric
+
+    def metric_value(row: dict[str, Any], name: str) -> float:
+        v = _finite(row["_raw"].get(split, {}).get(name))
+        return float("-inf") if v is None else v
+
+    def sort_value(row: dict[str, Any]) -> Any:
+        if sort == "submitted_at":
+            return row["submitted_at"]
+        if sort == "method_name":
+            return row["method_name"].lower()
+        return metric_value(row, sort)
+
+    best: dict[tuple[int, str], dict[str, Any]] = {}
+    for row in subs.values():
+        cur = best.get(row["_key"])
+        if cur is None or (metric_value(row, best_metric), -row["submission_id"]) > (
+                metric_value(cur, best_metric), -cur["submission_id"]):
+            best[row["_key"]] = row
+    rows = sorted(best.values(), key=lambda r: (sort_value(r), -r["submission_id"]), reverse=(order == "desc"))
+    out = []
+    for rank, row in enumerate(rows, start=1):
+        row.pop("_key"), row.pop("_raw")
+        out.append({"rank": rank, **row})
+    return out
+
+
+def render_json(query: Query, rows: list[dict[str, Any]]) -> bytes:
+    doc = {"benchmark": query.benchmark, "camera": query.camera, "split": query.split, "sort": query.sort,
+           "order": query.order, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def render_csv(rows: list[dict[str, Any]]) -> bytes:
+    buf = io.StringIO()
+    header = ["rank", "submission_id", "method_name", "owner", "is_baseline", "paper_url", "code_url",
+              "submitted_at", "evaluator_version"]
+    for sp in RESULT_SPLITS:
+        for name in COLUMNS:
+            header += [f"{sp}/{name}", f"{sp}/{name}_ci_lo", f"{sp}/{name}_ci_hi"]
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        line = [row["rank"], row["submission_id"], row["method_name"], row["owner"], int(row["is_baseline"]),
+                row["paper_url"] or "", row["code_url"] or "", row["submitted_at"], row["evaluator_version"] or ""]
+        for sp in RESULT_SPLITS:
+            cells = row["splits"].get(sp, {})
+            for name in COLUMNS:
+                cell = cells.get(name) or {"value": None, "ci": None}
+                ci = cell["ci"] or [None, None]
+                line += ["" if cell["value"] is None else repr(cell["value"]),
+                         "" if ci[0] is None else repr(float(ci[0])), "" if ci[1] is None else repr(float(ci[1]))]
+        writer.writerow(line)
+    return buf.getvalue().encode()
+
+
+def stamp(session: Session, benchmark: Benchmark, camera: str) -> tuple[Any, ...]:
+    """Cheap change detector of a board: (benchmark id, count, max id, max updated_at)."""
+    row = session.execute(
+        select(func.count(Submission.id), func.max(Submission.id), func.max(Submission.updated_at))
+        .where(Submission.benchmark_id == benchmark.id, Submission.camera == camera)
+    ).one()
+    return (benchmark.id, *row)
+
+
+class LeaderboardCache:
+    """Rendered leaderboards keyed by query.
+
+    ``fresh(query)`` returns a body younger than ``ttl_seconds`` without any database access;
+    ``get(session, ...)`` re-validates an older body against the board's stamp and rebuilds it
+    only when the stamp changed (so the worker's writes in another process are picked up within
+    ``ttl_seconds``). ``clear()`` drops everything (called on changes made through the API).
+    """
+
+    def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512) -> None:
+        self._data: dict[Query, tuple[tuple[Any, ...], float, Rendered]] = {}
+        self._aliases: dict[Query, tuple[float, Rendered]] = {}
+        self._lock = threading.Lock()
+        self.ttl_seconds = ttl_seconds
+        self.max_entries = max_entries
+        self.hits = self.misses = self.revalidated = 0
+
+    def clear(self) -> None:
+        with self._lock:
+            self._data.clear()
+            self._aliases.clear()
+
+    def fresh(self, query: Query) -> Rendered | None:
+        """The cached body if younger than the TTL (no database access), else None."""
+        if self.ttl_seconds <= 0:
+            return None
+        now = time.monotonic()
+        entry = self._data.get(query)
+        if entry is not None and now - entry[1] < self.ttl_seconds:
+            self.hits += 1
+            return entry[2]
+        alias = self._aliases.get(query)
+        if alias is not None and now - alias[0] < self.ttl_seconds:
+            self.hits += 1
+            return alias[1]
+        return None
+
+    def alias(self, query: Query, rendered: Rendered) -> None:
+        """Also serve ``rendered`` for an equivalent spelling of a query (e.g. default camera)."""
+        with self._lock:
+            self._aliases[query] = (time.monotonic(), rendered)
+
+    def get(self, session: Session, benchmark: Benchmark, query: Query) -> Rendered:
+        """Re-validated or rebuilt body of ``query`` (reads the database)."""
+        now = time.monotonic()
+        entry = self._data.get(query)
+        current = stamp(session, benchmark, query.camera)
+        if entry is not None and entry[0] == current:
+            self.revalidated += 1
+            with self._lock:
+                self._data[query] = (current, now, entry[2])
+            return entry[2]
+        self.misses += 1
+        rows = build_rows(session, benchmark, query.camera, query.split, query.sort, query.order)
+        if query.format == "csv":
+            body, media = render_csv(rows), "text/csv; charset=utf-8"
+        else:
+            body, media = render_json(query, rows), "application/json"
+        rendered = Rendered(body, media, '"' + hashlib.sha256(body).hexdigest()[:32] + '"',
+                            gzip.compress(body, compresslevel=6, mtime=0) if len(body) >= GZIP_MIN_BYTES else None)
+        with self._lock:
+            if len(self._data) >= self.max_entries:
+                self._data.clear()
+                self._aliases.clear()
+            self._data[query] = (current, now, rendered)
+        return rendered

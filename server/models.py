@@ -1,0 +1,224 @@
+"""SQL models (SQLAlchemy 2, typed). The schema itself is created by ``server/migrations``.
+
+Timestamps are timezone-aware UTC (``UTCDateTime`` normalises SQLite's naive values).
+``SceneResult.res`` holds ``np.save`` bytes of a float64 (V, 50, 4) array (views x top-k x
+friction thresholds), exactly the evaluator's per-scene result.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
+
+#: submission states, in lifecycle order
+STATUSES: tuple[str, ...] = ("uploaded", "validating", "queued", "running", "finished", "failed", "cancelled")
+TERMINAL_STATUSES: frozenset[str] = frozenset({"finished", "failed", "cancelled"})
+ACTIVE_STATUSES: frozenset[str] = frozenset({"uploaded", "validating", "queued", "running"})
+DETAIL_LEVELS: tuple[str, ...] = ("none", "per_scene", "full")
+#: per-split result rows: "all" (the overall test AP) plus each test split
+RESULT_SPLITS: tuple[str, ...] = ("all", "test_seen", "test_similar", "test_novel")
+
+
+def utcnow() -> dt.datetime:
+    """Current time, timezone-aware UTC."""
+    return dt.datetime.now(dt.timezone.utc)
+
+
+class UTCDateTime(TypeDecorator[dt.datetime]):
+    """``DateTime(timezone=True)`` that always returns aware UTC datetimes (also on SQLite)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            value = value.replace(tzinfo=dt.timezone.utc)
+        value = value.astimezone(dt.timezone.utc)
+        return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
+
+    def process_result_value(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=dt.timezone.utc)
+        return value.astimezone(dt.timezone.utc)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class User(Base):
+    __tablename__ = "users"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
+    is_admin: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+    tokens: Mapped[list[ApiToken]] = relationship(back_populates="user", cascade="all, delete-orphan")
+
+
+class ApiToken(Base):
+    __tablename__ = "api_tokens"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), nullable=False, index=True)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)  # sha256 hex
+    prefix: Mapped[str] = mapped_column(String(16), nullable=False)  # first characters, for display
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    revoked: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+
+    user: Mapped[User] = relationship(back_populates="tokens")
+
+
+class Benchmark(Base):
+    __tablename__ = "benchmarks"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
+    root: Mapped[str] = mapped_column(Text, nullable=False)  # dataset directory on the server
+    manifest: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
+    gt_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    cameras: Mapped[list[str]] = mapped_column(JSON, nullable=False)
+    splits: Mapped[dict[str, list[int]]] = mapped_column(JSON, nullable=False)  # test splits only
+    views_per_scene: Mapped[int] = mapped_column(Integer, nullable=False)
+    detail_level: Mapped[str] = mapped_column(String(16), default="per_scene", nullable=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+    def scene_ids(self) -> list[int]:
+        """All test scene ids, sorted."""
+        return sorted({int(s) for ids in self.splits.values() for s in ids})
+
+    def split_of(self, scene_id: int) -> str:
+        """Test split name of a scene id (``KeyError`` if not a test scene)."""
+        for name, ids in self.splits.items():
+            if scene_id in ids:
+                return name
+        raise KeyError(scene_id)
+
+
+class Submission(Base):
+    __tablename__ = "submissions"
+    __table_args__ = (
+        Index("ix_submissions_board", "benchmark_id", "camera", "status"),
+        Index("ix_submissions_owner_status", "owner_id", "status"),
+        Index("ix_submissions_sha256", "sha256"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    owner_id: Mapped[int] = mapped_column(ForeignKey("users.id"), nullable=False)
+    benchmark_id: Mapped[int] = mapped_column(ForeignKey("benchmarks.id"), nullable=False)
+    camera: Mapped[str] = mapped_column(String(32), nullable=False)
+    splits: Mapped[list[str]] = mapped_column(JSON, nullable=False)
+    method_name: Mapped[str] = mapped_column(String(200), nullable=False)
+    description: Mapped[str] = mapped_column(Text, default="", nullable=False)
+    paper_url: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    code_url: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    status: Mapped[str] = mapped_column(String(16), default="uploaded", nullable=False)
+    status_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    progress_done: Mapped[int] = mapped_column(Integer, default=0, nullable=False)
+    progress_total: Mapped[int] = mapped_column(Integer, default=0, nullable=False)
+    archive_path: Mapped[str | None] = mapped_column(Text, nullable=True)
+    sha256: Mapped[str] = mapped_column(String(64), nullable=False)
+    size_bytes: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    submitted_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    validating_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    queued_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+    evaluator_version: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    protocol_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    gt_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    is_public: Mapped[bool] = mapped_column(Boolean, default=True, nullable=False)
+    is_baseline: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    hidden: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    validation_report: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    reused_from_id: Mapped[int | None] = mapped_column(ForeignKey("submissions.id"), nullable=True)
+    run: Mapped[int] = mapped_column(Integer, default=1, nullable=False)
+    heartbeat_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    summary: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+
+    owner: Mapped[User] = relationship(foreign_keys=[owner_id])
+    benchmark: Mapped[Benchmark] = relationship()
+    reused_from: Mapped[Submission | None] = relationship(remote_side=[id], foreign_keys=[reused_from_id])
+    events: Mapped[list[SubmissionEvent]] = relationship(
+        back_populates="submission", order_by="SubmissionEvent.id", cascade="all, delete-orphan"
+    )
+
+
+class SubmissionEvent(Base):
+    __tablename__ = "submission_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    submission_id: Mapped[int] = mapped_column(
+        ForeignKey("submissions.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    run: Mapped[int] = mapped_column(Integer, nullable=False)
+    from_status: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    to_status: Mapped[str] = mapped_column(String(16), nullable=False)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+    submission: Mapped[Submission] = relationship(back_populates="events")
+
+
+class SceneResult(Base):
+    __tablename__ = "scene_results"
+    __table_args__ = (UniqueConstraint("submission_id", "run", "scene_id", name="uq_scene_results_sub_run_scene"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    submission_id: Mapped[int] = mapped_column(ForeignKey("submissions.id", ondelete="CASCADE"), nullable=False)
+    run: Mapped[int] = mapped_column(Integer, nullable=False)
+    scene_id: Mapped[int] = mapped_column(Integer, nullable=False)
+    split: Mapped[str] = mapped_column(String(32), nullable=False)
+    evaluator_version: Mapped[str] = mapped_column(String(32), nullable=False)
+    res: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)  # np.save bytes, float64 (V,50,4)
+    metrics: Mapped[dict[str, float]] = mapped_column(JSON, nullable=False)
+    breakdown: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class SplitResult(Base):
+    __tablename__ = "split_results"
+    __table_args__ = (UniqueConstraint("submission_id", "run", "split", name="uq_split_results_sub_run_split"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    submission_id: Mapped[int] = mapped_column(ForeignKey("submissions.id", ondelete="CASCADE"), nullable=False)
+    run: Mapped[int] = mapped_column(Integer, nullable=False)
+    split: Mapped[str] = mapped_column(String(32), nullable=False)  # RESULT_SPLITS
+    evaluator_version: Mapped[str] = mapped_column(String(32), nullable=False)
+    metrics: Mapped[dict[str, float]] = mapped_column(JSON, nullable=False)
+    ci: Mapped[dict[str, list[float]] | None] = mapped_column(JSON, nullable=True)
+    curve: Mapped[list[list[float]] | None] = mapped_column(JSON, nullable=True)  # 50x4 mean P@k
+    failures: Mapped[dict[str, int] | None] = mapped_column(JSON, nullable=True)
+    n_scenes: Mapped[int] = mapped_column(Integer, nullable=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+__all__ = [
+    "ACTIVE_STATUSES", "ApiToken", "Base", "Benchmark", "DETAIL_LEVELS", "RESULT_SPLITS",
+    "STATUSES", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
+    "UTCDateTime", "User", "utcnow",
+]

@@ -1,0 +1,64 @@
+"""Hand submissions to the worker by Celery task NAME (the server never imports ``worker``).
+
+``enqueue_submission(id, run)`` sends ``suctionboard.process_submission`` with args ``[id, run]``
+to the broker in the settings; the task id is ``submission-<id>-run-<run>`` so it can be revoked.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from server.settings import Settings, get_settings
+
+PROCESS_TASK = "suctionboard.process_submission"
+
+Enqueuer = Callable[[int, int], None]
+
+_clients: dict[tuple[str, str | None], Any] = {}
+_lock = threading.Lock()
+
+
+def task_id(submission_id: int, run: int) -> str:
+    """Deterministic Celery task id of a submission run."""
+    return f"submission-{submission_id}-run-{run}"
+
+
+def celery_client(settings: Settings | None = None) -> Any:
+    """Module-level, lazily built ``celery.Celery`` client for the settings' broker."""
+    settings = settings or get_settings()
+    key = (settings.broker_url, settings.result_backend)
+    with _lock:
+        client = _clients.get(key)
+        if client is None:
+            from celery import Celery
+
+            client = Celery("suctionboard-server", broker=settings.broker_url, backend=settings.result_backend)
+            client.conf.broker_connection_retry_on_startup = False
+            client.conf.broker_connection_max_retries = 2
+            client.conf.task_default_queue = "celery"
+            _clients[key] = client
+        return client
+
+
+def enqueue_submission(submission_id: int, run: int, settings: Settings | None = None) -> None:
+    """Send ``suctionboard.process_submission(submission_id, run)`` to the broker."""
+    celery_client(settings).send_task(
+        PROCESS_TASK, args=[submission_id, run], task_id=task_id(submission_id, run),
+        retry=True, retry_policy={"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5},
+    )
+
+
+def revoke_submission(submission_id: int, run: int, settings: Settings | None = None) -> bool:
+    """Best-effort revoke of a queued run (the worker also checks the status); False on broker errors."""
+    try:
+        celery_client(settings).control.revoke(task_id(submission_id, run))
+        return True
+    except Exception:  # noqa: BLE001 - best effort; the worker re-checks status before doing work
+        return False
+
+
+def make_enqueuer(settings: Settings) -> Enqueuer:
+    """The default enqueuer bound to ``settings`` (the API's dependency; tests may replace it)."""
+    return lambda submission_id, run: enqueue_submission(submission_id, run, settings)

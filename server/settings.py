@@ -1,0 +1,76 @@
+"""Server settings: ONE pydantic-settings class, env prefix ``SUCTIONBOARD_`` and ``.env``.
+
+Paths derive from ``data_dir`` unless given explicitly: the database defaults to
+``sqlite:///<data_dir>/suctionboard.db`` and archives to ``<data_dir>/archives``.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+GIB = 1024**3
+
+
+class Settings(BaseSettings):
+    """Every server / worker knob. Sizes in bytes, durations in seconds."""
+
+    model_config = SettingsConfigDict(env_prefix="SUCTIONBOARD_", env_file=".env", extra="ignore")
+
+    data_dir: Path = Path("./var")
+    database_url: str = ""  # "" -> sqlite file under data_dir
+    broker_url: str = "redis://127.0.0.1:6379/0"  # also kombu "sqla+sqlite:///..." URLs
+    result_backend: str | None = None
+    storage_dir: Path | None = None  # None -> <data_dir>/archives
+
+    # upload / archive limits
+    max_upload_bytes: int = Field(2 * GIB, gt=0)
+    max_archive_members: int = Field(300_000, gt=0)
+    max_uncompressed_bytes: int = Field(8 * GIB, gt=0)
+    max_compression_ratio: float = Field(200.0, gt=0)
+    max_rows_per_view: int = Field(4096, gt=0)
+
+    # fairness
+    quota_per_day: int = Field(10, ge=0)  # per user per benchmark per UTC day; failed ones don't count
+    max_in_flight: int = Field(3, ge=0)  # per user: uploaded/validating/queued/running
+
+    # evaluation
+    bootstrap_samples: int = Field(1000, ge=0)
+    task_soft_time_limit: int = Field(600, gt=0)
+    task_time_limit: int = Field(900, gt=0)
+    stuck_after_seconds: int = Field(1800, gt=0)
+    reaper_interval: int = Field(60, gt=0)
+
+    # accounts
+    token_expiry_days: int = Field(365, gt=0)
+
+    # leaderboard cache
+    leaderboard_cache_seconds: float = Field(1.0, ge=0)  # max staleness for worker-written results
+
+    @model_validator(mode="after")
+    def _derive_paths(self) -> "Settings":
+        if not self.database_url:
+            self.database_url = f"sqlite:///{(Path(self.data_dir) / 'suctionboard.db').as_posix()}"
+        if self.storage_dir is None:
+            self.storage_dir = Path(self.data_dir) / "archives"
+        return self
+
+    @property
+    def archives_dir(self) -> Path:
+        """Directory holding stored submission archives (``storage_dir``)."""
+        assert self.storage_dir is not None
+        return Path(self.storage_dir)
+
+    @property
+    def incoming_dir(self) -> Path:
+        """Temporary upload files live here (same filesystem as ``storage_dir`` for atomic rename)."""
+        return self.archives_dir / ".incoming"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """Process-wide settings from the environment (cached; ``get_settings.cache_clear()`` to reload)."""
+    return Settings()

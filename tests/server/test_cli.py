@@ -1,0 +1,75 @@
+"""``suctionboard db upgrade / admin create-user / admin token / admin add-benchmark`` (in-process)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from server.settings import get_settings
+from suctionboard.cli import main
+
+
+@pytest.fixture
+def cli_env(empty_database_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("SUCTIONBOARD_DATABASE_URL", empty_database_url)
+    monkeypatch.setenv("SUCTIONBOARD_DATA_DIR", str(tmp_path / "var"))
+    get_settings.cache_clear()
+    yield empty_database_url
+    get_settings.cache_clear()
+
+
+def _dataset(tmp_path: Path, with_hash: bool) -> Path:
+    root = tmp_path / "ds"
+    (root / "models" / "000").mkdir(parents=True)
+    (root / "models" / "000" / "nontextured.ply").write_text("ply\n")
+    manifest = {"name": "tiny", "version": "1", "cameras": ["realsense"], "views_per_scene": 3,
+                "splits": {"train": [0], "test_seen": [100, 101], "test_novel": [160]}}
+    if with_hash:
+        manifest["gt_sha256"] = "cd" * 32
+    (root / "benchmark.json").write_text(json.dumps(manifest))
+    return root
+
+
+def test_admin_workflow(cli_env: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fastapi.testclient import TestClient
+
+    from evaluator.dataset import ground_truth_sha256, load_manifest
+    from server.main import create_app
+
+    assert main(["db", "upgrade"]) == 0
+    assert main(["admin", "create-user", "root", "--admin"]) == 0
+    token = capsys.readouterr().out.strip().splitlines()[-1]
+    assert token.startswith("sb_") and " " not in token
+    assert main(["admin", "create-user", "root"]) == 1
+    assert "already exists" in capsys.readouterr().err
+    assert main(["admin", "token", "root"]) == 0
+    token2 = capsys.readouterr().out.strip().splitlines()[-1]
+    assert token2 != token
+    assert main(["admin", "token", "ghost"]) == 1
+
+    ds = _dataset(tmp_path, with_hash=False)
+    assert main(["admin", "add-benchmark", "--name", "tiny", "--root", str(ds), "--detail-level", "full"]) == 0
+    out = capsys.readouterr().out
+    assert "test_seen 2 scenes" in out and "train" not in out
+    assert main(["admin", "add-benchmark", "--name", "tiny", "--root", str(ds)]) == 1
+    assert main(["admin", "add-benchmark", "--name", "t2", "--root", str(tmp_path / "missing")]) == 1
+    hashed = _dataset(tmp_path / "h", with_hash=True)
+    assert main(["admin", "add-benchmark", "--name", "t3", "--root", str(hashed)]) == 0
+
+    client = TestClient(create_app(get_settings(), include_web=False))
+    for t in (token, token2):
+        me = client.get("/api/v1/me", headers={"Authorization": f"Bearer {t}"}).json()
+        assert me["name"] == "root" and me["is_admin"] is True
+    b = client.get("/api/v1/benchmarks/tiny").json()
+    assert b["splits"] == {"test_seen": [100, 101], "test_novel": [160]} and b["detail_level"] == "full"
+    assert b["gt_sha256"] == ground_truth_sha256(ds, load_manifest(ds)) and b["views_per_scene"] == 3
+    assert client.get("/api/v1/benchmarks/t3").json()["gt_sha256"] == "cd" * 32
+
+
+def test_serve_is_registered() -> None:
+    from suctionboard.cli import build_parser
+
+    args = build_parser().parse_args(["serve", "--port", "8123", "--workers", "2"])
+    assert (args.host, args.port, args.workers) == ("127.0.0.1", 8123, 2)
