@@ -1,0 +1,167 @@
+/* Submission page: live status/progress polling, validation report, per-split results and plots. */
+"use strict";
+(() => {
+  const { el, api, pct, dateTime, isNum, safeUrl, THRESHOLDS, TERMINAL, PAPER_METRICS } = SB;
+  const $ = (id) => document.getElementById(id);
+  const id = $("status-card").dataset.submission;
+  const POLL_MS = 1000;
+  const FAILURES = [["collided", "collided"], ["seal_failed", "seal failed"], ["wrench_failed", "wrench failed"],
+    ["below_threshold", "below threshold"], ["success", "success"], ["missing", "no suction"]];
+  const FAIL_COLORS = ["#d62728", "#ff7f0e", "#9467bd", "#8c8c8c", "#2ca02c", "#c7c7c7"];
+  const SPLIT_COLORS = { test_seen: "#1f77b4", test_similar: "#2ca02c", test_novel: "#ff7f0e" };
+  let selectedSplit = null, last = null, timer = null;
+
+  function renderStatus(sub) {
+    const badge = $("sub-status");
+    badge.textContent = sub.status; badge.dataset.status = sub.status;
+    $("sub-reason").textContent = sub.status_reason || "";
+    // the API tells owners/admins apart only by answering; show the button to anyone holding a token
+    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.token();
+    const pr = sub.progress || {};
+    const done = isNum(pr.done) ? pr.done : 0, total = isNum(pr.total) && pr.total > 0 ? pr.total : 0;
+    const bar = $("sub-progress");
+    bar.max = total || 1; bar.value = sub.status === "finished" && !total ? 1 : done;
+    $("sub-progress-text").textContent = `${done} / ${total || "?"} scenes`;
+    $("sub-method").textContent = sub.method_name ? `· ${sub.method_name}` : "";
+    const facts = [
+      ["Benchmark", sub.benchmark && typeof sub.benchmark === "object" ? sub.benchmark.name : sub.benchmark],
+      ["Camera", sub.camera], ["Owner", sub.owner && typeof sub.owner === "object" ? sub.owner.name : sub.owner],
+      ["Description", sub.description], ["Paper", sub.paper_url], ["Code", sub.code_url],
+      ["Submitted", sub.submitted_at && dateTime(sub.submitted_at)], ["Finished", sub.finished_at && dateTime(sub.finished_at)],
+      ["Evaluator", sub.evaluator_version && `${sub.evaluator_version} (${sub.protocol_id || "?"})`],
+      ["Ground truth", sub.gt_sha256], ["Archive SHA-256", sub.sha256],
+      ["Reused from", sub.reused_from ? (typeof sub.reused_from === "object" ? sub.reused_from.id : sub.reused_from) : null],
+    ].filter((f) => f[1] !== null && f[1] !== undefined && f[1] !== "");
+    $("sub-facts").replaceChildren(...facts.flatMap(([k, v]) => {
+      const url = safeUrl(v);
+      return [el("dt", {}, k), el("dd", {}, url ? el("a", { href: url, rel: "noopener" }, url)
+        : k === "Reused from" ? el("a", { href: `/submissions/${v}` }, `submission ${v}`) : String(v))];
+    }));
+    const events = Array.isArray(sub.events) ? sub.events : [];
+    $("sub-events").replaceChildren(...events.map((e) =>
+      el("li", {}, `${dateTime(e.at)}: ${e.from_status || "–"} → ${e.to_status}${e.reason ? " (" + e.reason + ")" : ""}`)));
+  }
+
+  function renderValidation(report) {
+    const card = $("validation-card");
+    if (!report || (report.ok && !(report.warnings || []).length)) { card.hidden = true; return; }
+    card.hidden = false;
+    const block = (f, kind) => el("div", { class: `finding ${kind}`, dataset: { code: f.code } },
+      el("strong", {}, `${kind === "warning" ? "Warning" : "Error"} ${f.code || ""}`), ": ", f.message || "",
+      isNum(f.count) ? ` (${f.count} ${f.count === 1 ? "case" : "cases"})` : "",
+      Array.isArray(f.files) && f.files.length ? el("ul", {}, f.files.slice(0, 20).map((x) => el("li", {}, el("code", {}, x))),
+        f.files.length > 20 ? el("li", {}, `… and ${f.files.length - 20} more`) : null) : null);
+    const counts = report.counts && typeof report.counts === "object"
+      ? el("p", { class: "hint" }, Object.entries(report.counts).map(([k, v]) => `${k}: ${v}`).join(" · ")) : null;
+    $("validation-body").replaceChildren(
+      el("p", {}, report.ok ? "Valid, with warnings." : "The archive was rejected:"),
+      ...(report.errors || []).map((f) => block(f, "error")), ...(report.warnings || []).map((f) => block(f, "warning")), counts);
+  }
+
+  /** (50, 4) precision@k array, whichever way the API laid it out. */
+  function curve50x4(curve) {
+    if (!Array.isArray(curve) || !curve.length) return null;
+    if (curve.length === THRESHOLDS.length && Array.isArray(curve[0]) && curve[0].length !== THRESHOLDS.length)
+      return curve[0].map((_, k) => curve.map((row) => row[k]));
+    return curve;
+  }
+
+  function splitOrder(keys) {
+    const pref = ["all", "overall", "test_seen", "test_similar", "test_novel"];
+    return keys.slice().sort((a, b) => (pref.indexOf(a) + 99 * (pref.indexOf(a) < 0)) - (pref.indexOf(b) + 99 * (pref.indexOf(b) < 0)));
+  }
+  const splitLabel = (k) => ({ all: "All test", overall: "All test", test_seen: "Seen", test_similar: "Similar", test_novel: "Novel" }[k] || k);
+
+  function renderResults(sub) {
+    const results = sub.results || {};
+    const splits = results.splits || {};
+    const keys = splitOrder(Object.keys(splits));
+    const card = $("results-card");
+    if (!keys.length) { card.hidden = true; return; }
+    card.hidden = false;
+    if (!selectedSplit || !splits[selectedSplit]) selectedSplit = keys[0];
+    $("res-splits").replaceChildren(...keys.map((k) => {
+      const b = el("button", { type: "button", role: "tab", "aria-selected": String(k === selectedSplit), dataset: { split: k } }, splitLabel(k));
+      b.addEventListener("click", () => { selectedSplit = k; renderResults(last); });
+      return b;
+    }));
+    const table = $("res-table");
+    table.replaceChildren(el("thead", {}, el("tr", {}, el("th", { scope: "col" }, "Split"),
+      PAPER_METRICS.map((m) => el("th", { scope: "col", class: "num" }, m)))),
+    el("tbody", {}, keys.map((k) => {
+      const s = splits[k], m = s.metrics || s, ci = s.ci || {};
+      return el("tr", { dataset: { split: k } }, el("th", { scope: "row" }, splitLabel(k)), PAPER_METRICS.map((name) =>
+        el("td", { class: "num" }, pct(m[name]), ci[name] ? el("span", { class: "ci" }, `[${pct(ci[name][0])}, ${pct(ci[name][1])}]`) : null)));
+    })));
+    const cur = splits[selectedSplit], metrics = cur.metrics || cur;
+    const curve = curve50x4(cur.curve);
+    const ks = Array.from({ length: 50 }, (_, i) => i + 1);
+    if (curve) SBPlot.lines($("plot-pk"), { title: "precision@k", x: ks, xLabel: "k (top-k suctions per view)",
+      yLabel: "precision", xTicks: [1, 10, 20, 30, 40, 50],
+      series: THRESHOLDS.map((t, j) => ({ name: `q ≥ ${t}`, values: curve.map((r) => r[j]) })) });
+    else $("plot-pk").replaceChildren(el("p", { class: "hint" }, "No curve for this split."));
+    SBPlot.lines($("plot-ap"), { title: "AP versus threshold", x: THRESHOLDS, xTicks: THRESHOLDS, xLabel: "quality threshold t",
+      yLabel: "AP", markers: true, series: [
+        { name: "top-50", values: THRESHOLDS.map((t) => metrics[`AP_${t}`]) },
+        { name: "top-1", values: THRESHOLDS.map((t) => metrics[`AP_top1_${t}`]) }] });
+    const fails = cur.failures || {};
+    // "missing" (top-50 slots a view had no kept suction for) only when the evaluator reports some
+    const shownFail = FAILURES.map((f, i) => [f, FAIL_COLORS[i]]).filter(([f]) => f[0] !== "missing" || fails.missing > 0);
+    const counts = shownFail.map(([f]) => (isNum(fails[f[0]]) ? fails[f[0]] : 0));
+    const total = counts.reduce((a, b) => a + b, 0);
+    if (total > 0) SBPlot.bars($("plot-fail"), { title: "failure causes", labels: shownFail.map(([f]) => f[1]),
+      colors: shownFail.map(([, c]) => c), rotate: true,
+      values: counts.map((c) => c / total), yLabel: "share of top-50 slots",
+      valueFmt: (v) => `${(100 * v).toFixed(1)}% (${Math.round(v * total)})` });
+    else $("plot-fail").replaceChildren(el("p", { class: "hint" }, "No failure breakdown available."));
+    const scenes = Array.isArray(results.scenes) ? results.scenes.slice().sort((a, b) => a.scene_id - b.scene_id) : [];
+    const shown = scenes.filter((s) => selectedSplit === "all" || selectedSplit === "overall" || s.split === selectedSplit);
+    $("scenes-figure").hidden = !shown.length;
+    if (shown.length) SBPlot.bars($("plot-scenes"), { title: "AP per scene", labels: shown.map((s) => String(s.scene_id)),
+      values: shown.map((s) => (s.metrics || {}).AP), colors: shown.map((s) => SPLIT_COLORS[s.split] || "#1f77b4"),
+      yLabel: "AP", rotate: shown.length > 24, width: Math.max(360, $("plot-scenes").clientWidth || 900), height: 240 });
+    $("detail-note").textContent = scenes.length ? "Bars are coloured by split (seen blue, similar green, novel orange)."
+      : "Per-scene results are not shown for this benchmark (detail setting).";
+    renderInspectLinks(sub, scenes);
+  }
+
+  let benchmarkInfo = null;
+  async function renderInspectLinks(sub, scenes) {
+    const node = $("inspect-links");
+    if (!scenes.length || !sub.benchmark) { node.hidden = true; return; }
+    if (benchmarkInfo === null) {
+      try { benchmarkInfo = await api(`/benchmarks/${encodeURIComponent(sub.benchmark)}`); } catch (e) { benchmarkInfo = {}; }
+    }
+    if (benchmarkInfo.detail_level !== "full") { node.hidden = true; return; }
+    node.hidden = false;
+    node.replaceChildren("Inspect in 3-D: ", ...scenes.flatMap((s, i) => [i ? ", " : "", el("a", {
+      href: `/view3d?${new URLSearchParams({ benchmark: sub.benchmark, scene: s.scene_id, camera: sub.camera, view: 0, submission: sub.id })}`,
+    }, `scene ${s.scene_id}`)]));
+  }
+
+  async function poll() {
+    try {
+      const sub = await api(`/submissions/${encodeURIComponent(id)}`);
+      last = sub;
+      renderStatus(sub); renderValidation(sub.validation_report); renderResults(sub);
+      if (TERMINAL.includes(sub.status)) { timer = null; return; }
+    } catch (e) {
+      $("sub-status").textContent = e.status === 404 ? "not found" : "error"; $("sub-status").dataset.status = "failed";
+      $("sub-reason").textContent = e.status === 401 || e.status === 403 || e.status === 404
+        ? `${e.message} (private submissions need the owner's token: paste it on the Submit page)` : e.message;
+      if (e.status && e.status < 500 && e.status !== 429) { timer = null; return; }
+    }
+    timer = setTimeout(poll, POLL_MS);
+  }
+  $("sub-cancel").addEventListener("click", async () => {
+    if (!confirm(`Cancel the evaluation of submission ${id}?`)) return;
+    $("sub-cancel").disabled = true;
+    try {
+      const sub = await api(`/submissions/${encodeURIComponent(id)}/cancel`, { method: "POST" });
+      last = sub; renderStatus(sub);
+    } catch (e) {
+      $("sub-reason").textContent = `Could not cancel: ${e.message}`;
+    } finally { $("sub-cancel").disabled = false; }
+  });
+  poll();
+})();
