@@ -171,47 +171,76 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     collision = collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
     # --- seal (§4.5) and wrench (§4.6) for rows that do not collide
-    seal = np.zeros(K)
-    wrench = np.zeros(K)
-    gravity = gravity_in_camera(T_tc)
-    for o in range(n_obj):
-        rows_o = np.flatnonzero((kept_obj == o) & ~collision)
-        if rows_o.size == 0:
-            continue
-        obj = gt.objects[o]
-        pose = poses[o]
-        center_cam = transform_points(obj.dense_mean[None, :], pose)[0]
-        wrench[rows_o] = wrench_scores(pts[rows_o], dirs[rows_o], center_cam, gravity)
-        # candidates near each approach line, searched in the object frame, then mapped to the
-        # camera frame with the official arithmetic before the exact seal test
-        inv = np.linalg.inv(pose.astype(np.float64))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = dirs[rows_o] @ inv[:3, :3].T
-            u = u / np.linalg.norm(u, axis=1, keepdims=True)
-        p_o = pts[rows_o] @ inv[:3, :3].T + inv[:3, 3]
-        index = obj.dense_index
-        # pass 1: only the part of each line in front of -_BACK_REACH (the far side of the
-        # object rarely matters); pass 2: the rest of the line, for the suctions whose rim
-        # profile is incomplete or could be topped by a point further back
-        idx, owner = index.near_lines(p_o, u, CANDIDATE_RADIUS + _FRAME_MARGIN, t_min=-_BACK_REACH)
-        heights, failed, frame_ok = rim_heights(pts[rows_o], dirs[rows_o],
-                                                transform_points(index.points[idx], pose), owner)
-        floor = -_BACK_REACH + _FRAME_MARGIN - P.SEAL_Z_OFFSET
-        redo = np.flatnonzero(frame_ok & ~failed & ~(heights.min(axis=1) >= floor))
-        if redo.size:
-            idx, owner = index.near_lines(p_o[redo], u[redo], CANDIDATE_RADIUS + _FRAME_MARGIN, t_max=-_BACK_REACH)
-            h2, f2, _ = rim_heights(pts[rows_o[redo]], dirs[rows_o[redo]],
-                                    transform_points(index.points[idx], pose), owner)
-            heights[redo] = np.maximum(heights[redo], h2)
-            failed[redo] |= f2
-        s1 = seal_from_heights(heights, failed, frame_ok)
-        seal[rows_o] = s1
+    seal, wrench = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, gravity_in_camera(T_tc))
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
     precision = precision_at_k(kept[:, P.COL_SCORE], quality)
     return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
                       int(surv.shape[0]), surv if keep_nms else None)
+
+def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
+                     active: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once.
+
+    Seal candidates are searched per object in the object frame (its cached voxel index), mapped
+    to the camera frame with the official arithmetic, pooled, and tested exactly. Pass 1 covers
+    each approach line from ``-_BACK_REACH`` behind the suction point forwards; pass 2 the rest,
+    only for the suctions whose rim profile is incomplete or could be topped from further back.
+    Points well inside the ring and not high inside the cup cannot affect the test and are skipped.
+    """
+    K = pts.shape[0]
+    seal, wrench = np.zeros(K), np.zeros(K)
+    rows = np.flatnonzero(active)
+    if rows.size == 0:
+        return seal, wrench
+    poses = gt.poses[view]
+    ring_min, above = P.SEAL_RING_INNER - _FRAME_MARGIN, P.SEAL_INSIDE_HEIGHT - _FRAME_MARGIN
+    rho = CANDIDATE_RADIUS + _FRAME_MARGIN
+    local = np.empty(K, dtype=np.int64)  # row -> position in ``rows``
+    local[rows] = np.arange(rows.size)
+    centers = np.empty((rows.size, 3))
+    frames = {}  # object -> (rows of it, p_o, u_o)
+
+    def gather(objs, t_min=None, t_max=None, select=None):
+        clouds, owners = [], []
+        for o in objs:
+            r_o, p_o, u_o = frames[o]
+            if select is not None:
+                keep = select[local[r_o]]
+                r_o, p_o, u_o = r_o[keep], p_o[keep], u_o[keep]
+                if r_o.size == 0:
+                    continue
+            index = gt.objects[o].dense_index
+            idx, own = index.near_lines(p_o, u_o, rho, t_min=t_min, t_max=t_max, ring_min=ring_min, above=above)
+            clouds.append(index.transform(idx, poses[o]))
+            owners.append(local[r_o][own])
+        if not clouds:
+            return np.zeros((0, 3)), np.zeros(0, np.int64)
+        return np.concatenate(clouds), np.concatenate(owners)
+
+    for o in np.unique(kept_obj[rows]):
+        r_o = rows[kept_obj[rows] == o]
+        obj, pose = gt.objects[o], poses[o]
+        centers[local[r_o]] = transform_points(obj.dense_mean[None, :], pose)[0]
+        inv = np.linalg.inv(pose.astype(np.float64))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = dirs[r_o] @ inv[:3, :3].T
+            u = u / np.linalg.norm(u, axis=1, keepdims=True)
+        frames[o] = (r_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u)
+    wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
+
+    cloud, owner = gather(frames, t_min=-_BACK_REACH)
+    heights, failed, frame_ok = rim_heights(pts[rows], dirs[rows], cloud, owner)
+    floor = -_BACK_REACH + _FRAME_MARGIN - P.SEAL_Z_OFFSET
+    redo = frame_ok & ~failed & ~(heights.min(axis=1) >= floor)
+    if redo.any():
+        cloud, owner = gather(frames, t_max=-_BACK_REACH, select=redo)
+        h2, f2, _ = rim_heights(pts[rows], dirs[rows], cloud, owner)
+        heights = np.maximum(heights, h2)
+        failed |= f2
+    seal[rows] = seal_from_heights(heights, failed, frame_ok)
+    return seal, wrench
 
 
 @dataclass

@@ -30,6 +30,18 @@ BIN_EDGES, RIM_X, RIM_Y, IDEAL_EDGES = _rim_geometry()
 CANDIDATE_RADIUS = P.SEAL_RING_OUTER + 2e-4
 
 
+def bin_of(theta: np.ndarray) -> np.ndarray:
+    """Rim bin (0…71) of each angle: bin b holds ``e_b < θ < e_{b+1}`` strictly; −1 for an angle
+    exactly on an edge. Estimated arithmetically, then corrected against the exact edges."""
+    b = np.clip(np.floor((theta + np.pi) * (P.SEAL_BINS / (2 * np.pi))).astype(np.int64), 0, P.SEAL_BINS - 1)
+    b = np.where(theta <= BIN_EDGES[b], b - 1, b)
+    b = np.clip(b, 0, P.SEAL_BINS - 1)
+    b = np.where(theta >= BIN_EDGES[b + 1], b + 1, b)
+    b = np.clip(b, 0, P.SEAL_BINS - 1)
+    inside = (theta > BIN_EDGES[b]) & (theta < BIN_EDGES[b + 1])
+    return np.where(inside, b, -1)
+
+
 def seal_frame(direction: np.ndarray) -> np.ndarray:
     """The seal frame (3,3), columns ``[x y z]``: ``z = d/‖d‖``, ``y = (z1, −z0, 0)/‖·‖``,
     ``x = (y × z)/‖y × z‖``. NaN for a zero direction or one parallel to the camera z axis."""
@@ -58,13 +70,12 @@ def seal_score(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> f
         return 0.0
     lz = local[ring, 2] - P.SEAL_Z_OFFSET
     theta = np.arctan2(local[ring, 1], local[ring, 0])
-    j = np.searchsorted(BIN_EDGES, theta, side="left")  # number of edges strictly below theta
-    valid = (j >= 1) & (j <= P.SEAL_BINS)
-    valid[valid] = theta[valid] < BIN_EDGES[j[valid]]  # strictly below the upper edge
+    b = bin_of(theta)
+    valid = b >= 0
     if not valid.any():
         return 0.0
     vz = np.full(P.SEAL_BINS, -np.inf)
-    np.maximum.at(vz, j[valid] - 1, lz[valid])
+    np.maximum.at(vz, b[valid], lz[valid])
     if np.isneginf(vz).any():
         return 0.0
     V = np.stack([RIM_X, RIM_Y, vz], axis=1)
@@ -119,10 +130,9 @@ def rim_heights(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
     rown = owner[ring]
     lz = lzz[ring] - P.SEAL_Z_OFFSET
     theta = np.arctan2(ly[ring], lx[ring])
-    j = np.searchsorted(BIN_EDGES, theta, side="left")  # edges strictly below theta
-    valid = (j >= 1) & (j <= P.SEAL_BINS)
-    valid[valid] = theta[valid] < BIN_EDGES[j[valid]]  # strictly below the upper edge
-    np.maximum.at(heights, rown[valid] * P.SEAL_BINS + (j[valid] - 1), lz[valid])
+    b = bin_of(theta)
+    valid = b >= 0
+    np.maximum.at(heights, rown[valid] * P.SEAL_BINS + b[valid], lz[valid])
     return heights.reshape(K, P.SEAL_BINS), failed, frame_ok
 
 

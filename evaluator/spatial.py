@@ -15,8 +15,9 @@ from scipy.spatial import cKDTree
 class VoxelIndex:
     """Points (M,3) bucketed into cubic voxels of ``cell`` metres.
 
-    ``points`` are stored in voxel order (``self.points``); ``starts``/``counts`` give each
-    voxel's slice; ``tree`` is a KD-tree over voxel centres.
+    The points are stored in voxel order, as one contiguous array per coordinate (``xyz``,
+    (3,M)); ``points`` is an (M,3) view of it. ``starts``/``counts`` give each voxel's slice;
+    ``tree`` is a KD-tree over voxel centres.
     """
 
     def __init__(self, points: np.ndarray, cell: float = 0.004) -> None:
@@ -29,12 +30,26 @@ class VoxelIndex:
         dims = keys.max(axis=0) + 1 if len(P) else np.ones(3, np.int64)
         lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
         order = np.argsort(lin, kind="stable")
-        self.points = P[order]
+        self.xyz = np.ascontiguousarray(P[order].T)
         uniq, self.starts, self.counts = np.unique(lin[order], return_index=True, return_counts=True)
         k = np.stack([uniq // (dims[1] * dims[2]), (uniq // dims[2]) % dims[1], uniq % dims[2]], axis=1)
         self.centres = (k + 0.5) * cell + lo
         self.tree = cKDTree(self.centres)
         self.half_diag = cell * np.sqrt(3) / 2
+
+    @property
+    def points(self) -> np.ndarray:
+        """(M,3) view of the stored points (voxel order)."""
+        return self.xyz.T
+
+    def transform(self, idx: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Points ``idx`` mapped by the 4×4 ``T`` the official way (``[P, 1] @ T.T``), (k,3)."""
+        homo = np.empty((idx.size, 4))
+        homo[:, 0] = self.xyz[0][idx]
+        homo[:, 1] = self.xyz[1][idx]
+        homo[:, 2] = self.xyz[2][idx]
+        homo[:, 3] = 1.0
+        return (homo @ np.asarray(T).T)[:, :3]
 
     def gather(self, voxels: np.ndarray) -> np.ndarray:
         """Indices into ``self.points`` of every point of the given voxels."""
@@ -46,11 +61,14 @@ class VoxelIndex:
         return offsets + np.arange(total)
 
     def near_lines(self, points: np.ndarray, dirs: np.ndarray, rho: float,
-                   t_min: float | None = None, t_max: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   t_min: float | None = None, t_max: float | None = None,
+                   ring_min: float | None = None, above: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """Points within ``rho`` of each line ``points[k] + t·dirs[k]`` (``dirs`` unit), filtered
         exactly in this (object) frame. With ``t_min``/``t_max``, only the part of the line with
         ``t_min ≤ t ≤ t_max`` is guaranteed to be covered (points a little outside it may be
-        included too).
+        included too). With ``ring_min``, points closer than ``ring_min`` to the line are dropped
+        unless they lie more than ``above`` along it (the seal test only looks at its rim ring and
+        at points high inside the cup).
 
         Returns ``(idx, owner)``: indices into ``self.points`` and the line each belongs to,
         grouped by line in increasing order.
@@ -105,13 +123,17 @@ class VoxelIndex:
             close &= va <= t_max + self.half_diag
         vown, vox = vown[close], vox[close]
         idx = self.gather(vox)
-        owner = np.repeat(vown, self.counts[vox])
-        # column-wise arithmetic (faster than reductions over (M,3) rows)
-        Q = self.points[idx]
-        qx = Q[:, 0] - points[:, 0][owner]
-        qy = Q[:, 1] - points[:, 1][owner]
-        qz = Q[:, 2] - points[:, 2][owner]
-        along = qx * dirs[:, 0][owner] + qy * dirs[:, 1][owner] + qz * dirs[:, 2][owner]
+        cnt = self.counts[vox]
+        owner = np.repeat(vown, cnt)
+        # column-wise arithmetic; per-line values are repeated (lines are grouped) rather than
+        # fancy-indexed
+        qx = self.xyz[0][idx] - np.repeat(points[vown, 0], cnt)
+        qy = self.xyz[1][idx] - np.repeat(points[vown, 1], cnt)
+        qz = self.xyz[2][idx] - np.repeat(points[vown, 2], cnt)
+        dv = dirs[vown]
+        along = qx * np.repeat(dv[:, 0], cnt) + qy * np.repeat(dv[:, 1], cnt) + qz * np.repeat(dv[:, 2], cnt)
         d2 = qx * qx + qy * qy + qz * qz - along * along
         keep = d2 < rho * rho
+        if ring_min is not None:
+            keep &= (d2 > ring_min * ring_min) | (along > above)
         return idx[keep], owner[keep]
