@@ -28,7 +28,7 @@ from evaluator.synth import cameras, catalogue, physics, writers
 from evaluator.synth.mesh import Mesh
 from evaluator.synth.presets import Preset, get_preset, pool_of_split
 from evaluator.synth.render import SceneRenderer
-from evaluator.synth.sampling import dense_cloud, model_cloud
+from evaluator.synth.sampling import dense_cloud, drop_points_inside_other_hulls, model_cloud
 
 GENERATOR_VERSION = "1"
 MIN_OBJECTS_KEPT = 3
@@ -56,6 +56,9 @@ def object_assets(obj_id: int) -> ObjectAssets:
     mesh = object_mesh(obj_id)
     rng = np.random.default_rng([catalogue.CATALOGUE_VERSION, obj_id, 7])
     points, normals = dense_cloud(mesh, rng)
+    if catalogue.catalogue()[obj_id].convex_parts:
+        keep = drop_points_inside_other_hulls(mesh, points)
+        points, normals = points[keep], normals[keep]
     return ObjectAssets(obj_id, mesh, points, normals, model_cloud(points))
 
 

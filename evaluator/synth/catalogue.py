@@ -8,6 +8,7 @@ Sizes are real sizes in metres (largest extent 4-20 cm).
 
 from __future__ import annotations
 
+import inspect
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ class ObjectSpec:
     kind: str  # "pybullet" or "procedural"
     size: float | tuple[float, float, float] | None  # target largest extent (m) or per-axis extents; None = as built
     build: Callable[[np.random.Generator], Mesh]
+    convex_parts: bool = False  # made of overlapping convex pieces: drop dense points inside other pieces
 
 
 def _pb(rel: str) -> Callable[[np.random.Generator], Mesh]:
@@ -48,7 +50,7 @@ def _pb(rel: str) -> Callable[[np.random.Generator], Mesh]:
 
 
 def _proc(fn: Callable[..., Mesh], *args, **kwargs) -> Callable[[np.random.Generator], Mesh]:
-    needs_rng = fn in (shapes.blob, shapes.perforate_box)
+    needs_rng = "rng" in inspect.signature(fn).parameters
 
     def build(rng: np.random.Generator) -> Mesh:
         return fn(*args, rng=rng, **kwargs) if needs_rng else fn(*args, **kwargs)
@@ -82,11 +84,11 @@ def _specs() -> list[ObjectSpec]:
         # --- seen: household meshes -------------------------------------------------------------
         ObjectSpec("duck", S, "pybullet", 0.11, _pb("duck.obj")),
         ObjectSpec("bunny", S, "pybullet", 0.11, _pb("bunny.obj")),
-        ObjectSpec("teddy", S, "pybullet", 0.13, _pb("teddy2_VHACD_CHs.obj")),
+        ObjectSpec("teddy", S, "pybullet", 0.13, _pb("teddy2_VHACD_CHs.obj"), convex_parts=True),
         ObjectSpec("torus", S, "pybullet", 0.10, _pb("torus/torus_textured.obj")),
         ObjectSpec("soccerball", S, "pybullet", 0.08, _pb("soccerball.obj")),
-        ObjectSpec("lego", S, "pybullet", 0.07, _pb("lego/lego.obj")),
-        ObjectSpec("jenga", S, "pybullet", (0.075, 0.025, 0.015), _pb("jenga/jenga.obj")),
+        ObjectSpec("lego", S, "pybullet", 0.09, _pb("lego/lego.obj")),
+        ObjectSpec("jenga", S, "pybullet", (0.12, 0.04, 0.025), _pb("jenga/jenga.obj")),
         ObjectSpec("domino", S, "pybullet", 0.08, _pb("domino/domino.obj")),
         ObjectSpec("mug", S, "pybullet", 0.10, _pb("objects/mug.obj")),
         ObjectSpec("toy_cylinder", S, "pybullet", 0.09, _pb("toys/cylinder.obj")),
@@ -107,18 +109,22 @@ def _specs() -> list[ObjectSpec]:
         ObjectSpec("pill_capsule", S, P, None, _proc(shapes.capsule, 0.025, 0.07)),
         ObjectSpec("marker_capsule", S, P, None, _proc(shapes.capsule, 0.018, 0.10)),
         ObjectSpec("pebble", S, P, None, _proc(shapes.blob, 0.035, amplitude=0.08, max_order=2)),
+        ObjectSpec("orange", S, P, None, _proc(shapes.blob, 0.037, amplitude=0.03, max_order=2)),
+        ObjectSpec("phone_box", S, P, None, _proc(shapes.box, (0.12, 0.07, 0.02))),
+        ObjectSpec("jar", S, P, None, _proc(shapes.cylinder, 0.035, 0.08)),
+        ObjectSpec("lotion_bottle", S, P, None, _proc(shapes.bottle, 0.033, 0.014, 0.13, shoulder=0.8)),
     ]
-    specs += [ObjectSpec(f"random_{i:03d}", S, "pybullet", 0.07 + 0.005 * (k % 8),
-                         _pb(f"random_urdfs/{i:03d}/{i:03d}.obj")) for k, i in enumerate(_random_urdfs(0, 12))]
+    specs += [ObjectSpec(f"random_{i:03d}", S, "pybullet", 0.11 + 0.005 * (k % 6),
+                         _pb(f"random_urdfs/{i:03d}/{i:03d}.obj")) for k, i in enumerate(_random_urdfs(0, 8))]
     M = "similar"
     specs += [
         # --- similar: shape variants of the seen objects ------------------------------------------
         ObjectSpec("duck_long", M, "pybullet", (0.13, 0.10, 0.09), _pb("duck.obj")),
         ObjectSpec("bunny_wide", M, "pybullet", (0.10, 0.13, 0.13), _pb("bunny.obj")),
-        ObjectSpec("teddy_small", M, "pybullet", 0.11, _pb("teddy2_VHACD_CHs.obj")),
+        ObjectSpec("teddy_small", M, "pybullet", 0.11, _pb("teddy2_VHACD_CHs.obj"), convex_parts=True),
         ObjectSpec("ball_oval", M, "pybullet", (0.085, 0.085, 0.07), _pb("soccerball.obj")),
-        ObjectSpec("lego_long", M, "pybullet", (0.08, 0.06, 0.07), _pb("lego/lego.obj")),
-        ObjectSpec("jenga_big", M, "pybullet", (0.09, 0.03, 0.018), _pb("jenga/jenga.obj")),
+        ObjectSpec("lego_long", M, "pybullet", (0.11, 0.08, 0.09), _pb("lego/lego.obj")),
+        ObjectSpec("jenga_big", M, "pybullet", (0.14, 0.045, 0.03), _pb("jenga/jenga.obj")),
         ObjectSpec("biscuit_box", M, P, None, _proc(shapes.box, (0.11, 0.08, 0.045))),
         ObjectSpec("spice_box", M, P, None, _proc(shapes.box, (0.13, 0.045, 0.04))),
         ObjectSpec("soup_can", M, P, None, _proc(shapes.cylinder, 0.032, 0.09)),
@@ -129,7 +135,7 @@ def _specs() -> list[ObjectSpec]:
         ObjectSpec("fat_capsule", M, P, None, _proc(shapes.capsule, 0.027, 0.08)),
         ObjectSpec("pebble_flat", M, P, None, _proc(shapes.blob, 0.038, amplitude=0.1, max_order=2, squash=(1, 1, 0.8))),
     ]
-    specs += [ObjectSpec(f"random_{i:03d}", M, "pybullet", 0.075 + 0.005 * (k % 6),
+    specs += [ObjectSpec(f"random_{i:03d}", M, "pybullet", 0.115 + 0.005 * (k % 6),
                          _pb(f"random_urdfs/{i:03d}/{i:03d}.obj")) for k, i in enumerate(_random_urdfs(100, 4))]
     N = "novel"
     specs += [
@@ -142,11 +148,11 @@ def _specs() -> list[ObjectSpec]:
         ObjectSpec("sponge_block", N, P, None, _proc(shapes.perforate_box, (0.08, 0.06, 0.035), holes=70, hole_radius=0.0045)),
         ObjectSpec("mesh_plate", N, P, None, _proc(shapes.perforate_box, (0.11, 0.08, 0.004), holes=90, hole_radius=0.005)),
         ObjectSpec("grate", N, P, None, _proc(shapes.perforate_box, (0.09, 0.09, 0.012), holes=80, hole_radius=0.004)),
-        ObjectSpec("bumpy_ball", N, P, None, _proc(shapes.blob, 0.03, amplitude=0.35, max_order=6, harmonics=10)),
+        ObjectSpec("bumpy_ball", N, P, None, _proc(shapes.blob, 0.03, amplitude=0.33, max_order=6, harmonics=10)),
         ObjectSpec("knobbly_root", N, P, None, _proc(shapes.blob, 0.028, amplitude=0.4, max_order=7, harmonics=12, squash=(1.6, 1, 0.8))),
-        ObjectSpec("spiky_fruit", N, P, None, _proc(shapes.blob, 0.032, amplitude=0.45, max_order=9, harmonics=14)),
-        ObjectSpec("gear", N, P, None, _proc(shapes.star_prism, 0.03, 0.05, 12, 0.25)),
-        ObjectSpec("star_prism", N, P, None, _proc(shapes.star_prism, 0.025, 0.08, 7, 0.35)),
+        ObjectSpec("spiky_fruit", N, P, None, _proc(shapes.blob, 0.034, amplitude=0.2, max_order=7, harmonics=10)),
+        ObjectSpec("gear", N, P, None, _proc(shapes.star_prism, 0.032, 0.05, 10, 0.08)),
+        ObjectSpec("star_prism", N, P, None, _proc(shapes.star_prism, 0.03, 0.08, 5, 0.15)),
         ObjectSpec("ring", N, P, None, _proc(shapes.torus, 0.04, 0.006)),
         ObjectSpec("bangle", N, P, None, _proc(shapes.torus, 0.03, 0.005)),
         ObjectSpec("small_nut", N, P, None, _proc(shapes.blob, 0.02, amplitude=0.3, max_order=5, harmonics=8)),

@@ -1,6 +1,6 @@
 """``suctionboard synth``: generate a synthetic benchmark, export its public part, print realism stats.
 
-    suctionboard synth --out DIR --preset {tiny,mini,standard} --seed S
+    suctionboard synth [--out DIR] --preset {tiny,mini,standard} --seed S
     suctionboard synth export-public --data DIR --out PUBLIC
     suctionboard synth stats --data DIR [--camera realsense] [--max-per-object 400]
 """
@@ -23,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("action", nargs="?", choices=ACTIONS, default="generate",
                    help="what to do (default: generate)")
-    p.add_argument("--out", help="output folder (generate, export-public)")
+    p.add_argument("--out", help="output folder (generate: default var/synth-<preset>-seed<S>; export-public)")
     p.add_argument("--data", help="dataset folder (export-public, stats)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="benchmark size (generate)")
     p.add_argument("--seed", type=int, default=0, help="random seed (generate)")
@@ -45,9 +45,10 @@ def _need(args: argparse.Namespace, *names: str) -> bool:
 def run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
     if args.action == "generate":
-        if not _need(args, "out"):
-            return 2
         from evaluator.synth import generate
+
+        if args.out is None:
+            args.out = f"var/synth-{args.preset}-seed{args.seed}"
 
         t0 = time.perf_counter()
         out = generate(args.out, preset=args.preset, seed=args.seed, progress=progress)

@@ -35,7 +35,7 @@ PRESETS: dict[str, Preset] = {
         name="standard",
         splits={"train": list(range(0, 10)), "test_seen": list(range(100, 130)),
                 "test_similar": list(range(130, 160)), "test_novel": list(range(160, 190))},
-        views=16, image_size=(1280, 720), objects_per_scene=(5, 12), all_objects=True,
+        views=8, image_size=(1280, 720), objects_per_scene=(5, 12), all_objects=True,
     ),
 }
 

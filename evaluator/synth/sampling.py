@@ -93,3 +93,43 @@ def dense_cloud(mesh: Mesh, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
 def model_cloud(dense_points: np.ndarray) -> np.ndarray:
     """The ``nontextured.ply`` point cloud: the dense cloud thinned to ~:data:`MODEL_SPACING` (m)."""
     return dense_points[thin_to_voxels(dense_points, MODEL_SPACING)]
+
+
+def component_labels(mesh: Mesh) -> np.ndarray:
+    """Connected-component label of every triangle (triangles sharing a vertex are connected), (F,)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = len(mesh.triangles)
+    rows = np.repeat(np.arange(f), 3)
+    graph = coo_matrix((np.ones(3 * f), (rows, mesh.triangles.ravel())), shape=(f, len(mesh.vertices))).tocsr()
+    _, vert_label = connected_components(graph.T @ graph, directed=False)
+    return vert_label[mesh.triangles[:, 0]]
+
+
+def drop_points_inside_other_hulls(mesh: Mesh, points: np.ndarray, tol: float = 2e-4) -> np.ndarray:
+    """Mask (M,) of surface points NOT strictly inside another component's convex hull.
+
+    For meshes made of overlapping convex pieces (a V-HACD decomposition such as pybullet's teddy),
+    the sampled surface of one piece runs through the inside of the others; those points are not on
+    the object's outer surface. ``tol`` (m) keeps points on or near a hull face.
+    """
+    from scipy.spatial import ConvexHull
+
+    labels = component_labels(mesh)
+    keep = np.ones(len(points), dtype=bool)
+    for lab in np.unique(labels):
+        verts = mesh.vertices[np.unique(mesh.triangles[labels == lab])]
+        if len(verts) < 4:
+            continue
+        try:
+            eq = ConvexHull(verts).equations  # (K,4): n.x + d <= 0 inside
+        except Exception:  # degenerate (flat) piece
+            continue
+        lo, hi = verts.min(axis=0) - tol, verts.max(axis=0) + tol
+        cand = np.flatnonzero(keep & np.all((points > lo) & (points < hi), axis=1))
+        if len(cand) == 0:
+            continue
+        inside = np.all(points[cand] @ eq[:, :3].T + eq[:, 3] < -tol, axis=1)
+        keep[cand[inside]] = False
+    return keep

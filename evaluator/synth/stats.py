@@ -45,15 +45,21 @@ def histogram(values: np.ndarray) -> np.ndarray:
     return counts / max(len(v), 1)
 
 
-def scene_scores(root: Path, scene_id: int, camera: str, max_per_object: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Seal, wrench and combined scores of the sampled candidates of one scene (view 0)."""
+def scene_scores(root: Path, scene_id: int, camera: str, max_per_object: int, rng: np.random.Generator,
+                 dataset=None) -> dict[str, np.ndarray]:
+    """Seal, wrench and combined scores (each (K,) float64) of the sampled candidates of one scene.
+
+    Scored in the camera frame of view 0; at most ``max_per_object`` random candidates per object.
+    ``dataset``: an open :class:`evaluator.dataset.Dataset` of ``root`` (opened when omitted).
+    """
     from evaluator.collision import collision_mask
     from evaluator.dataset import Dataset, table_points
     from evaluator.geometry import transform_points
     from evaluator.seal import seal_scores
     from evaluator.wrench import gravity_in_camera, wrench_scores
 
-    ds = Dataset(root)
+    root = Path(root)
+    ds = dataset if dataset is not None else Dataset(root)
     gt = ds.load_scene(scene_id, camera, views=1)
     T_tc = gt.table_to_camera[0]
     pose = [np.asarray(p, dtype=np.float64) for p in gt.poses[0]]
@@ -85,16 +91,17 @@ def realism_stats(root: str | Path, camera: str = "realsense", max_per_object: i
     """``{split: {metric: [5 shares]}}`` over every scene of the dataset, plus ``"n"`` candidates."""
     from tqdm import tqdm
 
-    from evaluator.dataset import load_manifest
+    from evaluator.dataset import Dataset
 
     root = Path(root)
-    manifest = load_manifest(root)
+    dataset = Dataset(root)
+    manifest = dataset.manifest
     rng = np.random.default_rng(0)
     result: dict[str, dict[str, list[float]]] = {}
     jobs = [(split, s) for split in ("train", *P.TEST_SPLITS) for s in manifest.splits.get(split, [])]
     per_split: dict[str, dict[str, list[np.ndarray]]] = {}
     for split, scene_id in tqdm(jobs, desc="stats", unit="scene", disable=not progress):
-        scores = scene_scores(root, scene_id, camera, max_per_object, rng)
+        scores = scene_scores(root, scene_id, camera, max_per_object, rng, dataset)
         acc = per_split.setdefault(split, {m: [] for m in METRICS})
         for m in METRICS:
             acc[m].append(scores[m])

@@ -1,0 +1,147 @@
+"""Unit tests of the generator's geometry: shapes, sampling, quaternions, file writers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evaluator.synth import shapes
+from evaluator.synth.mesh import Mesh, surface_area, triangle_normals
+from evaluator.synth.sampling import DENSE_MIN_DENSITY, dense_cloud, model_cloud, orient_outward
+from evaluator.synth.writers import annotation_xml, encode_png, matrix_to_quaternion
+
+
+@pytest.fixture(scope="module")
+def box_cloud():
+    mesh = orient_outward(shapes.box((0.08, 0.06, 0.04)))
+    points, normals = dense_cloud(mesh, np.random.default_rng(3))
+    return mesh, points, normals
+
+
+def test_dense_cloud_density_and_normals(box_cloud):
+    mesh, points, normals = box_cloud
+    assert abs(surface_area(mesh) - 2 * (0.08 * 0.06 + 0.08 * 0.04 + 0.06 * 0.04)) < 1e-12
+    top = points[:, 2] > 0.02 - 1e-9
+    assert top.sum() / (80 * 60) >= DENSE_MIN_DENSITY  # points per mm^2 on one face
+    # every point lies on the box surface and its normal points out of it
+    assert np.all(np.abs(points).max(axis=0) <= np.array([0.04, 0.03, 0.02]) + 1e-12)
+    assert np.allclose(normals[top], [0, 0, 1])
+    assert np.all((normals * points).sum(axis=1) > 0)
+
+
+def test_dense_cloud_is_even_on_a_face(box_cloud):
+    """Blue-noise-like: on a 1 mm grid of the top face, no cell is empty and none is crowded."""
+    _, points, _ = box_cloud
+    top = points[points[:, 2] > 0.02 - 1e-9]
+    cells = np.floor((top[:, :2] + [0.04, 0.03]) / 0.001).astype(int)
+    counts = np.bincount(cells[:, 0] * 60 + cells[:, 1], minlength=80 * 60)
+    assert counts.min() >= 2 and counts.max() <= 16
+
+
+def test_flat_face_gives_a_perfect_seal(box_cloud):
+    """With every seal-ring bin populated, a suction on the middle of a flat face scores ~1."""
+    from evaluator.seal import seal_scores
+
+    _, points, _ = box_cloud
+    p = np.array([[0.0, 0.0, 0.02], [0.005, -0.004, 0.02], [0.0, 0.0, -0.02]])
+    d = np.array([[0.0, 0.001, 1.0], [0.0, 0.001, 1.0], [0.0, 0.001, -1.0]])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    s = seal_scores(p, d, points)
+    assert np.all(s > 0.95), s
+    # on an edge the ring is half empty: seal fails
+    assert seal_scores(np.array([[0.04, 0.0, 0.02]]), np.array([[0.0, 0.001, 1.0]]), points)[0] == 0.0
+
+
+def test_model_cloud_spacing(box_cloud):
+    _, points, _ = box_cloud
+    model = model_cloud(points)
+    assert 2500 < len(model) < 20000  # ~2 mm spacing over 208 cm^2
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(model).query(model, k=2)
+    assert np.median(dist[:, 1]) > 0.001
+
+
+def test_orient_outward_repairs_flipped_winding():
+    mesh = shapes.cylinder(0.03, 0.1)
+    flipped = Mesh(mesh.vertices, mesh.triangles[:, [0, 2, 1]])
+    fixed = orient_outward(flipped)
+    cent = fixed.vertices[fixed.triangles].mean(axis=1)
+    assert np.all((triangle_normals(fixed) * cent).sum(axis=1) > 0)
+
+
+def test_procedural_shapes_are_closed_and_sized():
+    rng = np.random.default_rng(0)
+    for mesh, extent in [
+        (shapes.cylinder(0.03, 0.1), (0.06, 0.06, 0.1)),
+        (shapes.bottle(0.03, 0.012, 0.16), (0.06, 0.06, 0.16)),
+        (shapes.capsule(0.02, 0.1), (0.04, 0.04, 0.14)),
+        (shapes.torus(0.04, 0.006), (0.092, 0.092, 0.012)),
+    ]:
+        assert np.allclose(mesh.extent, extent, atol=2e-3), (mesh.extent, extent)
+        assert np.isfinite(mesh.vertices).all()
+    holes = shapes.perforate_box((0.1, 0.06, 0.004), rng, holes=20, hole_radius=0.004)
+    assert surface_area(holes) < surface_area(shapes.box((0.1, 0.06, 0.004), cell=0.0015)) - 20 * 0.5 * np.pi * 0.004**2
+
+
+def test_quaternion_round_trip_through_the_protocol_decoder():
+    from evaluator.geometry import pose_from_annotation
+
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w, x, y, z = q
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        qq = matrix_to_quaternion(R)
+        assert qq[0] >= 0 and np.allclose(np.abs(qq), np.abs(q))
+        pose = pose_from_annotation(np.array([0.1, -0.2, 0.5]), np.round(qq, 4))
+        assert np.abs(pose[:3, :3] - R).max() < 5e-4
+
+
+def test_annotation_xml_matches_the_official_format(golden_dir):
+    import xml.etree.ElementTree as ET
+
+    golden = (golden_dir / "tiny/dataset/scenes/scene_0100/realsense/annotations/0000.xml").read_text()
+    pose = np.eye(4)
+    pose[:3, 3] = [-0.1136, -0.0314, 0.56]
+    ours = annotation_xml([17], pose[None])
+    g_obj, o_obj = ET.fromstring(golden)[0], ET.fromstring(ours)[0]
+    assert [c.tag for c in g_obj] == [c.tag for c in o_obj]
+    assert o_obj[3].text == "-0.1136 -0.0314 0.5600" and o_obj[4].text == "1.0000 0.0000 0.0000 0.0000"
+    assert ours.splitlines()[:4] == golden.splitlines()[:4]
+
+
+def test_png_encoder_round_trips():
+    import zlib
+
+    img = np.random.default_rng(0).integers(0, 65535, size=(5, 7)).astype(np.uint16)
+    data = encode_png(img)
+    assert data.startswith(b"\x89PNG")
+    idat = data[data.index(b"IDAT") + 4: data.index(b"IEND") - 8]
+    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(5, 1 + 14)
+    assert np.all(raw[:, 0] == 0)
+    assert np.array_equal(raw[:, 1:].copy().view(">u2").astype(np.uint16), img)
+
+
+def test_catalogue_pools_sizes_and_nan_mesh():
+    from evaluator.synth import catalogue as C
+    from evaluator.synth.builder import object_mesh
+
+    cat = C.catalogue()
+    assert len(cat) >= 60
+    sizes = {p: len(C.pool_ids(p)) for p in C.POOLS}
+    assert sizes["seen"] >= 30 and sizes["similar"] >= 12 and sizes["novel"] >= 12
+    assert sum(1 for s in cat if s.kind == "pybullet") >= 20
+    assert not C.random_urdf_valid(168)  # the all-NaN mesh of pybullet_data is detected
+    assert C.random_urdf_valid(0)
+    assert not any(s.name == "random_168" for s in cat)
+    for obj_id in range(len(cat)):
+        mesh = object_mesh(obj_id)
+        ext = mesh.extent
+        assert np.isfinite(mesh.vertices).all()
+        assert C.MIN_EXTENT - 1e-3 <= ext.max() <= C.MAX_EXTENT + 1e-9, (cat[obj_id].name, ext)
+        assert surface_area(mesh) <= C.MAX_AREA + 1e-9
+        assert np.abs(0.5 * (mesh.vertices.max(0) + mesh.vertices.min(0))).max() < 1e-9  # bbox-centred
