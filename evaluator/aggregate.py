@@ -52,7 +52,7 @@ def bootstrap_ci(res: np.ndarray, n_boot: int = 1000, seed: int = 0, alpha: floa
     """
     res = np.asarray(res, dtype=np.float64)
     S = res.shape[0]
-    if S == 0:
+    if S == 0 or n_boot <= 0:
         return {name: [float("nan"), float("nan")] for name in P.METRIC_NAMES}
     # every scene of a stack has the same number of views, so the pooled mean over a resample is
     # the mean of its scenes' metrics

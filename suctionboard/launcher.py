@@ -99,10 +99,11 @@ def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cam
     for camera in cameras:
         for name, (method, description) in BASELINES.items():
             dump = out_dir / f"{name}-{camera}"
-            if not (dump / ".complete").is_file():
+            marker = dump.with_name(dump.name + ".complete")
+            if not marker.is_file():
                 print(f"  computing baseline {name} / {camera} ...", flush=True)
                 run_baseline(name, data=data_root, camera=camera, out=dump, workers=workers, progress=False)
-                (dump / ".complete").write_text("ok\n")
+                marker.write_text("ok\n")
             archive = out_dir / f"{name}-{camera}.zip"
             if not archive.is_file():
                 pack_submission(dump, archive, camera=camera)

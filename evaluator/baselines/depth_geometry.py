@@ -28,14 +28,12 @@ def backproject(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
 
 def box_sum(values: np.ndarray, radius: int) -> np.ndarray:
     """Sum of ``values`` (H, W[, C]) over the (2r+1)×(2r+1) window around each pixel (zero outside)."""
-    height, width = values.shape[:2]
-    pad = [(radius + 1, radius)] + [(radius + 1, radius)] + [(0, 0)] * (values.ndim - 2)
-    integral = np.pad(values, pad).cumsum(axis=0).cumsum(axis=1)
+    from scipy.ndimage import uniform_filter
+
     size = 2 * radius + 1
-    return (integral[size:size + height, size:size + width]
-            - integral[:height, size:size + width]
-            - integral[size:size + height, :width]
-            + integral[:height, :width])
+    values = np.asarray(values, dtype=np.float64)
+    sizes = (size, size) + (1,) * (values.ndim - 2)
+    return uniform_filter(values, size=sizes, mode="constant", cval=0.0) * float(size * size)
 
 
 def estimate_normals(
@@ -70,7 +68,10 @@ def estimate_normals(
     z = centre[..., 2]
     for neighbour in (left, right, up, down):
         inner_ok &= np.abs(neighbour[..., 2] - z) < max_jump
-    n = np.cross(down - up, right - left)
+    a, b = down - up, right - left
+    n = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                  a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                  a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # a × b
     norm = np.linalg.norm(n, axis=-1)
     inner_ok &= norm > 0
     n = n / np.where(norm > 0, norm, 1.0)[..., None]

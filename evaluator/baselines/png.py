@@ -72,6 +72,10 @@ def decode_png(data: bytes) -> np.ndarray:
 
 def _unfilter(filters: np.ndarray, rows: np.ndarray, bpp: int) -> np.ndarray:
     """Undo the per-row PNG filters; rows is (H, stride) uint8."""
+    if np.any(filters > 4):
+        raise ValueError(f"bad PNG filter type {int(filters.max())}")
+    if np.any(filters >= 3):
+        return _unfilter_wavefront(filters, rows, bpp)
     height, stride = rows.shape
     out = np.empty_like(rows)
     prior = np.zeros(stride, dtype=np.uint8)
@@ -82,31 +86,34 @@ def _unfilter(filters: np.ndarray, rows: np.ndarray, bpp: int) -> np.ndarray:
             cur = line.copy()
         elif kind == 1:  # Sub: running sum per byte lane, modulo 256
             cur = np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.uint8).reshape(-1)
-        elif kind == 2:  # Up
+        else:  # Up
             cur = line + prior
-        elif kind in (3, 4):
-            cur = _unfilter_sequential(kind, line, prior, bpp)
-        else:
-            raise ValueError(f"bad PNG filter type {kind}")
         out[y] = cur
         prior = cur
     return out
 
 
-def _unfilter_sequential(kind: int, line: np.ndarray, prior: np.ndarray, bpp: int) -> np.ndarray:
-    """Average (3) and Paeth (4) filters: each pixel depends on the reconstructed one to its left."""
-    cur = np.zeros(line.size, dtype=np.int32)
-    up = prior.astype(np.int32)
-    filt = line.astype(np.int32)
-    for x in range(0, line.size, bpp):
-        a = cur[x - bpp:x] if x else np.zeros(bpp, dtype=np.int32)
-        b = up[x:x + bpp]
-        if kind == 3:
-            pred = (a + b) // 2
-        else:
-            c = up[x - bpp:x] if x else np.zeros(bpp, dtype=np.int32)
-            p = a + b - c
-            pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
-            pred = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
-        cur[x:x + bpp] = (filt[x:x + bpp] + pred) & 0xFF
-    return cur.astype(np.uint8)
+def _unfilter_wavefront(filters: np.ndarray, rows: np.ndarray, bpp: int) -> np.ndarray:
+    """Any mix of the five filters, Average (3) and Paeth (4) included.
+
+    Pixel (y, x) depends on its left (a), upper (b) and upper-left (c) reconstructed neighbours, so all
+    pixels of one anti-diagonal y + x = const are independent: H + W vectorised steps instead of H·W.
+    """
+    height, stride = rows.shape
+    width = stride // bpp
+    filt = rows.reshape(height, width, bpp).astype(np.int32)
+    kinds = filters.astype(np.int64)
+    out = np.zeros((height + 1, width + 1, bpp), dtype=np.int32)  # row 0 and column 0 are the zero border
+    for diagonal in range(height + width - 1):
+        ys = np.arange(max(0, diagonal - width + 1), min(height, diagonal + 1))
+        xs = diagonal - ys
+        a = out[ys + 1, xs]
+        b = out[ys, xs + 1]
+        c = out[ys, xs]
+        p = a + b - c
+        pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+        paeth = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+        kind = kinds[ys][:, None]
+        pred = np.select([kind == 1, kind == 2, kind == 3, kind == 4], [a, b, (a + b) >> 1, paeth], 0)
+        out[ys + 1, xs + 1] = (filt[ys, xs] + pred) & 0xFF
+    return out[1:, 1:].reshape(height, stride).astype(np.uint8)
