@@ -1,0 +1,197 @@
+"""Service throughput: one camera's full submission uploaded and scored through server + workers.
+
+For each worker count N (default 1 and 2) this starts, in a fresh temp dir: a ``redis-server``, a
+migrated SQLite database, ``suctionboard serve`` (uvicorn) and N ``suctionboard worker
+--concurrency 1`` processes; registers the benchmark, uploads the Normal-STD baseline of the
+synthetic dataset over HTTP and waits until the submission is finished. It prints the wall time
+(upload start -> finished), views/s, scenes/s and the speed-up of 2 worker processes over 1, and
+checks that every run gives identical metrics (with ``--check``, also identical to
+``evaluator.evaluate.evaluate`` on the same files).
+
+    python bench/service_throughput.py                     # standard preset (90 test scenes)
+    python bench/service_throughput.py --preset mini       # 9 test scenes, quick
+    python bench/service_throughput.py --data DIR          # an existing dataset folder
+
+Datasets and baseline submissions are cached under ``--cache`` (default
+``/tmp/suctionboard-bench``) keyed by preset and seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from tests.fixtures.services import RedisServer, free_port, service_env, start_worker, wait_for  # noqa: E402
+
+
+def _cli(env: dict[str, str], *args: str) -> str:
+    out = subprocess.run([sys.executable, "-m", "suctionboard.cli", *args], env=env, cwd=REPO_ROOT,
+                         check=True, capture_output=True, text=True)
+    return out.stdout
+
+
+def ensure_dataset(preset: str, seed: int, cache: Path, data: Path | None, progress: bool,
+                   camera: str, full: bool) -> Path:
+    """The dataset folder: ``data``, or the preset generated once into the cache. Unless ``full``,
+    only what the service scores is generated — the preset's TEST scenes for ``camera`` (same
+    scenes, views, image size and clutter; no train scenes, no second camera)."""
+    if data is not None:
+        return data
+    import dataclasses
+
+    from evaluator.synth import generate
+    from evaluator.synth.presets import get_preset
+
+    cfg = get_preset(preset)
+    if not full:
+        cfg = dataclasses.replace(cfg, splits={k: v for k, v in cfg.splits.items() if k != "train"},
+                                  cameras=(camera,))
+    out = cache / (f"synth-{preset}-seed{seed}" if full else f"synth-{preset}-{camera}-test-seed{seed}")
+    if not (out / "benchmark.json").is_file():
+        print(f"generating the {preset!r} synthetic dataset into {out} (once) ...", flush=True)
+        t0 = time.perf_counter()
+        generate(out, preset=cfg, seed=seed, progress=progress)
+        print(f"  generated in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+def ensure_submission(dataset: Path, camera: str, cache: Path, progress: bool) -> Path:
+    folder = cache / f"sub-{dataset.name}-normal-std-{camera}"
+    archive = folder.with_suffix(".zip")
+    if archive.is_file():
+        return archive
+    from evaluator.baselines import run_baseline
+
+    print(f"writing the Normal-STD baseline submission into {folder} (once) ...", flush=True)
+    t0 = time.perf_counter()
+    run_baseline("normal-std", data=dataset, camera=camera, out=folder, workers=2, progress=progress)
+    print(f"  written in {time.perf_counter() - t0:.0f} s", flush=True)
+    tmp = archive.with_suffix(".zip.part")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+        for path in sorted(folder.rglob("*.npz")):
+            zf.write(path, path.relative_to(folder).as_posix())
+    tmp.replace(archive)
+    return archive
+
+
+def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout: float,
+             keep: bool) -> dict[str, Any]:
+    """Server + ``n_workers`` worker processes in a fresh temp dir; returns timings and the summary."""
+    import httpx
+
+    base = Path(tempfile.mkdtemp(prefix=f"sb-bench-{n_workers}w-"))
+    redis = RedisServer(base, free_port())
+    redis.start()
+    port = free_port()
+    settings = {"data_dir": base / "var", "broker_url": redis.url(0)}
+    env = service_env(settings)
+    workers = []
+    server = None
+    try:
+        _cli(env, "db", "upgrade")
+        token = _cli(env, "admin", "create-user", "bench").strip().splitlines()[-1].strip()
+        _cli(env, "admin", "add-benchmark", "--name", "bench", "--root", str(dataset))
+        server_log = open(base / "server.log", "wb")  # noqa: SIM115
+        server = subprocess.Popen([sys.executable, "-m", "suctionboard.cli", "serve", "--port", str(port),
+                                   "--no-upgrade"], env=env, cwd=REPO_ROOT, stdout=server_log,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
+        url = f"http://127.0.0.1:{port}"
+        wait_for(lambda: httpx.get(f"{url}/api/v1/health", timeout=2).status_code == 200, 60, 0.2, "the server")
+        for i in range(n_workers):
+            workers.append(start_worker(env, base / f"worker-{i}.log", concurrency=1, beat=(i == 0)))
+        headers = {"Authorization": f"Bearer {token}"}
+        t0 = time.perf_counter()
+        with open(archive, "rb") as fh:
+            r = httpx.post(f"{url}/api/v1/submissions", headers=headers, timeout=600,
+                           files={"file": (archive.name, fh, "application/zip")},
+                           data={"benchmark": "bench", "camera": camera, "method_name": "Normal-STD"})
+        r.raise_for_status()
+        sid = r.json()["id"]
+        t_uploaded = time.perf_counter()
+
+        def done() -> dict[str, Any] | None:
+            body = httpx.get(f"{url}/api/v1/submissions/{sid}", headers=headers, timeout=10).json()
+            return body if body["status"] in ("finished", "failed", "cancelled") else None
+
+        body = wait_for(done, timeout, 1.0, f"submission {sid} to finish")
+        wall = time.perf_counter() - t0
+        if body["status"] != "finished":
+            raise SystemExit(f"submission ended {body['status']}: {body.get('status_reason')}")
+        n_scenes = int(body["progress"]["total"])
+        views = n_scenes * int(json.loads((dataset / "benchmark.json").read_text())["views_per_scene"])
+        return {"workers": n_workers, "wall_s": wall, "upload_s": t_uploaded - t0, "scenes": n_scenes,
+                "views": views, "views_per_s": views / wall, "scenes_per_s": n_scenes / wall,
+                "overall": body["results"]["splits"]["all"]["metrics"], "dir": str(base)}
+    finally:
+        for w in workers:
+            w.kill()
+        if server is not None:
+            server.terminate()
+            server.wait(timeout=20)
+        redis.stop()
+        if not keep:
+            shutil.rmtree(base, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="standard", help="synthetic preset (default standard)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", type=Path, default=None, help="use this dataset folder instead of generating one")
+    p.add_argument("--camera", default="realsense")
+    p.add_argument("--workers", default="1,2", help="comma-separated worker-process counts (default 1,2)")
+    p.add_argument("--cache", type=Path, default=Path(os.environ.get("SUCTIONBOARD_BENCH_CACHE", "/tmp/suctionboard-bench")))
+    p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait per run")
+    p.add_argument("--keep", action="store_true", help="keep each run's temp dir (logs, database)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--full-dataset", action="store_true",
+                   help="generate the whole preset (train scenes, both cameras), not only the scored test scenes")
+    p.add_argument("--check", action="store_true", help="also compare with evaluator.evaluate.evaluate (offline)")
+    args = p.parse_args(argv)
+
+    args.cache.mkdir(parents=True, exist_ok=True)
+    progress = not args.no_progress
+    dataset = ensure_dataset(args.preset, args.seed, args.cache, args.data, progress, args.camera, args.full_dataset)
+    archive = ensure_submission(dataset, args.camera, args.cache, progress)
+    print(f"dataset {dataset}\nsubmission {archive} ({archive.stat().st_size / 1e6:.1f} MB)\n", flush=True)
+    runs = []
+    for n in [int(x) for x in args.workers.split(",") if x.strip()]:
+        r = run_once(n, dataset, archive, args.camera, args.timeout, args.keep)
+        runs.append(r)
+        print(f"{n} worker process(es): wall {r['wall_s']:.1f} s (upload {r['upload_s']:.1f} s), "
+              f"{r['views']} views, {r['scenes']} scenes -> {r['views_per_s']:.2f} views/s, "
+              f"{r['scenes_per_s']:.3f} scenes/s, AP {r['overall']['AP']:.6f}", flush=True)
+    aps = {json.dumps(r["overall"], sort_keys=True) for r in runs}
+    if len(aps) != 1:
+        print("ERROR: runs disagree on the metrics", file=sys.stderr)
+        return 1
+    if args.check:
+        from evaluator.evaluate import evaluate
+
+        folder = archive.with_suffix("")
+        ev = evaluate(dataset, folder, args.camera, workers=2, progress=progress, n_boot=10)
+        diff = max(abs(ev.summary["overall"][k] - runs[0]["overall"][k]) for k in ev.summary["overall"])
+        print(f"offline evaluate(): AP {ev.summary['overall']['AP']:.6f}; max |difference| {diff:.3g}")
+        if diff > 1e-12:
+            print("ERROR: the service disagrees with evaluate()", file=sys.stderr)
+            return 1
+    by_n = {r["workers"]: r for r in runs}
+    if 1 in by_n and 2 in by_n:
+        print(f"speed-up of 2 worker processes over 1: {by_n[1]['wall_s'] / by_n[2]['wall_s']:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,355 @@
+"""The worker's steps as plain functions over the database (the Celery tasks in ``tasks.py`` wrap them).
+
+    prepare(): uploaded -> validating -> (validator on the stored archive) -> queued | failed
+    score():   queued -> running (first scene); score one scene; upsert its row; count rows
+    finish():  all scene rows present -> per-split results, bootstrap CIs -> finished
+
+Every step locks the submission row first (``results.lock_submission``), checks the run number
+and status, and does nothing for cancelled, finished or superseded runs. Long computations
+(validation, scoring, bootstrap) run OUTSIDE database transactions; the result is written in a
+short locked transaction that re-checks the status. Completion is decided in the same
+transaction that inserts a scene row (count of this run's rows == number of scenes), so the last
+scene to finish triggers aggregation without a chord callback that a dead worker could lose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.db import session_scope
+from server.models import TERMINAL_STATUSES, Benchmark, SceneResult, Submission
+from server.settings import Settings
+from server.states import transition
+from worker import results
+from worker.cache import process_cache
+from worker.errors import TRANSIENT_ERRORS, PermanentFailure, Stop
+
+__all__ = ["Job", "Plan", "PermanentFailure", "Stop", "fail", "finish", "prepare", "score"]
+
+log = logging.getLogger(__name__)
+
+#: seconds between heartbeat / cancellation checks while a scene is being scored
+HEARTBEAT_EVERY_S = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """What a step needs to know about a submission, copied out of the database session."""
+
+    submission_id: int
+    run: int
+    status: str
+    camera: str
+    archive: Path
+    root: str
+    gt_sha256: str | None
+    manifest: dict[str, Any]
+    views_per_scene: int
+    scenes: dict[int, str]  # scene id -> test split, for the submission's selected splits
+
+    @property
+    def scene_ids(self) -> list[int]:
+        return sorted(self.scenes)
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays turned into plain Python (for JSON columns)."""
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    return obj
+
+
+def archive_path(settings: Settings, stored: str | None) -> Path:
+    """Absolute path of a stored archive (relative paths are under ``settings.archives_dir``)."""
+    if not stored:
+        raise PermanentFailure("the submission has no stored archive")
+    path = Path(stored)
+    return path if path.is_absolute() else settings.archives_dir / path
+
+
+def selected_scenes(benchmark: Benchmark, submission: Submission) -> dict[int, str]:
+    """Scene id -> split for the splits the submission covers (all test splits if none listed)."""
+    wanted = list(submission.splits or []) or list(benchmark.splits)
+    out: dict[int, str] = {}
+    for split in wanted:
+        for scene_id in benchmark.splits.get(split, []):
+            out[int(scene_id)] = split
+    return out
+
+
+def _job(settings: Settings, session: Any, sub: Submission) -> Job:
+    bench = session.get(Benchmark, sub.benchmark_id)
+    return Job(
+        submission_id=sub.id, run=sub.run, status=sub.status, camera=sub.camera,
+        archive=archive_path(settings, sub.archive_path), root=bench.root, gt_sha256=bench.gt_sha256,
+        manifest=dict(bench.manifest), views_per_scene=int(bench.views_per_scene),
+        scenes=selected_scenes(bench, sub),
+    )
+
+
+def _current(session: Any, submission_id: int, run: int, statuses: set[str]) -> Submission | None:
+    """The locked submission if it is still at ``run`` and in one of ``statuses``, else None."""
+    sub = results.lock_submission(session, submission_id)
+    if sub is None or sub.run != run or sub.status not in statuses:
+        return None
+    return sub
+
+
+def fail(settings: Settings, submission_id: int, run: int, reason: str) -> bool:
+    """Move a live run to ``failed`` with ``reason``; False if it was already terminal/superseded."""
+    with session_scope(settings) as s:
+        sub = results.lock_submission(s, submission_id)
+        if sub is None or sub.run != run or sub.status in TERMINAL_STATUSES:
+            return False
+        transition(s, sub, "failed", reason[:2000])
+        log.warning("submission %s run %s failed: %s", submission_id, run, reason)
+        return True
+
+
+# --------------------------------------------------------------------------------------------
+# prepare: validation
+# --------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """What ``prepare`` decided: scene tasks to send, and whether the run is ready to aggregate."""
+
+    scenes: list[int]
+    aggregate: bool = False
+
+
+def _validation_reason(report: Any) -> str:
+    """``validation failed: <every error kind with its count>`` (the validator's one-line summary)."""
+    errors = list(getattr(report, "errors", []))
+    total = sum(int(getattr(e, "count", 1) or 1) for e in errors)
+    line = report.summary() if hasattr(report, "summary") else "; ".join(e.message for e in errors)
+    return f"validation failed ({total} problem(s) in {len(errors)} kind(s)): {line}"[:2000]
+
+
+def prepare(settings: Settings, submission_id: int, run: int) -> Plan:
+    """Validate the stored archive (uploaded/validating) or plan the missing scenes (queued/running)."""
+    with session_scope(settings) as s:
+        sub = _current(s, submission_id, run, {"uploaded", "validating", "queued", "running"})
+        if sub is None:
+            return Plan([])
+        if sub.status in ("queued", "running"):  # re-delivery or re-queue: only what is missing
+            job = _job(settings, s, sub)
+            done = results.scene_ids_done(s, submission_id, run)
+            missing = [sid for sid in job.scene_ids if sid not in done]
+            return Plan(missing, aggregate=not missing and sub.status == "running")
+        if sub.status == "uploaded":
+            transition(s, sub, "validating")
+        try:
+            job = _job(settings, s, sub)
+        except PermanentFailure as exc:
+            transition(s, sub, "failed", str(exc))
+            return Plan([])
+
+    report = _run_validator(settings, job)
+
+    with session_scope(settings) as s:
+        sub = _current(s, submission_id, run, {"validating"})
+        if sub is None:
+            return Plan([])
+        sub.validation_report = jsonable(report.to_dict())
+        if not report.ok:
+            transition(s, sub, "failed", _validation_reason(report))
+            return Plan([])
+        sub.progress_total = len(job.scenes)
+        sub.progress_done = results.count_scene_results(s, submission_id, run)
+        transition(s, sub, "queued")
+        return Plan(job.scene_ids)
+
+
+def _run_validator(settings: Settings, job: Job) -> Any:
+    from evaluator.dataset import Manifest
+    from evaluator.validate import validate_submission
+
+    if not job.archive.is_file():
+        raise PermanentFailure(f"stored archive not found on the server: {job.archive}")
+    scenes = {sid: job.views_per_scene for sid in job.scene_ids}
+    watchdog = _Watchdog(settings, job.submission_id, job.run, {"validating"})
+    try:
+        return validate_submission(job.archive, camera=job.camera, scenes=scenes,
+                                   max_rows=settings.max_rows_per_view, manifest=Manifest.from_dict(job.manifest),
+                                   on_file=lambda _done, _total: watchdog.check())
+    except (Stop, *TRANSIENT_ERRORS):
+        raise
+    except Exception as exc:  # noqa: BLE001 - the validator reports content problems; this is a broken file
+        raise PermanentFailure(f"archive could not be read: {type(exc).__name__}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# score: one scene
+# --------------------------------------------------------------------------------------------
+
+def score(settings: Settings, submission_id: int, run: int, scene_id: int) -> bool:
+    """Score one scene and upsert its row. Returns True when every scene of the run has a row."""
+    with session_scope(settings) as s:
+        sub = _current(s, submission_id, run, {"queued", "running"})
+        if sub is None:
+            return False
+        job = _job(settings, s, sub)
+        if scene_id not in job.scenes:
+            return False
+        already = scene_id in results.scene_ids_done(s, submission_id, run)
+        if sub.status == "queued":
+            transition(s, sub, "running")
+
+    if not already:
+        res, metrics, breakdown = _score_scene(settings, job, scene_id)
+        with session_scope(settings) as s:
+            sub = _current(s, submission_id, run, {"running"})
+            if sub is None:
+                return False
+            results.upsert_scene_result(
+                s, submission_id=submission_id, run=run, scene_id=scene_id, split=job.scenes[scene_id],
+                evaluator_version=_evaluator_version(), res=res, metrics=metrics, breakdown=breakdown,
+            )
+            s.flush()
+            done = results.count_scene_results(s, submission_id, run)
+            sub.progress_done = done
+            return done >= len(job.scenes)
+
+    with session_scope(settings) as s:
+        return results.count_scene_results(s, submission_id, run) >= len(job.scenes)
+
+
+def _evaluator_version() -> str:
+    import evaluator
+
+    return str(getattr(evaluator, "__version__", "unknown"))
+
+
+class _Watchdog:
+    """Touches the heartbeat and raises :class:`Stop` if the run was cancelled, at most every few seconds."""
+
+    def __init__(self, settings: Settings, submission_id: int, run: int,
+                 statuses: frozenset[str] | set[str] = frozenset({"running"})) -> None:
+        self.settings, self.submission_id, self.run, self.statuses = settings, submission_id, run, set(statuses)
+        self.last = float("-inf")  # the first call checks at once
+        self.every = min(HEARTBEAT_EVERY_S, settings.stuck_after_seconds / 4)
+
+    def check(self) -> None:
+        if time.monotonic() - self.last < self.every:
+            return
+        self.last = time.monotonic()
+        with session_scope(self.settings) as s:
+            if _current(s, self.submission_id, self.run, self.statuses) is None:
+                raise Stop()
+
+
+def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarray, dict[str, float], dict[str, Any]]:
+    """Run the evaluator on one scene: res float64 (V, 50, 4), the 10 metrics, the breakdown."""
+    from evaluator.aggregate import metrics as metrics_of
+    from evaluator.scene import score_scene
+    from evaluator.dataset import DatasetError
+    from evaluator.submission import SubmissionError, open_submission, view_member
+
+    try:
+        gt = process_cache().scene(job.root, job.gt_sha256, scene_id, job.camera)
+    except DatasetError as exc:
+        raise PermanentFailure(f"scene {scene_id}: dataset file missing or unreadable on the server: {exc}") from exc
+    except FileNotFoundError as exc:
+        missing = exc.filename or str(exc)
+        raise PermanentFailure(f"scene {scene_id}: dataset file missing on the server: {missing}") from exc
+    except OSError as exc:
+        raise PermanentFailure(f"scene {scene_id}: dataset could not be read: {type(exc).__name__}: {exc}") from exc
+
+    watchdog = _Watchdog(settings, job.submission_id, job.run)
+    try:
+        with open_submission(job.archive) as reader:
+            def suctions(view: int) -> np.ndarray:
+                watchdog.check()
+                return reader.load(view_member(scene_id, job.camera, view, job.scenes[scene_id]))
+
+            result = score_scene(gt, suctions)
+    except (SubmissionError, FileNotFoundError, KeyError) as exc:
+        raise PermanentFailure(f"scene {scene_id}: submission file unreadable: {exc}") from exc
+    res = np.asarray(result.res, dtype=np.float64)
+    return res, {k: float(v) for k, v in metrics_of(res).items()}, jsonable(result.breakdown())
+
+
+# --------------------------------------------------------------------------------------------
+# finish: aggregate
+# --------------------------------------------------------------------------------------------
+
+def _sum_failures(rows: list[SceneResult]) -> dict[str, int]:
+    total: dict[str, int] = {}
+    for row in rows:
+        for key, value in ((row.breakdown or {}).get("failures") or {}).items():
+            if isinstance(value, (int, float)):
+                total[key] = total.get(key, 0) + int(value)
+    return total
+
+
+def finish(settings: Settings, submission_id: int, run: int) -> bool:
+    """Aggregate a run whose scene rows are all present and mark it finished (idempotent)."""
+    from evaluator.aggregate import bootstrap_ci, summarize
+    from evaluator.dataset import Manifest
+    from evaluator.protocol import PROTOCOL_ID
+
+    with session_scope(settings) as s:
+        sub = s.get(Submission, submission_id)
+        if sub is None or sub.run != run or sub.status != "running":
+            return False
+        job = _job(settings, s, sub)
+        rows = results.scene_results(s, submission_id, run)
+        if {r.scene_id for r in rows} != set(job.scenes):
+            return False
+        s.expunge_all()
+
+    scene_ids = [r.scene_id for r in rows]
+    res = np.stack([results.decode_res(r.res) for r in rows])  # (S, V, 50, 4)
+    manifest = Manifest.from_dict(job.manifest)
+    summary = jsonable(summarize(res, scene_ids, manifest))
+    groups: dict[str, list[int]] = {"all": list(range(len(rows)))}
+    for i, r in enumerate(rows):
+        groups.setdefault(r.split, []).append(i)
+    per_split: dict[str, dict[str, Any]] = {}
+    for split, idx in groups.items():
+        sub_res = res[idx]
+        ci = (jsonable(bootstrap_ci(sub_res, n_boot=settings.bootstrap_samples, seed=0))
+              if settings.bootstrap_samples > 0 else None)
+        per_split[split] = {
+            "metrics": summary["overall"] if split == "all" else summary["per_split"][split],
+            "ci": ci,
+            "curve": jsonable(sub_res.mean(axis=(0, 1))),
+            "failures": _sum_failures([rows[i] for i in idx]),
+            "n_scenes": len(idx),
+        }
+
+    version = _evaluator_version()
+    with session_scope(settings) as s:
+        sub = _current(s, submission_id, run, {"running"})
+        if sub is None:
+            return False
+        for split, values in per_split.items():
+            results.upsert_split_result(s, submission_id=submission_id, run=run, split=split,
+                                        evaluator_version=version, **values)
+        sub.summary = {"overall": summary["overall"], "per_split": summary["per_split"]}
+        sub.evaluator_version = version
+        sub.protocol_id = PROTOCOL_ID
+        sub.gt_sha256 = job.gt_sha256
+        sub.progress_done = len(rows)
+        transition(s, sub, "finished")
+        return True

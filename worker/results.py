@@ -1,0 +1,119 @@
+"""Idempotent database writes of the worker: per-scene and per-split results, submission locking.
+
+Every write is an upsert keyed by a UNIQUE constraint — ``(submission_id, run, scene_id)`` for
+``SceneResult`` and ``(submission_id, run, split)`` for ``SplitResult`` — so re-running a task
+(re-delivery after a crash, a reaper re-queue, a duplicate message) changes nothing. Older runs
+are never touched: a rerun writes rows with the new run number and the old ones stay as history.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.models import SceneResult, SplitResult, Submission, utcnow
+
+
+def encode_res(res: np.ndarray) -> bytes:
+    """``np.save`` bytes of a float64 (V, 50, 4) precision array."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(res, dtype=np.float64), allow_pickle=False)
+    return buf.getvalue()
+
+
+def decode_res(blob: bytes) -> np.ndarray:
+    """Inverse of :func:`encode_res`: float64 (V, 50, 4)."""
+    return np.load(io.BytesIO(blob), allow_pickle=False)
+
+
+def lock_submission(session: Session, submission_id: int) -> Submission | None:
+    """Lock the submission row for the rest of the transaction and return it fresh (None if gone).
+
+    The lock is taken by a first-statement UPDATE of ``heartbeat_at`` (a row lock on PostgreSQL,
+    the database write lock on SQLite), so concurrent scene tasks of one submission serialise
+    their "count finished scenes / change status" steps, and the heartbeat tells the reaper the
+    submission is alive.
+    """
+    result = session.execute(
+        update(Submission).where(Submission.id == submission_id).values(heartbeat_at=utcnow())
+        .execution_options(synchronize_session=False)
+    )
+    if result.rowcount == 0:
+        return None
+    return session.execute(
+        select(Submission).where(Submission.id == submission_id).execution_options(populate_existing=True)
+    ).scalar_one()
+
+
+def scene_ids_done(session: Session, submission_id: int, run: int) -> set[int]:
+    """Scene ids that already have a result row for this run."""
+    rows = session.execute(
+        select(SceneResult.scene_id).where(SceneResult.submission_id == submission_id, SceneResult.run == run)
+    ).scalars()
+    return {int(s) for s in rows}
+
+
+def count_scene_results(session: Session, submission_id: int, run: int) -> int:
+    return int(session.execute(
+        select(func.count(SceneResult.id)).where(SceneResult.submission_id == submission_id, SceneResult.run == run)
+    ).scalar_one())
+
+
+def scene_results(session: Session, submission_id: int, run: int) -> list[SceneResult]:
+    """This run's scene rows, ordered by scene id."""
+    return list(session.execute(
+        select(SceneResult).where(SceneResult.submission_id == submission_id, SceneResult.run == run)
+        .order_by(SceneResult.scene_id)
+    ).scalars())
+
+
+def _upsert(session: Session, model: type, key: Mapping[str, Any], values: Mapping[str, Any]) -> Any:
+    """Insert or update the single ``model`` row with the unique ``key`` columns."""
+    stmt = select(model).filter_by(**key)
+    row = session.execute(stmt).scalar_one_or_none()
+    if row is None:
+        try:
+            with session.begin_nested():
+                row = model(**key, **values)
+                session.add(row)
+        except IntegrityError:  # inserted concurrently: fall through to update
+            row = session.execute(stmt).scalar_one()
+        else:
+            return row
+    for name, value in values.items():
+        setattr(row, name, value)
+    return row
+
+
+def upsert_scene_result(session: Session, *, submission_id: int, run: int, scene_id: int, split: str,
+                        evaluator_version: str, res: np.ndarray, metrics: Mapping[str, float],
+                        breakdown: Mapping[str, Any] | None) -> SceneResult:
+    """Write one scene's result (``res`` float64 (V, 50, 4)); the same call twice leaves one row."""
+    return _upsert(
+        session, SceneResult,
+        {"submission_id": submission_id, "run": run, "scene_id": int(scene_id)},
+        {"split": split, "evaluator_version": evaluator_version, "res": encode_res(res),
+         "metrics": {k: float(v) for k, v in metrics.items()},
+         "breakdown": dict(breakdown) if breakdown is not None else None},
+    )
+
+
+def upsert_split_result(session: Session, *, submission_id: int, run: int, split: str, evaluator_version: str,
+                        metrics: Mapping[str, float], ci: Mapping[str, list[float]] | None,
+                        curve: list[list[float]] | None, failures: Mapping[str, int] | None,
+                        n_scenes: int) -> SplitResult:
+    """Write one split's aggregate (``split`` in ``server.models.RESULT_SPLITS``)."""
+    return _upsert(
+        session, SplitResult,
+        {"submission_id": submission_id, "run": run, "split": split},
+        {"evaluator_version": evaluator_version, "metrics": {k: float(v) for k, v in metrics.items()},
+         "ci": {k: [float(a), float(b)] for k, (a, b) in ci.items()} if ci is not None else None,
+         "curve": curve, "failures": dict(failures) if failures is not None else None,
+         "n_scenes": int(n_scenes)},
+    )
