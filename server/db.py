@@ -62,11 +62,12 @@ def get_engine(settings: Settings | None = None) -> Engine:
         return engine
 
 
-def dispose_engines() -> None:
-    """Close every cached engine (tests, process fork)."""
+def dispose_engines(close: bool = True) -> None:
+    """Drop every cached engine (tests, process fork). After a fork pass ``close=False``: the
+    child must not close connections that still belong to the parent."""
     with _lock:
         for engine in _engines.values():
-            engine.dispose()
+            engine.dispose(close=close)
         _engines.clear()
 
 

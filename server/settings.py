@@ -41,6 +41,8 @@ class Settings(BaseSettings):
     bootstrap_samples: int = Field(1000, ge=0)
     task_soft_time_limit: int = Field(600, gt=0)
     task_time_limit: int = Field(900, gt=0)
+    # Redis re-delivery of unacknowledged tasks; None -> task_time_limit + 60 s
+    broker_visibility_timeout: int | None = Field(None, gt=0)
     stuck_after_seconds: int = Field(1800, gt=0)
     reaper_interval: int = Field(60, gt=0)
 

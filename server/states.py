@@ -69,6 +69,17 @@ def transition(session: Session, submission: Submission, to_status: str, reason:
     return event
 
 
+def note(session: Session, submission: Submission, reason: str) -> SubmissionEvent:
+    """Log an event that does not change the status (e.g. the reaper re-queueing a run)."""
+    now = utcnow()
+    event = SubmissionEvent(
+        submission_id=submission.id, run=submission.run, from_status=submission.status,
+        to_status=submission.status, reason=reason, at=now,
+    )
+    session.add(event)
+    return event
+
+
 def record_created(session: Session, submission: Submission, reason: str | None = None) -> SubmissionEvent:
     """Log the initial ``None -> uploaded`` event of a freshly inserted submission (flushed, has an id)."""
     event = SubmissionEvent(

@@ -1,3 +1,3 @@
 """Root test configuration: paths to the read-only golden data and shared dataset fixtures."""
 
-pytest_plugins = ["tests.fixtures.datasets"]
+pytest_plugins = ["tests.fixtures.datasets", "tests.fixtures.postgres", "tests.fixtures.services"]

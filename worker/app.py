@@ -28,7 +28,7 @@ VISIBILITY_MARGIN_S = 60
 
 def visibility_timeout(settings: Settings) -> int:
     """Redis visibility timeout in seconds (``broker_visibility_timeout`` if the settings have it)."""
-    explicit = getattr(settings, "broker_visibility_timeout", None)
+    explicit = settings.broker_visibility_timeout
     if explicit:
         return int(explicit)
     return int(settings.task_time_limit) + VISIBILITY_MARGIN_S
@@ -89,9 +89,7 @@ def _reset_db_after_fork(**_: Any) -> None:
     """Forked pool processes must not share the parent's database connections."""
     from server import db
 
-    for engine in list(getattr(db, "_engines", {}).values()):
-        engine.dispose(close=False)
-    getattr(db, "_engines", {}).clear()
+    db.dispose_engines(close=False)
 
 
 app: Celery = make_celery()

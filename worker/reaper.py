@@ -24,6 +24,7 @@ from sqlalchemy import select
 from server.db import session_scope
 from server.models import ACTIVE_STATUSES, Submission, SubmissionEvent, utcnow
 from server.settings import Settings
+from server.states import note
 from worker import pipeline, results
 
 log = logging.getLogger(__name__)
@@ -107,7 +108,6 @@ def _reap_one(settings: Settings, submission_id: int, run: int, cutoff: dt.datet
             transition(s, sub, "failed", reason)
             return ReapAction(submission_id, run, status, "failed", reason)
         reason = f"{NOTE_PREFIX} after {idle} s without activity in '{sub.status}' {tag}"
-        s.add(SubmissionEvent(submission_id=submission_id, run=run, from_status=sub.status,
-                              to_status=sub.status, reason=reason, at=utcnow()))
+        note(s, sub, reason)
     enqueue(submission_id, run)
     return ReapAction(submission_id, run, status, "requeued", reason)

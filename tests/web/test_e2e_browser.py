@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from tests.fixtures.services import redis_server, redis_url, service_env, worker_factory  # noqa: F401
+from tests.fixtures.services import service_env
 from tests.web.conftest import ServerThread, screenshot
 
 pytestmark = [pytest.mark.browser, pytest.mark.e2e]

@@ -10,10 +10,7 @@ from typing import Any
 
 import pytest
 
-from tests.fixtures.postgres import (  # noqa: F401 - fixtures
-    _postgres_template, _sqlite_template, database_url, postgres_server, postgres_url,
-)
-from tests.fixtures.services import redis_server, redis_url, service_env, worker_factory  # noqa: F401
+from tests.fixtures.services import service_env
 from tests.worker import helpers
 
 FAULT_WORKER = Path(__file__).with_name("fault_worker.py")

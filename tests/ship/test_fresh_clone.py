@@ -1,0 +1,82 @@
+"""Fresh-clone smoke test: clone the repository, run the README's service command as written (with
+the quick ``tiny`` preset) in a new virtual environment, and check that the service answers and the
+leaderboard fills with the seeded baselines. Then Ctrl-C (SIGINT) must stop everything.
+
+Slow (a full ``pip install`` into a new venv): runs in CI (``CI=true``) or with
+``SUCTIONBOARD_SMOKE=1``; skipped otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.fixtures.services import free_port, wait_for
+
+ROOT = Path(__file__).resolve().parents[2]
+RUN = os.environ.get("CI") == "true" or os.environ.get("SUCTIONBOARD_SMOKE") == "1"
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not RUN, reason="set SUCTIONBOARD_SMOKE=1 (always on in CI)")]
+
+
+def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
+    import httpx
+
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SUCTIONBOARD_") and k != "VIRTUAL_ENV"}
+    env["PYTHON"] = shutil.which("python3.11") or shutil.which("python3") or sys.executable
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
+    port = free_port()
+    log = open(tmp_path / "service.log", "w+")
+    proc = subprocess.Popen(["bin/run-service", "--preset", "tiny", "--port", str(port)], cwd=clone, env=env,
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        def started():
+            log.flush()
+            text = (tmp_path / "service.log").read_text()
+            if proc.poll() is not None:
+                raise AssertionError(f"bin/run-service exited with {proc.returncode}:\n{text[-4000:]}")
+            return re.search(r"SuctionBoard is running at (http://\S+?)/ ", text)
+
+        m = wait_for(started, timeout=1500, interval=1.0, what="the service to start")
+        url = m.group(1)
+        text = (tmp_path / "service.log").read_text()
+        assert re.search(r"admin token: \S{20,}", text)
+        assert httpx.get(f"{url}/api/v1/health", timeout=10).status_code == 200
+        bench = httpx.get(f"{url}/api/v1/benchmarks", timeout=10).json()[0]["name"]
+        assert httpx.get(f"{url}/leaderboard/{bench}", timeout=10).status_code == 200
+
+        def populated():
+            rows = httpx.get(f"{url}/api/v1/leaderboards/{bench}", timeout=10).json()["rows"]
+            return len(rows) >= 3 and all(r["is_baseline"] for r in rows) and rows
+
+        rows = wait_for(populated, timeout=600, interval=2.0, what="the baselines on the leaderboard")
+        names = {r["method_name"] for r in rows}
+        assert any("Normal-STD" in n for n in names) and any("oracle" in n.lower() for n in names)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                raise AssertionError("Ctrl-C did not stop bin/run-service within 60 s")
+        log.close()
+    # nothing it started keeps running
+    time.sleep(1)
+    leftover = subprocess.run(["pgrep", "-f", str(clone)], capture_output=True, text=True).stdout.split()
+    for pid in leftover:
+        os.kill(int(pid), signal.SIGKILL)
+    assert not leftover, f"processes left running after Ctrl-C: {leftover}"
