@@ -144,6 +144,7 @@ class SubmissionBrief(BaseModel):
     submitted_at: dt.datetime
     finished_at: dt.datetime | None
     reused_from: int | None
+    summary: dict[str, Any] | None = None  # latest run: {"overall": {metric: value}, "per_split": {...}}
 
 
 class SubmissionList(BaseModel):

@@ -139,7 +139,7 @@ def brief(sub: Submission) -> dict[str, Any]:
         "benchmark": sub.benchmark.name, "camera": sub.camera, "owner": sub.owner.name,
         "method_name": sub.method_name, "is_public": sub.is_public, "is_baseline": sub.is_baseline,
         "hidden": sub.hidden, "run": sub.run, "submitted_at": sub.submitted_at, "finished_at": sub.finished_at,
-        "reused_from": sub.reused_from_id,
+        "reused_from": sub.reused_from_id, "summary": json_safe(sub.summary),
     }
 
 

@@ -35,6 +35,12 @@ def test_submit_wait_json_prints_the_evaluated_ap(sqlite_url: str, redis_url: st
         for name, value in reference["summary"]["overall"].items():
             assert abs(got[name] - value) < 1e-12, name
 
+        import httpx
+
+        listed = httpx.get(f"{server.url}/api/v1/submissions", headers={"Authorization": f"Bearer {token}"}).json()
+        item = next(i for i in listed["items"] if i["id"] == sub["id"])
+        assert abs(item["summary"]["overall"]["AP"] - reference["summary"]["overall"]["AP"]) < 1e-12
+
         assert main(["status", *common, str(sub["id"])]) == 0
         text = capsys.readouterr().out
         assert f"submission {sub['id']}" in text and "finished" in text
