@@ -31,7 +31,8 @@ BASELINES = {
 }
 
 
-def _free_port(preferred: int | None = None) -> int:
+def free_port(preferred: int | None = None) -> int:
+    """A free loopback TCP port: ``preferred`` if it is free, else any."""
     for port in ([preferred] if preferred else []) + [0]:
         with socket.socket() as s:
             try:
@@ -66,7 +67,7 @@ def _cli(*args: str, env: dict) -> str:
 
 
 def _start_redis(data_dir: Path) -> tuple[subprocess.Popen, str]:
-    port = _free_port()
+    port = free_port()
     rdir = data_dir / "redis"
     rdir.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen(
@@ -174,7 +175,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         except subprocess.CalledProcessError:
             pass  # registered already
 
-        port = _free_port(args.port)
+        port = free_port(args.port)
         logs = data_dir / "logs"
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "suctionboard.cli", "worker", "--concurrency", str(args.concurrency)],

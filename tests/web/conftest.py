@@ -3,7 +3,6 @@ uvicorn thread serving an app on 127.0.0.1, and screenshots under ``test-output/
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -22,10 +21,7 @@ LAPTOP = {"width": 1280, "height": 860}
 PHONE = {"width": 390, "height": 844}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.fixtures.services import free_port  # noqa: E402
 
 
 class ServerThread:
