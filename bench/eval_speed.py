@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import resource
 import sys
 import time
@@ -72,8 +73,14 @@ def main() -> int:
     ap.add_argument("--scene", type=int, default=100)
     ap.add_argument("--views", type=int, default=256, help="views scored by the fast evaluator")
     ap.add_argument("--ref-views", type=int, default=6, help="views scored by the literal reference")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="BLAS threads in each measured process (default 1: a single-core comparison)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
+    # set before the measured (spawned) processes import numpy: the literal reference's big matrix
+    # products would otherwise use several BLAS threads and inflate its CPU time
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(a.threads)
     common = (a.root, a.dump, a.camera, a.scene)
     fast = measure("fast", *common, list(range(a.views)))
     step = max(a.views // a.ref_views, 1)
@@ -85,15 +92,15 @@ def main() -> int:
     fast_res = np.array(fast["res"])
     idx = [v - 1 for v in ref_views[1:] if 1 <= v < a.views]
     agree = bool(np.allclose(fast_res[idx], np.array(ref["res"])[: len(idx)], atol=1e-12, rtol=0)) if idx else None
-    ratio = ref["ms_cpu"] / fast["ms_cpu"]
+    ratio = ref["ms_wall"] / fast["ms_wall"]
     report = {
         "fast_ms_per_view_wall": fast["ms_wall"], "fast_ms_per_view_cpu": fast["ms_cpu"],
         "fast_views_per_s": 1000 / fast["ms_wall"], "fast_first_view_ms": fast["first_view_ms"],
         "fast_peak_rss_mib": fast["peak_rss_mib"],
         "reference_ms_per_view_wall": ref["ms_wall"], "reference_ms_per_view_cpu": ref["ms_cpu"],
         "reference_peak_rss_mib": ref["peak_rss_mib"],
-        "speedup_vs_reference_cpu": ratio,
-        "speedup_vs_official_published": 1000 * sum(OFFICIAL_S_PER_VIEW) / 2 / fast["ms_cpu"],
+        "speedup_vs_reference": ratio, "blas_threads": a.threads,
+        "speedup_vs_official_published": 1000 * sum(OFFICIAL_S_PER_VIEW) / 2 / fast["ms_wall"],
         "results_agree": agree,
     }
     if a.json:
@@ -104,7 +111,8 @@ def main() -> int:
           f"(builds per-object caches); peak RSS {fast['peak_rss_mib']:.0f} MiB")
     print(f"literal reference  : {ref['ms_wall']:8.1f} ms/view wall, {ref['ms_cpu']:8.1f} ms/view CPU over "
           f"{ref['views']} views; peak RSS {ref['peak_rss_mib']:.0f} MiB")
-    print(f"speed-up (CPU time): {ratio:.0f}x vs the literal reference measured in this run")
+    print(f"speed-up           : {ratio:.0f}x vs the literal reference measured in this run "
+          f"(wall time, {a.threads} BLAS thread(s) each)")
     print(f"vs official code   : {report['speedup_vs_official_published']:.0f}x (official 0.27-0.29 s/view, "
           "figure from shared/golden/README.md, not measured here)")
     print(f"results agree on the views both scored: {agree}")
