@@ -51,7 +51,7 @@ def format_table(summary: dict) -> str:
 
 
 def _scene_views(root: str | None, scenes: list[int] | None, camera: str) -> tuple[dict[int, int], object]:
-    from .dataset import Dataset, Manifest, load_manifest
+    from .dataset import Dataset, Manifest
 
     if root is not None:
         ds = Dataset(root)

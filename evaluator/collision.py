@@ -21,29 +21,7 @@ def cup_frame(direction: np.ndarray) -> np.ndarray:
     ``x = d/‖d‖``; ``y = (−d_y, d_x, 0)`` from the raw ``d`` (``(0,1,0)`` if that is zero), normalised;
     ``z = x × y``. A zero ``d`` gives NaN entries (such a suction never collides).
     """
-    d = np.asarray(direction, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x = d / np.linalg.norm(d)
-        y = np.array([-d[1], d[0], 0.0])
-        ny = np.linalg.norm(y)
-        if ny == 0:
-            y = np.array([0.0, 1.0, 0.0])
-        else:
-            y = y / ny
-        z = np.cross(x, y)
-    return np.stack([x, y, z], axis=1).astype(np.float32)
-
-
-def collides(point: np.ndarray, direction: np.ndarray, obstacles: np.ndarray) -> bool:
-    """Whether one suction's cup contains any of ``obstacles`` (K,3); camera frame, metres."""
-    if obstacles.shape[0] == 0:
-        return False
-    R = cup_frame(direction)
-    with np.errstate(invalid="ignore"):
-        local = (obstacles - point) @ R
-        radial = np.linalg.norm(local[:, 1:3], axis=1)
-        inside = (radial < P.CUP_RADIUS) & (local[:, 0] > P.CUP_MIN_DEPTH) & (local[:, 0] < P.CUP_MAX_DEPTH)
-    return bool(inside.any())
+    return cup_frames(np.asarray(direction, dtype=np.float64).reshape(1, 3))[0]
 
 
 def cup_frames(directions: np.ndarray) -> np.ndarray:
@@ -63,7 +41,7 @@ def collision_batch(points: np.ndarray, directions: np.ndarray, obstacles: np.nd
     """Collision flags of K suctions from pooled obstacle candidates, (K,) bool.
 
     ``obstacles`` (M,3) with ``owner`` (M,) the suction each candidate is tested against (already
-    cropped). Same arithmetic as :func:`collides`: ``local = (q − p) @ R`` with the float32 frame.
+    cropped). ``local = (q − p) @ R`` with the float32 frame of :func:`cup_frames`, column by column.
     """
     K = points.shape[0]
     if K == 0 or obstacles.shape[0] == 0:
@@ -102,12 +80,15 @@ def collision_mask(points: np.ndarray, directions: np.ndarray, obstacles: np.nda
     out = np.zeros(points.shape[0], dtype=bool)
     if obstacles.shape[0] == 0 or points.shape[0] == 0:
         return out
-    tree = cKDTree(obstacles)
-    centers = cup_bound_centers(points, directions)
-    for n in range(points.shape[0]):
-        if not np.all(np.isfinite(centers[n])):
-            continue
-        idx = tree.query_ball_point(centers[n], CUP_BOUND_RADIUS)
-        if idx:
-            out[n] = collides(points[n], directions[n], obstacles[np.asarray(idx)])
-    return out
+    idx, owner = cup_candidates(cKDTree(obstacles), cup_bound_centers(points, directions))
+    return collision_batch(points, directions, obstacles[idx], owner)
+
+
+def cup_candidates(tree, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points of ``tree`` inside each cup's bounding sphere (centres from :func:`cup_bound_centers`;
+    non-finite centres get none). Returns ``(idx, owner)``: point indices and the cup of each."""
+    finite = np.all(np.isfinite(centers), axis=1)
+    near = tree.query_ball_point(np.where(finite[:, None], centers, 0.0), CUP_BOUND_RADIUS, return_sorted=False)
+    lens = np.fromiter((len(h) if finite[k] else 0 for k, h in enumerate(near)), dtype=np.int64, count=len(near))
+    idx = np.fromiter((i for k, h in enumerate(near) if finite[k] for i in h), dtype=np.int64, count=int(lens.sum()))
+    return idx, np.repeat(np.arange(len(near)), lens)

@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 
-from . import protocol as P
 from .dataset import SceneGT
 
 

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from . import protocol as P
 from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object
-from .collision import CUP_BOUND_RADIUS, collision_batch, cup_bound_centers
+from .collision import CUP_BOUND_RADIUS, collision_batch, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
@@ -147,7 +147,6 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     kept_idx = np.concatenate(per_obj).astype(np.int64)
     kept = surv[kept_idx]
     kept_obj = obj_of[kept_idx]
-    K = kept.shape[0]
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
 
     # --- collision (§4.4): models via the scene KD-tree, table via its regular grid
@@ -157,12 +156,7 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     hi = np.stack([m.max(axis=0) for m in models_cam]) + P.COLLISION_BOX_MARGIN
     table = table_points()
     centers = cup_bound_centers(pts, dirs)
-    finite = np.all(np.isfinite(centers), axis=1)
-    near = tree.query_ball_point(np.where(finite[:, None], centers, 0.0), CUP_BOUND_RADIUS, return_sorted=False)
-    lens = np.fromiter((len(h) if finite[k] else 0 for k, h in enumerate(near)), dtype=np.int64, count=K)
-    m_idx = np.fromiter((i for k, h in enumerate(near) if finite[k] for i in h), dtype=np.int64,
-                        count=int(lens.sum()))
-    m_own = np.repeat(np.arange(K), lens)
+    m_idx, m_own = cup_candidates(tree, centers)
     t_idx, t_own = _table_candidates(centers, T_ct)
     cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])
     owner = np.concatenate([m_own, t_own])

@@ -45,44 +45,7 @@ def bin_of(theta: np.ndarray) -> np.ndarray:
 def seal_frame(direction: np.ndarray) -> np.ndarray:
     """The seal frame (3,3), columns ``[x y z]``: ``z = d/‖d‖``, ``y = (z1, −z0, 0)/‖·‖``,
     ``x = (y × z)/‖y × z‖``. NaN for a zero direction or one parallel to the camera z axis."""
-    d = np.asarray(direction, dtype=np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        z = d / np.linalg.norm(d)
-        y = np.array([z[1], -z[0], 0.0])
-        y = y / np.linalg.norm(y)
-        x = np.cross(y, z)
-        x = x / np.linalg.norm(x)
-    return np.stack([x, y, z], axis=1)
-
-
-def seal_score(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> float:
-    """Seal score of one suction; ``cloud`` (K,3) must contain every dense point of the object
-    within :data:`CANDIDATE_RADIUS` of the approach line (more points are harmless)."""
-    F = seal_frame(direction)
-    if not np.all(np.isfinite(F)) or cloud.shape[0] == 0:
-        return 0.0
-    local = (cloud - point) @ F
-    r = np.linalg.norm(local[:, :2], axis=1)
-    if np.any((local[:, 2] > P.SEAL_INSIDE_HEIGHT) & (r < P.SEAL_RADIUS)):
-        return 0.0
-    ring = (r > P.SEAL_RING_INNER) & (r < P.SEAL_RING_OUTER)
-    if not ring.any():
-        return 0.0
-    lz = local[ring, 2] - P.SEAL_Z_OFFSET
-    theta = np.arctan2(local[ring, 1], local[ring, 0])
-    b = bin_of(theta)
-    valid = b >= 0
-    if not valid.any():
-        return 0.0
-    vz = np.full(P.SEAL_BINS, -np.inf)
-    np.maximum.at(vz, b[valid], lz[valid])
-    if np.isneginf(vz).any():
-        return 0.0
-    V = np.stack([RIM_X, RIM_Y, vz], axis=1)
-    lengths = np.linalg.norm(np.roll(V, -1, axis=0) - V, axis=1)
-    deform = float(np.min(IDEAL_EDGES / lengths))
-    s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * float(np.sum((vz - np.mean(vz)) ** 2))
-    return float(np.exp(-s) * deform)
+    return seal_frames(np.asarray(direction, dtype=np.float64).reshape(1, 3))[0]
 
 
 def seal_frames(directions: np.ndarray) -> np.ndarray:
@@ -160,7 +123,7 @@ def seal_scores_batch(points: np.ndarray, directions: np.ndarray, cloud: np.ndar
     ``points``/``directions`` (K,3); ``cloud`` (M,3) candidate dense points and ``owner`` (M,)
     the suction each candidate belongs to (repeats are harmless). Each suction's candidates must
     include every dense point within :data:`CANDIDATE_RADIUS` of its line. Camera frame, metres.
-    Same arithmetic as :func:`seal_score`, vectorised.
+    Vectorised over suctions.
     """
     return seal_from_heights(*rim_heights(points, directions, cloud, owner))
 
