@@ -37,16 +37,21 @@ def register_benchmark(settings: Settings, root: Path, name: str = "tiny") -> in
         return int(register(s, name, root).id)
 
 
+def _get_or_create_user(s, name: str) -> User:  # type: ignore[no-untyped-def]
+    owner = s.execute(select(User).where(User.name == name)).scalar_one_or_none()
+    if owner is None:
+        owner = User(name=name)
+        s.add(owner)
+        s.flush()
+    return owner
+
+
 def api_token(settings: Settings, user: str = "alice") -> str:
     """A fresh API token of ``user`` (created if needed)."""
     from server.security import issue_token
 
     with session_scope(settings) as s:
-        owner = s.execute(select(User).where(User.name == user)).scalar_one_or_none()
-        if owner is None:
-            owner = User(name=user)
-            s.add(owner)
-            s.flush()
+        owner = _get_or_create_user(s, user)
         return issue_token(s, owner, settings)
 
 
@@ -55,11 +60,7 @@ def create_submission(settings: Settings, benchmark_id: int, archive: Path, *, c
     """Insert an ``uploaded`` submission pointing at ``archive`` (as the upload endpoint does)."""
     data = archive.read_bytes() if archive.is_file() else b""
     with session_scope(settings) as s:
-        owner = s.execute(select(User).where(User.name == user)).scalar_one_or_none()
-        if owner is None:
-            owner = User(name=user)
-            s.add(owner)
-            s.flush()
+        owner = _get_or_create_user(s, user)
         bench = s.get(Benchmark, benchmark_id)
         sub = Submission(
             owner_id=owner.id, benchmark_id=benchmark_id, camera=camera,
