@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from . import protocol as P
+
+#: grid coordinates beyond this (m) use the numpy path (the kernel's cell keys hold ±2^20 cells)
+_KERNEL_MAX_COORD = 1e4
+_KEY_BITS = 21
 
 
 def order_by_score(scores: np.ndarray) -> np.ndarray:
@@ -34,8 +39,11 @@ def nms(rows: np.ndarray) -> np.ndarray:
     n = rows.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    pts = rows[:, P.COL_POINT]
-    dirs = rows[:, P.COL_DIR]
+    pts = np.ascontiguousarray(rows[:, P.COL_POINT], dtype=np.float64)
+    dirs = np.ascontiguousarray(rows[:, P.COL_DIR], dtype=np.float64)
+    kernel = kernels.active()
+    if kernel is not None and np.isfinite(pts).all() and np.abs(pts).max() <= _KERNEL_MAX_COORD:
+        return _nms_compiled(kernel, pts, dirs)
     # Candidate pairs from a KD-tree with a slightly larger radius, then the exact official test.
     tree = cKDTree(pts)
     pairs = tree.query_pairs(P.NMS_DIST * (1 + 1e-9) + 1e-12, output_type="ndarray")
@@ -56,3 +64,18 @@ def nms(rows: np.ndarray) -> np.ndarray:
         if not removed[a]:
             removed[hi[starts[a] : starts[a + 1]]] = True
     return np.flatnonzero(~removed)
+
+
+def _nms_compiled(kernel, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """:func:`nms` with the compiled loop: rows bucketed into cubic cells a little larger than
+    the NMS distance, so every pair closer than it lies in neighbouring cells."""
+    n = pts.shape[0]
+    cells = np.floor(pts / (P.NMS_DIST * (1 + 1e-9))).astype(np.int64) + (1 << (_KEY_BITS - 1))
+    keys = (cells[:, 0] << (2 * _KEY_BITS)) + (cells[:, 1] << _KEY_BITS) + cells[:, 2]
+    members = np.argsort(keys, kind="stable")
+    unique, starts = np.unique(keys[members], return_index=True)
+    starts = np.append(starts, n).astype(np.int64)
+    removed = np.zeros(n, dtype=np.uint8)
+    kernel.nms_greedy(pts, dirs, np.ascontiguousarray(cells), unique, starts, members.astype(np.int64),
+                      P.NMS_DIST, P.NMS_DOT_MIN, P.NMS_DOT_MAX, removed)
+    return np.flatnonzero(removed == 0)

@@ -17,12 +17,13 @@ from scipy.spatial import cKDTree
 from . import protocol as P
 from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object
-from .collision import CUP_BOUND_RADIUS, collision_batch, cup_bound_centers, cup_candidates
+from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
-from .seal import CANDIDATE_RADIUS, rim_heights, seal_from_heights
+from . import kernels
+from .seal import CANDIDATE_RADIUS, rim_heights, rim_heights_object, seal_frames, seal_from_heights
 from .wrench import gravity_in_camera, wrench_scores
 
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
@@ -141,7 +142,7 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     labels = np.repeat(np.arange(n_obj), [m.shape[0] for m in models_cam])
     if scene_pts.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
-    tree = cKDTree(scene_pts)
+    tree = cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)  # built per view: cheap build
     obj_of = nearest_object(surv[:, P.COL_POINT], scene_pts, labels, tree)
     per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], n_obj)
     kept_idx = np.concatenate(per_obj).astype(np.int64)
@@ -155,14 +156,20 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     lo = np.stack([m.min(axis=0) for m in models_cam]) - P.COLLISION_BOX_MARGIN
     hi = np.stack([m.max(axis=0) for m in models_cam]) + P.COLLISION_BOX_MARGIN
     table = table_points()
-    centers = cup_bound_centers(pts, dirs)
-    m_idx, m_own = cup_candidates(tree, centers)
-    t_idx, t_own = _table_candidates(centers, T_ct)
-    cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])
-    owner = np.concatenate([m_own, t_own])
-    box = kept_obj[owner]
-    inbox = np.all((cand > lo[box]) & (cand < hi[box]), axis=1)
-    collision = collision_batch(pts, dirs, cand[inbox], owner[inbox])
+    kernel = kernels.active()
+    if kernel is not None:
+        window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
+        collision = collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene_pts, table,
+                                        (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
+    else:
+        centers = cup_bound_centers(pts, dirs)
+        m_idx, m_own = cup_candidates(tree, centers)
+        t_idx, t_own = _table_candidates(centers, T_ct)
+        cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])
+        owner = np.concatenate([m_own, t_own])
+        box = kept_obj[owner]
+        inbox = np.all((cand > lo[box]) & (cand < hi[box]), axis=1)
+        collision = collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
     # --- seal (§4.5) and wrench (§4.6) for rows that do not collide
     seal, wrench = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, gravity_in_camera(T_tc))
@@ -223,6 +230,20 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
             u = u / np.linalg.norm(u, axis=1, keepdims=True)
         frames[o] = (r_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u)
     wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
+
+    kernel = kernels.active()
+    if kernel is not None:
+        F = seal_frames(dirs[rows])
+        frame_ok = np.isfinite(F).all(axis=(1, 2))
+        heights = np.full((rows.size, P.SEAL_BINS), -np.inf)
+        failed = np.zeros(rows.size, dtype=bool)
+        for o, (r_o, p_o, u_o) in frames.items():
+            at = local[r_o]
+            heights[at], failed[at] = rim_heights_object(
+                gt.objects[o].dense_index, poses[o], pts[r_o], F[at], p_o, u_o, kernel,
+                rho=rho, ring_min=ring_min, above=above, margin=_FRAME_MARGIN)
+        seal[rows] = seal_from_heights(heights, failed, frame_ok)
+        return seal, wrench
 
     cloud, owner = gather(frames, t_min=-_BACK_REACH)
     heights, failed, frame_ok = rim_heights(pts[rows], dirs[rows], cloud, owner)

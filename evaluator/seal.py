@@ -146,3 +146,30 @@ def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, i
         u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
     idx, owner = index.near_lines(points, u, CANDIDATE_RADIUS)
     return seal_scores_batch(points, directions, index.points[idx], owner)
+
+
+def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
+                       points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
+                       ring_min: float, above: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rim profile (``heights`` (K,72), ``failed`` (K,)) of K suctions on one object, with
+    the compiled kernel (see :mod:`evaluator.kernels`).
+
+    ``index`` the object's :class:`evaluator.spatial.VoxelIndex` (object frame); ``T`` (4,4)
+    object → camera; ``points`` (K,3) and ``frames`` (K,3,3) (from :func:`seal_frames`) in the
+    camera frame; ``points_obj``/``dirs_obj`` (K,3) the same lines in the object frame (unit
+    directions). ``rho``/``ring_min``/``above`` the object-frame pre-selection radii (m) with
+    their safety ``margin`` built in. Same result as :func:`rim_heights` over every dense point.
+    """
+    K = points.shape[0]
+    heights = np.full((K, P.SEAL_BINS), -np.inf)
+    failed = np.zeros(K, dtype=np.uint8)
+    if K == 0 or index.xyz.shape[1] == 0:
+        return heights, failed.astype(bool)
+    params = np.array([rho, ring_min, above, margin, P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT,
+                       P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER])
+    c = np.ascontiguousarray
+    kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims,
+                         c(T, dtype=np.float64), c(points, dtype=np.float64), c(frames, dtype=np.float64),
+                         c(points_obj, dtype=np.float64), c(dirs_obj, dtype=np.float64), BIN_EDGES, params,
+                         heights, failed)
+    return heights, failed.astype(bool)

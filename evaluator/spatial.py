@@ -12,6 +12,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
+#: upper bound on the cells of a VoxelIndex's regular grid (its CSR offsets cost 8 bytes a cell)
+MAX_CELLS = 1 << 21
+
+
 class VoxelIndex:
     """Points (M,3) bucketed into cubic voxels of ``cell`` metres.
 
@@ -22,6 +26,9 @@ class VoxelIndex:
 
     def __init__(self, points: np.ndarray, cell: float = 0.004) -> None:
         P = np.asarray(points, dtype=np.float64)
+        if len(P):  # keep the regular grid (see ``offsets``) within MAX_CELLS cells
+            extent = np.ptp(P, axis=0) + cell
+            cell = max(cell, float(np.cbrt(np.prod(extent) / MAX_CELLS)) * 1.01)
         self.cell = cell
         self.center = P.mean(axis=0) if len(P) else np.zeros(3)
         self.radius = float(np.sqrt(((P - self.center) ** 2).sum(1).max())) if len(P) else 0.0
@@ -32,10 +39,27 @@ class VoxelIndex:
         order = np.argsort(lin, kind="stable")
         self.xyz = np.ascontiguousarray(P[order].T)
         uniq, self.starts, self.counts = np.unique(lin[order], return_index=True, return_counts=True)
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.dims = np.asarray(dims, dtype=np.int64)
+        self.cell_ids = uniq
+        self._offsets: np.ndarray | None = None
         k = np.stack([uniq // (dims[1] * dims[2]), (uniq // dims[2]) % dims[1], uniq % dims[2]], axis=1)
         self.centres = (k + 0.5) * cell + lo
         self.tree = cKDTree(self.centres)
         self.half_diag = cell * np.sqrt(3) / 2
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """CSR offsets over the whole regular grid, (prod(dims)+1,) int64: the points of the cell
+        with linear id ``(ix·ny + iy)·nz + iz`` are ``offsets[id]:offsets[id+1]`` (built lazily)."""
+        if self._offsets is None:
+            n = int(np.prod(self.dims))
+            per_cell = np.zeros(n, dtype=np.int64)
+            per_cell[self.cell_ids] = self.counts
+            off = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(per_cell, out=off[1:])
+            self._offsets = off
+        return self._offsets
 
     @property
     def points(self) -> np.ndarray:

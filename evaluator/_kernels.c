@@ -1,0 +1,437 @@
+/* Compiled inner loops of the evaluator (PROTOCOL.md §4.1 NMS, §4.5 seal).
+ *
+ * Optional: when this extension is not built, evaluator.kernels falls back to the vectorised
+ * numpy implementation of the same steps. Both are checked against each other and against the
+ * golden cases in the tests.
+ *
+ * Arithmetic: plain IEEE float64 with the operation order of the numpy code, no FMA contraction
+ * (setup.py builds with -ffp-contract=off) and no -ffast-math. Arrays arrive through the buffer
+ * protocol (C-contiguous, native byte order); shapes are checked by the Python wrapper.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define NBINS 72
+
+static int get_buf(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t itemsize, Py_ssize_t n,
+                   const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return -1;
+    if (view->itemsize != itemsize || view->len != itemsize * n) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd items of %zd bytes, got %zd bytes", name, n,
+                     itemsize, view->len);
+        PyBuffer_Release(view);
+        view->obj = NULL;
+        return -1;
+    }
+    return 0;
+}
+
+/* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
+static inline int bin_of(double theta, const double *edges)
+{
+    double est = floor((theta + M_PI) * ((double)NBINS / (2 * M_PI)));
+    int b;
+    if (!(est >= 0)) /* also NaN */
+        b = 0;
+    else if (est > NBINS - 1)
+        b = NBINS - 1;
+    else
+        b = (int)est;
+    if (theta <= edges[b])
+        b = b - 1 < 0 ? 0 : b - 1;
+    if (theta >= edges[b + 1])
+        b = b + 1 > NBINS - 1 ? NBINS - 1 : b + 1;
+    return (theta > edges[b] && theta < edges[b + 1]) ? b : -1;
+}
+
+/* seal_profiles(xyz, offsets, lo, cell, dims, T, p_cam, F, p_obj, u_obj, edges, params,
+ *               heights, failed)
+ *
+ * One object, K suctions. xyz (3,M) object-frame points stored cell by cell; offsets (ncell+1,)
+ * int64 CSR over the regular grid (origin lo (3,), cubic cells of `cell` m, dims (3,) int64,
+ * linear cell id (ix*ny + iy)*nz + iz). T (4,4) object -> camera. p_cam (K,3), F (K,3,3) seal
+ * frames (columns x, y, z; camera frame); p_obj (K,3), u_obj (K,3) the same lines in the object
+ * frame (u unit). params = (rho, ring_min, above, margin, z_offset, inside_height, radius,
+ * ring_inner, ring_outer). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
+ * uint8 out.
+ *
+ * Cells are visited slice by slice along the line's dominant axis, from the far end of the
+ * approach direction (highest t) backwards; a suction stops early once it failed, or once every
+ * bin holds a height that no point of the remaining slices can reach and no remaining point can
+ * lie high inside the cup. Every point within rho of the line is tested exactly in the camera
+ * frame (the object-frame distance only pre-selects, with the margins built into rho/ring_min/above).
+ */
+static PyObject *seal_profiles(PyObject *self, PyObject *args)
+{
+    PyObject *o_xyz, *o_off, *o_lo, *o_dims, *o_T, *o_pc, *o_F, *o_po, *o_uo, *o_edges, *o_par, *o_h, *o_fail;
+    double cell;
+    if (!PyArg_ParseTuple(args, "OOOdOOOOOOOOOO", &o_xyz, &o_off, &o_lo, &cell, &o_dims, &o_T, &o_pc, &o_F,
+                          &o_po, &o_uo, &o_edges, &o_par, &o_h, &o_fail))
+        return NULL;
+    Py_buffer b_xyz = {0}, b_off = {0}, b_lo = {0}, b_dims = {0}, b_T = {0}, b_pc = {0}, b_F = {0}, b_po = {0},
+              b_uo = {0}, b_edges = {0}, b_par = {0}, b_h = {0}, b_fail = {0};
+    PyObject *ret = NULL;
+    if (PyObject_GetBuffer(o_fail, &b_fail, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+        goto done;
+    Py_ssize_t K = b_fail.len;
+    if (get_buf(o_dims, &b_dims, 0, 8, 3, "dims") < 0)
+        goto done;
+    const int64_t *dims = (const int64_t *)b_dims.buf;
+    Py_ssize_t ncell = (Py_ssize_t)(dims[0] * dims[1] * dims[2]);
+    if (PyObject_GetBuffer(o_xyz, &b_xyz, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    Py_ssize_t M = b_xyz.len / (3 * 8);
+    if (b_xyz.itemsize != 8 || b_xyz.len != 3 * 8 * M) {
+        PyErr_SetString(PyExc_ValueError, "xyz: expected (3, M) float64");
+        goto done;
+    }
+    if (get_buf(o_off, &b_off, 0, 8, ncell + 1, "offsets") < 0 || get_buf(o_lo, &b_lo, 0, 8, 3, "lo") < 0 ||
+        get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_pc, &b_pc, 0, 8, 3 * K, "p_cam") < 0 ||
+        get_buf(o_F, &b_F, 0, 8, 9 * K, "F") < 0 || get_buf(o_po, &b_po, 0, 8, 3 * K, "p_obj") < 0 ||
+        get_buf(o_uo, &b_uo, 0, 8, 3 * K, "u_obj") < 0 || get_buf(o_edges, &b_edges, 0, 8, NBINS + 1, "edges") < 0 ||
+        get_buf(o_par, &b_par, 0, 8, 9, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
+        goto done;
+
+    const double *X = (const double *)b_xyz.buf, *Y = X + M, *Z = X + 2 * M;
+    const int64_t *off = (const int64_t *)b_off.buf;
+    const double *lo = (const double *)b_lo.buf, *T = (const double *)b_T.buf;
+    const double *PC = (const double *)b_pc.buf, *FF = (const double *)b_F.buf;
+    const double *PO = (const double *)b_po.buf, *UO = (const double *)b_uo.buf;
+    const double *edges = (const double *)b_edges.buf, *par = (const double *)b_par.buf;
+    double *H = (double *)b_h.buf;
+    uint8_t *failed = (uint8_t *)b_fail.buf;
+    const double rho = par[0], ring_min = par[1], above = par[2], margin = par[3], z_off = par[4];
+    const double inside_h = par[5], radius = par[6], ring_in = par[7], ring_out = par[8];
+    const double half_diag = cell * sqrt(3.0) / 2;
+    const double r_vox = rho + half_diag + 1e-9;
+    const double rho2 = rho * rho, ring_min2 = ring_min * ring_min, r_vox2 = r_vox * r_vox;
+    const int64_t strides[3] = {dims[1] * dims[2], dims[2], 1};
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < K; k++) {
+        failed[k] = 0;
+        const double *p = PO + 3 * k, *u = UO + 3 * k, *pc = PC + 3 * k, *F = FF + 9 * k;
+        double *h = H + NBINS * k;
+        int finite = 1;
+        for (int i = 0; i < 3; i++)
+            finite &= isfinite(p[i]) && isfinite(u[i]) && isfinite(pc[i]);
+        for (int i = 0; i < 9; i++)
+            finite &= isfinite(F[i]);
+        if (!finite)
+            continue; /* NaN frame or direction: seal 0 (decided by the caller) */
+        int filled = 0;
+        for (int b = 0; b < NBINS; b++)
+            filled += h[b] > -INFINITY;
+        /* dominant axis a of u, the other two b, c */
+        int a = 0;
+        for (int i = 1; i < 3; i++)
+            if (fabs(u[i]) > fabs(u[a]))
+                a = i;
+        int bx = (a + 1) % 3, cx = (a + 2) % 3;
+        double ua = u[a];
+        double R = r_vox / fabs(ua) + 1e-9; /* in-plane reach of the cylinder in a slice */
+        int64_t n_a = dims[a];
+        for (int64_t step = 0; step < n_a; step++) {
+            int64_t s = ua > 0 ? n_a - 1 - step : step; /* highest t first */
+            double ac = lo[a] + (s + 0.5) * cell;
+            double ts = (ac - p[a]) / ua;
+            double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
+            double fb0 = ceil((Lb - R - lo[bx]) / cell - 0.5), fb1 = floor((Lb + R - lo[bx]) / cell - 0.5);
+            double fc0 = ceil((Lc - R - lo[cx]) / cell - 0.5), fc1 = floor((Lc + R - lo[cx]) / cell - 0.5);
+            if (fb0 < 0) fb0 = 0;
+            if (fc0 < 0) fc0 = 0;
+            if (fb1 > dims[bx] - 1) fb1 = (double)(dims[bx] - 1);
+            if (fc1 > dims[cx] - 1) fc1 = (double)(dims[cx] - 1);
+            for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1 && !failed[k]; ib++) {
+                for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
+                    int64_t idx3[3];
+                    idx3[a] = s;
+                    idx3[bx] = ib;
+                    idx3[cx] = ic;
+                    int64_t lin = idx3[0] * strides[0] + idx3[1] * strides[1] + idx3[2];
+                    int64_t j0 = off[lin], j1 = off[lin + 1];
+                    if (j0 == j1)
+                        continue;
+                    double V0 = lo[0] + (idx3[0] + 0.5) * cell - p[0];
+                    double V1 = lo[1] + (idx3[1] + 0.5) * cell - p[1];
+                    double V2 = lo[2] + (idx3[2] + 0.5) * cell - p[2];
+                    double va = V0 * u[0] + V1 * u[1] + V2 * u[2];
+                    double vd2 = V0 * V0 + V1 * V1 + V2 * V2 - va * va;
+                    if (vd2 > r_vox2)
+                        continue;
+                    /* the whole cell well inside the ring and low: nothing in it can matter */
+                    if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
+                        continue;
+                    for (int64_t j = j0; j < j1; j++) {
+                        double x = X[j], y = Y[j], z = Z[j];
+                        double qx = x - p[0], qy = y - p[1], qz = z - p[2];
+                        double along = qx * u[0] + qy * u[1] + qz * u[2];
+                        double d2 = qx * qx + qy * qy + qz * qz - along * along;
+                        if (!(d2 < rho2))
+                            continue;
+                        if (!(d2 > ring_min2) && !(along > above))
+                            continue;
+                        /* exact test in the camera frame: [q, 1] @ T.T, then (q_cam - p) @ F */
+                        double cxx = ((x * T[0] + y * T[1]) + z * T[2]) + T[3];
+                        double cyy = ((x * T[4] + y * T[5]) + z * T[6]) + T[7];
+                        double czz = ((x * T[8] + y * T[9]) + z * T[10]) + T[11];
+                        double rx = cxx - pc[0], ry = cyy - pc[1], rz = czz - pc[2];
+                        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
+                        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
+                        double lz = (rx * F[2] + ry * F[5]) + rz * F[8];
+                        double r = sqrt(lx * lx + ly * ly);
+                        if (lz > inside_h && r < radius) {
+                            failed[k] = 1;
+                            break;
+                        }
+                        if (r > ring_in && r < ring_out) {
+                            int bin = bin_of(atan2(ly, lx), edges);
+                            double hz = lz - z_off;
+                            if (bin >= 0 && hz > h[bin]) {
+                                if (h[bin] == -INFINITY)
+                                    filled++;
+                                h[bin] = hz;
+                            }
+                        }
+                    }
+                    if (failed[k])
+                        break;
+                }
+            }
+            if (failed[k])
+                break;
+            /* can the remaining slices still matter? (bound on t of their points within rho) */
+            if (step + 1 < n_a && filled == NBINS) {
+                double t_rem = ua > 0 ? (lo[a] + s * cell - p[a] + rho) / ua
+                                      : (lo[a] + (s + 1) * cell - p[a] - rho) / ua;
+                if (t_rem + margin < above) {
+                    double hmin = h[0];
+                    for (int b = 1; b < NBINS; b++)
+                        hmin = h[b] < hmin ? h[b] : hmin;
+                    if (hmin + z_off - margin > t_rem)
+                        break;
+                }
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    {
+        Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_par, &b_h, &b_fail};
+        for (size_t i = 0; i < sizeof(all) / sizeof(all[0]); i++)
+            if (all[i]->obj)
+                PyBuffer_Release(all[i]);
+    }
+    return ret;
+}
+
+
+static void release_all(Py_buffer **bufs, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        if (bufs[i]->obj)
+            PyBuffer_Release(bufs[i]);
+}
+
+static inline Py_ssize_t find_key(const int64_t *keys, Py_ssize_t n, int64_t key)
+{
+    Py_ssize_t lo = 0, hi = n;
+    while (lo < hi) {
+        Py_ssize_t mid = lo + (hi - lo) / 2;
+        if (keys[mid] < key)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return (lo < n && keys[lo] == key) ? lo : -1;
+}
+
+/* nms_greedy(pts, dirs, cell_xyz, keys, starts, members, dist, dot_min, dot_max, removed)
+ *
+ * Greedy NMS over N rows already in score order (§4.1): row j is removed by an earlier row i
+ * that is not removed itself iff ‖p_i − p_j‖ < dist and dot_min ≤ d_i·d_j ≤ dot_max (raw
+ * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64. Rows are
+ * bucketed by the caller into cubic cells of edge ≥ dist: cell_xyz (N,3) int64 cell coordinates,
+ * keys (C,) sorted unique cell keys, starts (C+1,) CSR into members (N,) row ids, key of
+ * (x, y, z) = ((x·2^21) + y)·2^21 + z with coordinates already offset to be non-negative.
+ * removed (N,) uint8 out.
+ */
+static PyObject *nms_greedy(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_d, *o_c, *o_k, *o_s, *o_m, *o_r;
+    double dist, dmin, dmax;
+    if (!PyArg_ParseTuple(args, "OOOOOOdddO", &o_p, &o_d, &o_c, &o_k, &o_s, &o_m, &dist, &dmin, &dmax, &o_r))
+        return NULL;
+    Py_buffer b_p = {0}, b_d = {0}, b_c = {0}, b_k = {0}, b_s = {0}, b_m = {0}, b_r = {0};
+    Py_buffer *all[] = {&b_p, &b_d, &b_c, &b_k, &b_s, &b_m, &b_r};
+    PyObject *ret = NULL;
+    if (PyObject_GetBuffer(o_r, &b_r, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+        goto done;
+    Py_ssize_t N = b_r.len;
+    if (PyObject_GetBuffer(o_k, &b_k, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    Py_ssize_t C = b_k.len / 8;
+    if (get_buf(o_p, &b_p, 0, 8, 3 * N, "pts") < 0 || get_buf(o_d, &b_d, 0, 8, 3 * N, "dirs") < 0 ||
+        get_buf(o_c, &b_c, 0, 8, 3 * N, "cell_xyz") < 0 || get_buf(o_s, &b_s, 0, 8, C + 1, "starts") < 0 ||
+        get_buf(o_m, &b_m, 0, 8, N, "members") < 0)
+        goto done;
+    const double *p = (const double *)b_p.buf, *d = (const double *)b_d.buf;
+    const int64_t *cxyz = (const int64_t *)b_c.buf, *keys = (const int64_t *)b_k.buf;
+    const int64_t *starts = (const int64_t *)b_s.buf, *members = (const int64_t *)b_m.buf;
+    uint8_t *removed = (uint8_t *)b_r.buf;
+    const int64_t S = (int64_t)1 << 21;
+    Py_BEGIN_ALLOW_THREADS
+    memset(removed, 0, (size_t)N);
+    for (Py_ssize_t i = 0; i < N; i++) {
+        if (removed[i])
+            continue;
+        const double *pi = p + 3 * i, *di = d + 3 * i;
+        for (int dx = -1; dx <= 1; dx++)
+            for (int dy = -1; dy <= 1; dy++)
+                for (int dz = -1; dz <= 1; dz++) {
+                    int64_t key = ((cxyz[3 * i] + dx) * S + (cxyz[3 * i + 1] + dy)) * S + (cxyz[3 * i + 2] + dz);
+                    Py_ssize_t c = find_key(keys, C, key);
+                    if (c < 0)
+                        continue;
+                    for (int64_t m = starts[c]; m < starts[c + 1]; m++) {
+                        int64_t j = members[m];
+                        if (j <= i || removed[j])
+                            continue;
+                        const double *pj = p + 3 * j, *dj = d + 3 * j;
+                        double ex = pi[0] - pj[0], ey = pi[1] - pj[1], ez = pi[2] - pj[2];
+                        double t = sqrt((ex * ex + ey * ey) + ez * ez);
+                        double dot = (di[0] * dj[0] + di[1] * dj[1]) + di[2] * dj[2];
+                        if (t < dist && dot >= dmin && dot <= dmax)
+                            removed[j] = 1;
+                    }
+                }
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+/* cup_collisions(points, R, centers, box_lo, box_hi, scene, table, table_shape, T_ct, T_tc,
+ *                params, collided)
+ *
+ * Collision of K suction cups (§4.4). points/centers/box_lo/box_hi (K,3) float64 camera frame
+ * (centers: of each cup's bounding sphere; box: its object's model box ± margin); R (K,3,3) the
+ * float32 cup frames as float64 (columns x, y, z). Obstacles: scene (N,3) model points (camera
+ * frame) within the bounding sphere, and the table grid table (nx·ny·nz, 3) (table frame, index
+ * (ix·ny + iy)·nz + iz) within a fixed index window around the centre, mapped with T_tc; both
+ * cropped strictly to the box. params = (bound_r, x0, y0, step, lo_z, hi_z, cup_radius,
+ * min_depth, max_depth). collided (K,) uint8 out.
+ */
+static PyObject *cup_collisions(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_R, *o_c, *o_lo, *o_hi, *o_s, *o_t, *o_ts, *o_ct, *o_tc, *o_par, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOO", &o_p, &o_R, &o_c, &o_lo, &o_hi, &o_s, &o_t, &o_ts, &o_ct, &o_tc,
+                          &o_par, &o_out))
+        return NULL;
+    Py_buffer b_p = {0}, b_R = {0}, b_c = {0}, b_lo = {0}, b_hi = {0}, b_s = {0}, b_t = {0}, b_ts = {0},
+              b_ct = {0}, b_tc = {0}, b_par = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_t, &b_ts, &b_ct, &b_tc, &b_par, &b_out};
+    PyObject *ret = NULL;
+    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+        goto done;
+    Py_ssize_t K = b_out.len;
+    if (PyObject_GetBuffer(o_s, &b_s, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    Py_ssize_t N = b_s.len / 24;
+    if (get_buf(o_ts, &b_ts, 0, 8, 3, "table_shape") < 0)
+        goto done;
+    const int64_t *tshape = (const int64_t *)b_ts.buf;
+    const int64_t nx = tshape[0], ny = tshape[1], nz = tshape[2];
+    if (get_buf(o_p, &b_p, 0, 8, 3 * K, "points") < 0 || get_buf(o_R, &b_R, 0, 8, 9 * K, "R") < 0 ||
+        get_buf(o_c, &b_c, 0, 8, 3 * K, "centers") < 0 || get_buf(o_lo, &b_lo, 0, 8, 3 * K, "box_lo") < 0 ||
+        get_buf(o_hi, &b_hi, 0, 8, 3 * K, "box_hi") < 0 || get_buf(o_t, &b_t, 0, 8, 3 * nx * ny * nz, "table") < 0 ||
+        get_buf(o_ct, &b_ct, 0, 8, 16, "T_ct") < 0 || get_buf(o_tc, &b_tc, 0, 8, 16, "T_tc") < 0 ||
+        get_buf(o_par, &b_par, 0, 8, 9, "params") < 0)
+        goto done;
+    const double *P = (const double *)b_p.buf, *RR = (const double *)b_R.buf, *CC = (const double *)b_c.buf;
+    const double *LO = (const double *)b_lo.buf, *HI = (const double *)b_hi.buf, *S = (const double *)b_s.buf;
+    const double *TB = (const double *)b_t.buf, *Tct = (const double *)b_ct.buf, *Ttc = (const double *)b_tc.buf;
+    const double *par = (const double *)b_par.buf;
+    uint8_t *out = (uint8_t *)b_out.buf;
+    const double br = par[0], x0 = par[1], y0 = par[2], step = par[3], lo_z = par[4], hi_z = par[5];
+    const double cr = par[6], dmin = par[7], dmax = par[8];
+    const double br2 = (br + 1e-9) * (br + 1e-9);
+    const int64_t w = (int64_t)ceil(2 * br / step) + 3;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < K; k++) {
+        out[k] = 0;
+        const double *c = CC + 3 * k, *p = P + 3 * k, *R = RR + 9 * k, *lo = LO + 3 * k, *hi = HI + 3 * k;
+        if (!(isfinite(c[0]) && isfinite(c[1]) && isfinite(c[2])))
+            continue;
+        int hit = 0;
+#define CUP_TEST(qx, qy, qz)                                                                          \
+    do {                                                                                              \
+        double rx = (qx) - p[0], ry = (qy) - p[1], rz = (qz) - p[2];                                  \
+        double l0 = (rx * R[0] + ry * R[3]) + rz * R[6];                                              \
+        double l1 = (rx * R[1] + ry * R[4]) + rz * R[7];                                              \
+        double l2 = (rx * R[2] + ry * R[5]) + rz * R[8];                                              \
+        if (sqrt(l1 * l1 + l2 * l2) < cr && l0 > dmin && l0 < dmax)                                   \
+            hit = 1;                                                                                  \
+    } while (0)
+        for (Py_ssize_t j = 0; j < N && !hit; j++) {
+            double qx = S[3 * j], qy = S[3 * j + 1], qz = S[3 * j + 2];
+            double ex = qx - c[0], ey = qy - c[1], ez = qz - c[2];
+            if (ex * ex + ey * ey + ez * ez > br2)
+                continue;
+            if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
+                continue;
+            CUP_TEST(qx, qy, qz);
+        }
+        if (!hit) {
+            /* centre in the table frame: the index window only needs to be a superset */
+            double tx = ((c[0] * Tct[0] + c[1] * Tct[1]) + c[2] * Tct[2]) + Tct[3];
+            double ty = ((c[0] * Tct[4] + c[1] * Tct[5]) + c[2] * Tct[6]) + Tct[7];
+            double tz = ((c[0] * Tct[8] + c[1] * Tct[9]) + c[2] * Tct[10]) + Tct[11];
+            if (isfinite(tx) && isfinite(ty) && tz - br <= hi_z && tz + br >= lo_z) {
+                int64_t ix0 = (int64_t)floor((tx - br - x0) / step) - 1;
+                int64_t iy0 = (int64_t)floor((ty - br - y0) / step) - 1;
+                for (int64_t ix = ix0 < 0 ? 0 : ix0; ix < ix0 + w && ix < nx && !hit; ix++)
+                    for (int64_t iy = iy0 < 0 ? 0 : iy0; iy < iy0 + w && iy < ny && !hit; iy++)
+                        for (int64_t iz = 0; iz < nz && !hit; iz++) {
+                            const double *g = TB + 3 * ((ix * ny + iy) * nz + iz);
+                            double qx = ((g[0] * Ttc[0] + g[1] * Ttc[1]) + g[2] * Ttc[2]) + Ttc[3];
+                            double qy = ((g[0] * Ttc[4] + g[1] * Ttc[5]) + g[2] * Ttc[6]) + Ttc[7];
+                            double qz = ((g[0] * Ttc[8] + g[1] * Ttc[9]) + g[2] * Ttc[10]) + Ttc[11];
+                            if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
+                                continue;
+                            CUP_TEST(qx, qy, qz);
+                        }
+            }
+        }
+#undef CUP_TEST
+        out[k] = (uint8_t)hit;
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
+    {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows bucketed in cells (see _kernels.c)."},
+    {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "evaluator._kernels", "Compiled evaluator loops.", -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
