@@ -4,8 +4,9 @@
  * numpy implementation of the same steps. Both are checked against each other and against the
  * golden cases in the tests.
  *
- * Arithmetic: plain IEEE float64 with the operation order of the numpy code, no FMA contraction
- * (setup.py builds with -ffp-contract=off) and no -ffast-math. Arrays arrive through the buffer
+ * Arithmetic: IEEE float64 with the operation order of the numpy code, no implicit FMA contraction
+ * (setup.py builds with -ffp-contract=off) and no -ffast-math; the one explicit FMA chain is the
+ * rigid transform (see to_camera). Arrays arrive through the buffer
  * protocol (C-contiguous, native byte order); shapes are checked by the Python wrapper.
  */
 #define PY_SSIZE_T_CLEAN
@@ -30,6 +31,15 @@ static int get_buf(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t item
         return -1;
     }
     return 0;
+}
+
+/* [x, y, z, 1] @ T.T for a row-major 4x4 T, rounded as OpenBLAS's dgemm kernels do it (the
+ * official code and evaluator.geometry.transform_points go through numpy's matmul): one FMA
+ * chain over the three coordinates, then the translation. fma() is exact on every CPU. */
+static inline void to_camera(const double *T, double x, double y, double z, double *out)
+{
+    for (int i = 0; i < 3; i++)
+        out[i] = fma(z, T[4 * i + 2], fma(y, T[4 * i + 1], x * T[4 * i])) + T[4 * i + 3];
 }
 
 /* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
@@ -178,10 +188,9 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
                         if (!(d2 > ring_min2) && !(along > above))
                             continue;
                         /* exact test in the camera frame: [q, 1] @ T.T, then (q_cam - p) @ F */
-                        double cxx = ((x * T[0] + y * T[1]) + z * T[2]) + T[3];
-                        double cyy = ((x * T[4] + y * T[5]) + z * T[6]) + T[7];
-                        double czz = ((x * T[8] + y * T[9]) + z * T[10]) + T[11];
-                        double rx = cxx - pc[0], ry = cyy - pc[1], rz = czz - pc[2];
+                        double qc[3];
+                        to_camera(T, x, y, z, qc);
+                        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
                         double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
                         double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
                         double lz = (rx * F[2] + ry * F[5]) + rz * F[8];
@@ -405,9 +414,9 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
                     for (int64_t iy = iy0 < 0 ? 0 : iy0; iy < iy0 + w && iy < ny && !hit; iy++)
                         for (int64_t iz = 0; iz < nz && !hit; iz++) {
                             const double *g = TB + 3 * ((ix * ny + iy) * nz + iz);
-                            double qx = ((g[0] * Ttc[0] + g[1] * Ttc[1]) + g[2] * Ttc[2]) + Ttc[3];
-                            double qy = ((g[0] * Ttc[4] + g[1] * Ttc[5]) + g[2] * Ttc[6]) + Ttc[7];
-                            double qz = ((g[0] * Ttc[8] + g[1] * Ttc[9]) + g[2] * Ttc[10]) + Ttc[11];
+                            double qc[3];
+                            to_camera(Ttc, g[0], g[1], g[2], qc);
+                            double qx = qc[0], qy = qc[1], qz = qc[2];
                             if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
                                 continue;
                             CUP_TEST(qx, qy, qz);

@@ -6,12 +6,14 @@ official/<name>/{res.npy, summary.json, details/}); nothing is copied into the r
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from evaluator import kernels
 from evaluator import protocol as P
 from evaluator.dataset import Dataset
 from evaluator.evaluate import build_summary, score_submission_scene
@@ -41,14 +43,21 @@ def _scenes_and_camera(sub_dir: Path) -> tuple[list[int], str]:
     return scenes, cameras.pop()
 
 
-@pytest.fixture(scope="module", params=CASES, ids=[f"{c}-{s}" for c, s in CASES])
+#: both implementations of the inner loops must reproduce the official numbers: the compiled
+#: kernels (when built) and the numpy path they fall back to (see evaluator.kernels)
+PATHS = ["compiled", "numpy"] if kernels.active() is not None else ["numpy"]
+PARAMS = [(c, s, path) for c, s in CASES for path in PATHS]
+
+
+@pytest.fixture(scope="module", params=PARAMS, ids=[f"{c}-{s}-{p}" for c, s, p in PARAMS])
 def scored(request):
-    case, name = request.param
+    case, name, path = request.param
     root = GOLDEN_DIR / case
     sub_dir = root / "submissions" / name
     scenes, camera = _scenes_and_camera(sub_dir)
     ds = Dataset(root / "dataset")
-    with open_submission(sub_dir) as reader:
+    mode = kernels.disabled() if path == "numpy" else contextlib.nullcontext()
+    with open_submission(sub_dir) as reader, mode:
         results = [score_submission_scene(ds, reader, s, camera, keep_nms=True) for s in scenes]
     return root / "official" / name, ds, scenes, camera, results
 

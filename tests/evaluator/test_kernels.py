@@ -1,0 +1,180 @@
+"""The compiled kernels (:mod:`evaluator.kernels`) against the numpy path they replace.
+
+Each kernel step — greedy NMS, cup collision, seal rim profile — must give the same decisions as
+the vectorised numpy code (and so, through ``test_parity``/``test_reference_property``, as the
+official evaluator and the literal reference). Scores are compared at 1e-12 (the transforms are
+rounded the same way, so they agree far below the protocol's 1e-9).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from evaluator import kernels
+from evaluator import protocol as P
+from evaluator.geometry import transform_points
+from evaluator.nms import nms
+from evaluator.scene import _FRAME_MARGIN, score_view
+from evaluator.seal import CANDIDATE_RADIUS, rim_heights, rim_heights_object, seal_frames
+from tests.evaluator import helpers as H
+from tests.evaluator.test_reference_property import property_scene, random_suctions
+
+needs_kernels = pytest.mark.skipif(kernels.active() is None, reason="compiled kernels not built or disabled")
+
+
+def test_kernels_are_built_in_ci():
+    """CI installs with a compiler: a missing extension there is a build regression, not a skip."""
+    if os.environ.get("CI", "").lower() != "true" and not kernels.available():
+        pytest.skip("compiled kernels not built on this machine (numpy path in use)")
+    assert kernels.available()
+    if os.environ.get("SUCTIONBOARD_NO_KERNELS", "") == "":
+        assert kernels.active() is not None
+
+
+@needs_kernels
+def test_disabled_switches_to_numpy_and_back():
+    assert kernels.active() is not None
+    with kernels.disabled():
+        assert kernels.active() is None
+    assert kernels.active() is not None
+
+
+def _both(fn, *args, **kw):
+    fast = fn(*args, **kw)
+    with kernels.disabled():
+        slow = fn(*args, **kw)
+    return fast, slow
+
+
+# ----------------------------------------------------------------------------- NMS
+def _clustered_rows(n: int, seed: int, spread: float) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-0.2, 0.2, size=(max(n // 8, 1), 3)) + [0, 0, 0.6]
+    pts = centres[rng.integers(len(centres), size=n)] + rng.normal(scale=spread, size=(n, 3))
+    dirs = rng.normal(size=(n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs[rng.random(n) < 0.2] *= 1.3  # raw non-unit: dot may exceed 1 and disable suppression
+    rows = np.column_stack([rng.permutation(n) / n, dirs, pts])
+    if n > 4:  # exact duplicates and points exactly NMS_DIST apart along an axis
+        rows[1] = rows[0]
+        rows[3, 4:7] = rows[2, 4:7] + [P.NMS_DIST, 0, 0]
+        rows[3, 1:4] = rows[2, 1:4]
+    return rows[np.argsort(-rows[:, 0], kind="stable")]
+
+
+@needs_kernels
+@settings(max_examples=40, deadline=None, database=None)
+@given(n=st.integers(0, 400), seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([0.002, 0.01, 0.03]))
+def test_nms_kernel_equals_numpy(n, seed, spread):
+    rows = _clustered_rows(n, seed, spread)
+    fast, slow = _both(nms, rows)
+    np.testing.assert_array_equal(fast, slow)
+
+
+@needs_kernels
+def test_nms_kernel_handles_far_points():
+    """Coordinates beyond the kernel's cell keys go to the numpy path (the scoring core accepts
+    any finite array, PROTOCOL §6)."""
+    rows = _clustered_rows(200, 3, 0.01)
+    far = rows.copy()
+    far[5, 4:7] = [2e4, 0, 0]
+    far[6, 4:7] = far[5, 4:7] + [0.001, 0, 0]
+    far[5, 1:4] = far[6, 1:4] = [0.0, 0.0, 1.0]
+    fast, slow = _both(nms, far)
+    np.testing.assert_array_equal(fast, slow)
+    assert 6 not in fast.tolist() or 5 not in fast.tolist()
+    f, _ = _both(nms, rows)
+    assert f.size < rows.shape[0]  # suppression happened
+
+
+# ----------------------------------------------------------------------------- seal
+_DENSE = None
+
+
+def dense_scene():
+    """Two densely sampled objects (6 points/mm² on every face, like the real dense clouds) so
+    that most tilted suctions see a complete rim: a 5 × 4 × 2.5 cm box and a 2 cm sphere."""
+    global _DENSE
+    if _DENSE is None:
+        shapes = [H.box_shape((0.05, 0.04, 0.025), top_density=6.0, side_density=6.0, seed=21),
+                  H.sphere_shape(0.02, density=6.0, seed=22)]
+        o2t = [H.rigid(H.rot_z(0.4), (-0.03, 0.0, 0.0)), H.rigid(None, (0.04, 0.02, 0.02))]
+        gt = H.make_scene(shapes, o2t, [H.tilted_camera(), H.look_at((0.2, -0.1, 0.4), (0.0, 0.0, 0.02))])
+        _DENSE = (gt, shapes)
+    return _DENSE
+
+
+def _lines(gt, shape, obj: int, view: int, n: int, seed: int):
+    """Suction lines on one object (camera frame) and the same lines in its frame: surface points
+    with their normal tilted by up to 35° (ring heights then spread over more than a cell, so the
+    kernel's early stop is exercised), a few reversed, a few anywhere with random directions."""
+    rng = np.random.default_rng(seed)
+    pose = gt.poses[view, obj].astype(np.float64)
+    j = rng.integers(shape.dense.shape[0], size=n)
+    p_obj = shape.dense[j].copy()
+    normal = shape.normals[j]
+    side = np.cross(normal, rng.normal(size=(n, 3)))
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    tilt = np.radians(rng.uniform(0, 35, size=(n, 1)))
+    d_obj = np.cos(tilt) * normal + np.sin(tilt) * side
+    d_obj[rng.random(n) < 0.1] *= -1  # into the object
+    wild = rng.random(n) < 0.1
+    p_obj[wild] = rng.uniform(-0.05, 0.05, size=(int(wild.sum()), 3))
+    d_obj[wild] = rng.normal(size=(int(wild.sum()), 3))
+    d = d_obj @ pose[:3, :3].T
+    d *= rng.uniform(0.5, 2.0, size=(n, 1))  # raw, not unit
+    d[0] = [0.0, 0.0, -1.0]  # the camera axis: seal frame NaN
+    p = transform_points(p_obj, pose)
+    inv = np.linalg.inv(pose)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = d @ inv[:3, :3].T
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return p, d, p @ inv[:3, :3].T + inv[:3, 3], u, pose
+
+
+@needs_kernels
+@pytest.mark.parametrize("obj", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_seal_kernel_equals_brute_force_profile(obj, seed):
+    gt, shapes = dense_scene()
+    view = seed % 2
+    p, d, p_o, u_o, pose = _lines(gt, shapes[obj], obj, view, 150, seed)
+    index = gt.objects[obj].dense_index
+    h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(),
+                              rho=CANDIDATE_RADIUS + _FRAME_MARGIN, ring_min=P.SEAL_RING_INNER - _FRAME_MARGIN,
+                              above=P.SEAL_INSIDE_HEIGHT - _FRAME_MARGIN, margin=_FRAME_MARGIN)
+    # brute force: every dense point of the object against every suction
+    cloud = transform_points(index.points, pose)
+    K, M = p.shape[0], cloud.shape[0]
+    owner = np.repeat(np.arange(K), M)
+    h_ref, f_ref, ok = rim_heights(p, d, np.tile(cloud, (K, 1)), owner)
+    assert not ok[0]
+    np.testing.assert_array_equal(f[ok], f_ref[ok])
+    # early stopping leaves failed suctions' profiles incomplete; compare the others bin by bin
+    live = ok & ~f_ref
+    np.testing.assert_array_equal(np.isneginf(h[live]), np.isneginf(h_ref[live]))
+    np.testing.assert_allclose(h[live], h_ref[live], rtol=0, atol=1e-12)
+    complete = live & ~np.isneginf(h_ref).any(axis=1)
+    assert f_ref.sum() >= 5 and complete.sum() >= 30  # both outcomes well exercised
+
+
+# ----------------------------------------------------------------------------- whole views
+@needs_kernels
+@settings(max_examples=30, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(0, 80), seed=st.integers(0, 2**32 - 1), view=st.integers(0, 1))
+def test_score_view_kernels_equal_numpy(n, seed, view):
+    gt, _ = property_scene()
+    arr = random_suctions(n, seed, view)
+    fast, slow = _both(score_view, arr, gt, view, keep_nms=True)
+    np.testing.assert_array_equal(fast.nms, slow.nms)
+    np.testing.assert_array_equal(fast.rows, slow.rows)
+    np.testing.assert_array_equal(fast.obj_index, slow.obj_index)
+    np.testing.assert_array_equal(fast.collision, slow.collision)
+    np.testing.assert_allclose(fast.seal, slow.seal, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.wrench, slow.wrench, rtol=0, atol=0, equal_nan=True)
+    np.testing.assert_array_equal(fast.precision, slow.precision)
