@@ -32,24 +32,31 @@ def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[i
     from evaluator.scene import score_view
     from evaluator.submission import open_submission, view_member
 
+    from evaluator import kernels
+
+    if kind == "numpy":  # the fast evaluator without its compiled kernels
+        kernels._enabled = False
+    fn = reference_view if kind == "reference" else score_view
     ds = Dataset(root)
     gt = ds.load_scene(scene, camera)
     split = ds.manifest.split_of(scene)
-    with open_submission(dump) as r:
-        arrays = {v: r.load(view_member(scene, camera, v, split)) for v in views}
-    fn = score_view if kind == "fast" else reference_view
-    # warm-up on the first view (builds the per-object caches, as any real run does once per object)
-    t_first = time.perf_counter()
-    fn(arrays[views[0]], gt, views[0])
-    t_first = time.perf_counter() - t_first
-    rest = views[1:] or views
-    w0, c0 = time.perf_counter(), time.process_time()
     out = []
-    for v in rest:
-        d = fn(arrays[v], gt, v)
-        out.append(d.precision if kind == "fast" else d["precision"])
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    q.put({"kind": kind, "views": len(rest), "ms_wall": 1000 * wall / len(rest), "ms_cpu": 1000 * cpu / len(rest),
+    wall = cpu = 0.0
+    with open_submission(dump) as r:
+        # warm-up on the first view (builds the per-object caches, as any real run does once per object)
+        arr = r.load(view_member(scene, camera, views[0], split))
+        t_first = time.perf_counter()
+        fn(arr, gt, views[0])
+        t_first = time.perf_counter() - t_first
+        rest = views[1:] or views
+        for v in rest:  # each view is read untimed, then scored: only the scoring is measured
+            arr = r.load(view_member(scene, camera, v, split))
+            w0, c0 = time.perf_counter(), time.process_time()
+            d = fn(arr, gt, v)
+            wall, cpu = wall + time.perf_counter() - w0, cpu + time.process_time() - c0
+            out.append(d["precision"] if kind == "reference" else d.precision)
+    q.put({"kind": kind, "compiled": kernels.active() is not None, "views": len(rest),
+           "ms_wall": 1000 * wall / len(rest), "ms_cpu": 1000 * cpu / len(rest),
            "first_view_ms": 1000 * t_first, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
            "res": np.stack(out).tolist()})
 
@@ -83,6 +90,7 @@ def main() -> int:
         os.environ[var] = str(a.threads)
     common = (a.root, a.dump, a.camera, a.scene)
     fast = measure("fast", *common, list(range(a.views)))
+    numpy_path = measure("numpy", *common, list(range(a.views))) if fast["compiled"] else None
     step = max(a.views // a.ref_views, 1)
     ref_views = list(range(0, a.views, step))[: a.ref_views + 1]
     ref = measure("reference", *common, ref_views)
@@ -101,7 +109,9 @@ def main() -> int:
         "reference_peak_rss_mib": ref["peak_rss_mib"],
         "speedup_vs_reference": ratio, "blas_threads": a.threads,
         "speedup_vs_official_published": 1000 * sum(OFFICIAL_S_PER_VIEW) / 2 / fast["ms_wall"],
-        "results_agree": agree,
+        "results_agree": agree, "compiled_kernels": fast["compiled"],
+        "numpy_path_ms_per_view_wall": numpy_path["ms_wall"] if numpy_path else None,
+        "numpy_path_peak_rss_mib": numpy_path["peak_rss_mib"] if numpy_path else None,
     }
     if a.json:
         print(json.dumps(report, indent=1))
@@ -109,6 +119,12 @@ def main() -> int:
     print(f"fast evaluator     : {fast['ms_wall']:8.2f} ms/view wall, {fast['ms_cpu']:8.2f} ms/view CPU "
           f"({1000 / fast['ms_wall']:.1f} views/s) over {fast['views']} views; first view {fast['first_view_ms']:.0f} ms "
           f"(builds per-object caches); peak RSS {fast['peak_rss_mib']:.0f} MiB")
+    if not fast["compiled"]:
+        print("                     (compiled kernels NOT built: this is the numpy path; see evaluator/kernels.py)")
+    if numpy_path:
+        print(f"  numpy path only  : {numpy_path['ms_wall']:8.2f} ms/view wall (fallback without the compiled kernels, "
+              f"{numpy_path['ms_wall'] / fast['ms_wall']:.1f}x slower); "
+              f"peak RSS {numpy_path['peak_rss_mib']:.0f} MiB")
     print(f"literal reference  : {ref['ms_wall']:8.1f} ms/view wall, {ref['ms_cpu']:8.1f} ms/view CPU over "
           f"{ref['views']} views; peak RSS {ref['peak_rss_mib']:.0f} MiB")
     print(f"speed-up           : {ratio:.0f}x vs the literal reference measured in this run "

@@ -45,8 +45,15 @@ class VoxelIndex:
         self._offsets: np.ndarray | None = None
         k = np.stack([uniq // (dims[1] * dims[2]), (uniq // dims[2]) % dims[1], uniq % dims[2]], axis=1)
         self.centres = (k + 0.5) * cell + lo
-        self.tree = cKDTree(self.centres)
+        self._tree: cKDTree | None = None
         self.half_diag = cell * np.sqrt(3) / 2
+
+    @property
+    def tree(self) -> cKDTree:
+        """KD-tree over the occupied voxels' centres (built on first use; the numpy path's)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.centres)
+        return self._tree
 
     @property
     def offsets(self) -> np.ndarray:
