@@ -13,6 +13,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #define NBINS 72
@@ -250,17 +251,10 @@ static void release_all(Py_buffer **bufs, size_t n)
             PyBuffer_Release(bufs[i]);
 }
 
-static inline Py_ssize_t find_key(const int64_t *keys, Py_ssize_t n, int64_t key)
+static inline size_t hash_key(int64_t key)
 {
-    Py_ssize_t lo = 0, hi = n;
-    while (lo < hi) {
-        Py_ssize_t mid = lo + (hi - lo) / 2;
-        if (keys[mid] < key)
-            lo = mid + 1;
-        else
-            hi = mid;
-    }
-    return (lo < n && keys[lo] == key) ? lo : -1;
+    uint64_t x = (uint64_t)key * 0x9E3779B97F4A7C15ull;
+    return (size_t)(x ^ (x >> 29));
 }
 
 /* nms_greedy(pts, dirs, cell_xyz, keys, starts, members, dist, dot_min, dot_max, removed)
@@ -269,7 +263,7 @@ static inline Py_ssize_t find_key(const int64_t *keys, Py_ssize_t n, int64_t key
  * that is not removed itself iff ‖p_i − p_j‖ < dist and dot_min ≤ d_i·d_j ≤ dot_max (raw
  * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64. Rows are
  * bucketed by the caller into cubic cells of edge ≥ dist: cell_xyz (N,3) int64 cell coordinates,
- * keys (C,) sorted unique cell keys, starts (C+1,) CSR into members (N,) row ids, key of
+ * keys (C,) unique cell keys, starts (C+1,) CSR into members (N,) row ids, key of
  * (x, y, z) = ((x·2^21) + y)·2^21 + z with coordinates already offset to be non-negative.
  * removed (N,) uint8 out.
  */
@@ -297,6 +291,24 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
     const int64_t *starts = (const int64_t *)b_s.buf, *members = (const int64_t *)b_m.buf;
     uint8_t *removed = (uint8_t *)b_r.buf;
     const int64_t S = (int64_t)1 << 21;
+    /* open-addressing hash of the occupied cells (key -> index into keys), load factor <= 1/2 */
+    size_t cap = 16;
+    while (cap < 2 * (size_t)C)
+        cap <<= 1;
+    int64_t *slots = (int64_t *)malloc(cap * sizeof(int64_t));
+    if (!slots) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const size_t mask = cap - 1;
+    for (size_t i = 0; i < cap; i++)
+        slots[i] = -1;
+    for (Py_ssize_t c = 0; c < C; c++) {
+        size_t h = hash_key(keys[c]) & mask;
+        while (slots[h] >= 0)
+            h = (h + 1) & mask;
+        slots[h] = c;
+    }
     Py_BEGIN_ALLOW_THREADS
     memset(removed, 0, (size_t)N);
     for (Py_ssize_t i = 0; i < N; i++) {
@@ -307,7 +319,10 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
             for (int dy = -1; dy <= 1; dy++)
                 for (int dz = -1; dz <= 1; dz++) {
                     int64_t key = ((cxyz[3 * i] + dx) * S + (cxyz[3 * i + 1] + dy)) * S + (cxyz[3 * i + 2] + dz);
-                    Py_ssize_t c = find_key(keys, C, key);
+                    size_t h = hash_key(key) & mask;
+                    int64_t c;
+                    while ((c = slots[h]) >= 0 && keys[c] != key)
+                        h = (h + 1) & mask;
                     if (c < 0)
                         continue;
                     for (int64_t m = starts[c]; m < starts[c + 1]; m++) {
@@ -324,6 +339,7 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
                 }
     }
     Py_END_ALLOW_THREADS
+    free(slots);
     ret = Py_None;
     Py_INCREF(ret);
 done:
@@ -331,26 +347,27 @@ done:
     return ret;
 }
 
-/* cup_collisions(points, R, centers, box_lo, box_hi, scene, table, table_shape, T_ct, T_tc,
- *                params, collided)
+/* cup_collisions(points, R, centers, box_lo, box_hi, scene, scene_offsets, scene_spheres, table,
+ *                table_shape, T_ct, T_tc, params, collided)
  *
  * Collision of K suction cups (§4.4). points/centers/box_lo/box_hi (K,3) float64 camera frame
  * (centers: of each cup's bounding sphere; box: its object's model box ± margin); R (K,3,3) the
  * float32 cup frames as float64 (columns x, y, z). Obstacles: scene (N,3) model points (camera
- * frame) within the bounding sphere, and the table grid table (nx·ny·nz, 3) (table frame, index
+ * frame; object o's are scene_offsets[o]:scene_offsets[o+1], all within the sphere
+ * scene_spheres[o] = (cx, cy, cz, r)) within the bounding sphere, and the table grid table (nx·ny·nz, 3) (table frame, index
  * (ix·ny + iy)·nz + iz) within a fixed index window around the centre, mapped with T_tc; both
  * cropped strictly to the box. params = (bound_r, x0, y0, step, lo_z, hi_z, cup_radius,
  * min_depth, max_depth). collided (K,) uint8 out.
  */
 static PyObject *cup_collisions(PyObject *self, PyObject *args)
 {
-    PyObject *o_p, *o_R, *o_c, *o_lo, *o_hi, *o_s, *o_t, *o_ts, *o_ct, *o_tc, *o_par, *o_out;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOO", &o_p, &o_R, &o_c, &o_lo, &o_hi, &o_s, &o_t, &o_ts, &o_ct, &o_tc,
-                          &o_par, &o_out))
+    PyObject *o_p, *o_R, *o_c, *o_lo, *o_hi, *o_s, *o_so, *o_sb, *o_t, *o_ts, *o_ct, *o_tc, *o_par, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOO", &o_p, &o_R, &o_c, &o_lo, &o_hi, &o_s, &o_so, &o_sb, &o_t, &o_ts,
+                          &o_ct, &o_tc, &o_par, &o_out))
         return NULL;
-    Py_buffer b_p = {0}, b_R = {0}, b_c = {0}, b_lo = {0}, b_hi = {0}, b_s = {0}, b_t = {0}, b_ts = {0},
-              b_ct = {0}, b_tc = {0}, b_par = {0}, b_out = {0};
-    Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_t, &b_ts, &b_ct, &b_tc, &b_par, &b_out};
+    Py_buffer b_p = {0}, b_R = {0}, b_c = {0}, b_lo = {0}, b_hi = {0}, b_s = {0}, b_so = {0}, b_sb = {0}, b_t = {0},
+              b_ts = {0}, b_ct = {0}, b_tc = {0}, b_par = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_so, &b_sb, &b_t, &b_ts, &b_ct, &b_tc, &b_par, &b_out};
     PyObject *ret = NULL;
     if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
         goto done;
@@ -358,8 +375,17 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
     if (PyObject_GetBuffer(o_s, &b_s, PyBUF_C_CONTIGUOUS) < 0)
         goto done;
     Py_ssize_t N = b_s.len / 24;
-    if (get_buf(o_ts, &b_ts, 0, 8, 3, "table_shape") < 0)
+    if (PyObject_GetBuffer(o_sb, &b_sb, PyBUF_C_CONTIGUOUS) < 0)
         goto done;
+    Py_ssize_t n_obj = b_sb.len / 32;
+    if (get_buf(o_ts, &b_ts, 0, 8, 3, "table_shape") < 0 || get_buf(o_so, &b_so, 0, 8, n_obj + 1, "scene_offsets") < 0)
+        goto done;
+    const int64_t *so = (const int64_t *)b_so.buf;
+    const double *sb = (const double *)b_sb.buf;
+    if (so[0] != 0 || so[n_obj] != N) {
+        PyErr_SetString(PyExc_ValueError, "scene_offsets must cover the scene points");
+        goto done;
+    }
     const int64_t *tshape = (const int64_t *)b_ts.buf;
     const int64_t nx = tshape[0], ny = tshape[1], nz = tshape[2];
     if (get_buf(o_p, &b_p, 0, 8, 3 * K, "points") < 0 || get_buf(o_R, &b_R, 0, 8, 9 * K, "R") < 0 ||
@@ -393,14 +419,21 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
         if (sqrt(l1 * l1 + l2 * l2) < cr && l0 > dmin && l0 < dmax)                                   \
             hit = 1;                                                                                  \
     } while (0)
-        for (Py_ssize_t j = 0; j < N && !hit; j++) {
-            double qx = S[3 * j], qy = S[3 * j + 1], qz = S[3 * j + 2];
-            double ex = qx - c[0], ey = qy - c[1], ez = qz - c[2];
-            if (ex * ex + ey * ey + ez * ez > br2)
+        for (Py_ssize_t o = 0; o < n_obj && !hit; o++) {
+            /* skip objects whose bounding sphere misses the cup's */
+            const double *bs = sb + 4 * o;
+            double fx = bs[0] - c[0], fy = bs[1] - c[1], fz = bs[2] - c[2], reach = bs[3] + br + 1e-9;
+            if (fx * fx + fy * fy + fz * fz > reach * reach)
                 continue;
-            if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
-                continue;
-            CUP_TEST(qx, qy, qz);
+            for (int64_t j = so[o]; j < so[o + 1] && !hit; j++) {
+                double qx = S[3 * j], qy = S[3 * j + 1], qz = S[3 * j + 2];
+                double ex = qx - c[0], ey = qy - c[1], ez = qz - c[2];
+                if (ex * ex + ey * ey + ez * ez > br2)
+                    continue;
+                if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
+                    continue;
+                CUP_TEST(qx, qy, qz);
+            }
         }
         if (!hit) {
             /* centre in the table frame: the index window only needs to be a superset */

@@ -95,13 +95,16 @@ def cup_candidates(tree, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def collisions_compiled(kernel, points: np.ndarray, directions: np.ndarray, box_lo: np.ndarray,
-                        box_hi: np.ndarray, scene: np.ndarray, table: np.ndarray, table_shape: tuple[int, int, int],
+                        box_hi: np.ndarray, scene: np.ndarray, scene_offsets: np.ndarray,
+                        scene_spheres: np.ndarray, table: np.ndarray, table_shape: tuple[int, int, int],
                         table_window: tuple[float, float, float, float, float],
                         camera_to_table: np.ndarray, table_to_camera: np.ndarray) -> np.ndarray:
     """Collision flags (K,) bool with the compiled loop (see :mod:`evaluator.kernels`).
 
     ``points``/``directions`` (K,3) and ``box_lo``/``box_hi`` (K,3) the assigned object's model
-    box ± margin, camera frame; ``scene`` (N,3) every model point (camera frame); ``table``
+    box ± margin, camera frame; ``scene`` (N,3) every model point (camera frame), object ``o``'s
+    being ``scene_offsets[o]:scene_offsets[o+1]``, all inside the sphere ``scene_spheres[o]``
+    (centre, radius; (n_obj,4)); ``table``
     (nx·ny·nz,3) the table grid in the table frame, of shape ``table_shape``;
     ``table_window`` = (x0, y0, step, z_lo, z_hi) of that grid (m). Same flags as
     :func:`collision_batch` over the cropped scene and table points.
@@ -114,7 +117,8 @@ def collisions_compiled(kernel, points: np.ndarray, directions: np.ndarray, box_
     params = np.array([CUP_BOUND_RADIUS, *table_window, P.CUP_RADIUS, P.CUP_MIN_DEPTH, P.CUP_MAX_DEPTH])
     kernel.cup_collisions(c(points, dtype=np.float64), c(cup_frames(directions), dtype=np.float64),
                           c(cup_bound_centers(points, directions)), c(box_lo, dtype=np.float64),
-                          c(box_hi, dtype=np.float64), c(scene, dtype=np.float64), c(table, dtype=np.float64),
+                          c(box_hi, dtype=np.float64), c(scene, dtype=np.float64),
+                          c(scene_offsets, dtype=np.int64), c(scene_spheres, dtype=np.float64), c(table, dtype=np.float64),
                           np.array(table_shape, dtype=np.int64), c(camera_to_table, dtype=np.float64),
                           c(table_to_camera, dtype=np.float64), params, out)
     return out.astype(bool)

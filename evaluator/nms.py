@@ -73,8 +73,12 @@ def _nms_compiled(kernel, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     cells = np.floor(pts / (P.NMS_DIST * (1 + 1e-9))).astype(np.int64) + (1 << (_KEY_BITS - 1))
     keys = (cells[:, 0] << (2 * _KEY_BITS)) + (cells[:, 1] << _KEY_BITS) + cells[:, 2]
     members = np.argsort(keys, kind="stable")
-    unique, starts = np.unique(keys[members], return_index=True)
-    starts = np.append(starts, n).astype(np.int64)
+    sorted_keys = keys[members]
+    first = np.empty(n, dtype=bool)
+    first[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    starts = np.append(np.flatnonzero(first), n)
+    unique = sorted_keys[first]
     removed = np.zeros(n, dtype=np.uint8)
     kernel.nms_greedy(pts, dirs, np.ascontiguousarray(cells), unique, starts, members.astype(np.int64),
                       P.NMS_DIST, P.NMS_DOT_MIN, P.NMS_DOT_MAX, removed)

@@ -144,23 +144,30 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
         return _empty_detail(view, n_rows, keep_nms)
     tree = cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)  # built per view: cheap build
     obj_of = nearest_object(surv[:, P.COL_POINT], scene_pts, labels, tree)
+    starts = np.cumsum([0] + [m.shape[0] for m in models_cam])
     per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], n_obj)
     kept_idx = np.concatenate(per_obj).astype(np.int64)
     kept = surv[kept_idx]
     kept_obj = obj_of[kept_idx]
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
 
-    # --- collision (§4.4): models via the scene KD-tree, table via its regular grid
+    # --- collision (§4.4): the models' camera-frame points and the table grid, cropped to the box
     T_tc = gt.table_to_camera[view]
     T_ct = np.linalg.inv(T_tc)
-    lo = np.stack([m.min(axis=0) for m in models_cam]) - P.COLLISION_BOX_MARGIN
-    hi = np.stack([m.max(axis=0) for m in models_cam]) + P.COLLISION_BOX_MARGIN
+    if (np.diff(starts) > 0).all():  # one reduction over every object's segment
+        m_lo = np.minimum.reduceat(scene_pts, starts[:-1], axis=0)
+        m_hi = np.maximum.reduceat(scene_pts, starts[:-1], axis=0)
+    else:
+        m_lo = np.stack([m.min(axis=0) for m in models_cam])
+        m_hi = np.stack([m.max(axis=0) for m in models_cam])
+    lo, hi = m_lo - P.COLLISION_BOX_MARGIN, m_hi + P.COLLISION_BOX_MARGIN
     table = table_points()
     kernel = kernels.active()
     if kernel is not None:
         window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
-        collision = collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene_pts, table,
-                                        (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
+        spheres = np.column_stack([(m_lo + m_hi) / 2, np.linalg.norm(m_hi - m_lo, axis=1) / 2 * (1 + 1e-9)])
+        collision = collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene_pts, starts, spheres,
+                                        table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
     else:
         centers = cup_bound_centers(pts, dirs)
         m_idx, m_own = cup_candidates(tree, centers)
