@@ -34,6 +34,13 @@ static int get_buf(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t item
     return 0;
 }
 
+static void release_all(Py_buffer **bufs, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        if (bufs[i]->obj)
+            PyBuffer_Release(bufs[i]);
+}
+
 /* [x, y, z, 1] @ T.T for a row-major 4x4 T, rounded as OpenBLAS's dgemm kernels do it (the
  * official code and evaluator.geometry.transform_points go through numpy's matmul): one FMA
  * chain over the three coordinates, then the translation. fma() is exact on every CPU. */
@@ -59,6 +66,159 @@ static inline int bin_of(double theta, const double *edges)
     if (theta >= edges[b + 1])
         b = b + 1 > NBINS - 1 ? NBINS - 1 : b + 1;
     return (theta > edges[b] && theta < edges[b + 1]) ? b : -1;
+}
+
+/* Coefficients of atan(a) ≈ a·P(a²) on [0, 1] (fitted here; max error 3.8e-8 rad). */
+static const double ATAN_C[8] = {0.9999993359849498, -0.3332986254815738, 0.19946587270218036,
+                                 -0.13908744376125273, 0.09642506284274417, -0.05591673251349645,
+                                 0.021866130621257866, -0.004055474856126189};
+/* an angle this close to a bin edge is decided with the exact atan2 */
+#define ATAN_GUARD 1e-6
+
+/* The rim bin of the point (lx, ly) without atan2 when the cheap angle is farther than
+ * ATAN_GUARD from every bin edge (then the exact angle lies in the same bin); -2 otherwise. */
+static inline int fast_bin(double lx, double ly, const double *edges)
+{
+    double ax = fabs(lx), ay = fabs(ly);
+    double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+    if (!(mx > 0) || !isfinite(mx))
+        return -2;
+    double a = mn / mx, x = a * a;
+    double t = ATAN_C[7];
+    for (int i = 6; i >= 0; i--)
+        t = t * x + ATAN_C[i];
+    t *= a;
+    if (ay > ax)
+        t = M_PI / 2 - t;
+    if (lx < 0)
+        t = M_PI - t;
+    if (ly < 0)
+        t = -t;
+    double est = floor((t + M_PI) * ((double)NBINS / (2 * M_PI)));
+    if (!(est >= 0 && est <= NBINS - 1))
+        return -2;
+    int b = (int)est;
+    return (t - edges[b] > ATAN_GUARD && edges[b + 1] - t > ATAN_GUARD) ? b : -2;
+}
+
+struct seal_grid {
+    const double *X, *Y, *Z; /* object-frame points, cell by cell */
+    const int64_t *off;      /* CSR over the regular grid */
+    const double *lo;        /* grid origin (3,) */
+    const int64_t *dims;     /* grid shape (3,) */
+    int64_t strides[3];
+    double cell, half_diag, r_vox, r_vox2;
+    const double *T;     /* object -> camera (4,4) */
+    const double *edges; /* bin edges (73,) */
+    double rho, rho2, ring_min, ring_min2, above, margin, z_off, inside_h, radius, ring_in, ring_out;
+};
+
+/* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
+ * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
+ * Cloned for FMA-capable CPUs (the explicit fma() calls then become single instructions; the
+ * results are the same on every CPU). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+__attribute__((target_clones("fma", "default")))
+#endif
+static int seal_one(const struct seal_grid *g, const double *p, const double *u, const double *pc,
+                    const double *F, double *h)
+{
+    const double *X = g->X, *Y = g->Y, *Z = g->Z, *lo = g->lo, *T = g->T;
+    const int64_t *off = g->off, *dims = g->dims;
+    const double cell = g->cell, half_diag = g->half_diag, r_vox2 = g->r_vox2;
+    const double rho = g->rho, rho2 = g->rho2, ring_min = g->ring_min, ring_min2 = g->ring_min2;
+    const double above = g->above, margin = g->margin, z_off = g->z_off, inside_h = g->inside_h;
+    const double radius = g->radius, ring_in = g->ring_in, ring_out = g->ring_out;
+    const double u0 = u[0], u1 = u[1], u2 = u[2], p0 = p[0], p1 = p[1], p2 = p[2];
+    int filled = 0;
+    for (int b = 0; b < NBINS; b++)
+        filled += h[b] > -INFINITY;
+    /* dominant axis a of u, the other two bx, cx */
+    int a = 0;
+    for (int i = 1; i < 3; i++)
+        if (fabs(u[i]) > fabs(u[a]))
+            a = i;
+    int bx = (a + 1) % 3, cx = (a + 2) % 3;
+    double ua = u[a];
+    double R = g->r_vox / fabs(ua) + 1e-9; /* in-plane reach of the cylinder in a slice */
+    int64_t n_a = dims[a];
+    for (int64_t step = 0; step < n_a; step++) {
+        int64_t s = ua > 0 ? n_a - 1 - step : step; /* highest t first */
+        double ac = lo[a] + (s + 0.5) * cell;
+        double ts = (ac - p[a]) / ua;
+        double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
+        double fb0 = ceil((Lb - R - lo[bx]) / cell - 0.5), fb1 = floor((Lb + R - lo[bx]) / cell - 0.5);
+        double fc0 = ceil((Lc - R - lo[cx]) / cell - 0.5), fc1 = floor((Lc + R - lo[cx]) / cell - 0.5);
+        if (fb0 < 0) fb0 = 0;
+        if (fc0 < 0) fc0 = 0;
+        if (fb1 > dims[bx] - 1) fb1 = (double)(dims[bx] - 1);
+        if (fc1 > dims[cx] - 1) fc1 = (double)(dims[cx] - 1);
+        for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1; ib++) {
+            for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
+                int64_t idx3[3];
+                idx3[a] = s;
+                idx3[bx] = ib;
+                idx3[cx] = ic;
+                int64_t lin = idx3[0] * g->strides[0] + idx3[1] * g->strides[1] + idx3[2];
+                int64_t j0 = off[lin], j1 = off[lin + 1];
+                if (j0 == j1)
+                    continue;
+                double V0 = lo[0] + (idx3[0] + 0.5) * cell - p0;
+                double V1 = lo[1] + (idx3[1] + 0.5) * cell - p1;
+                double V2 = lo[2] + (idx3[2] + 0.5) * cell - p2;
+                double va = V0 * u0 + V1 * u1 + V2 * u2;
+                double vd2 = V0 * V0 + V1 * V1 + V2 * V2 - va * va;
+                if (vd2 > r_vox2)
+                    continue;
+                /* the whole cell well inside the ring and low: nothing in it can matter */
+                if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
+                    continue;
+                for (int64_t j = j0; j < j1; j++) {
+                    double x = X[j], y = Y[j], z = Z[j];
+                    double qx = x - p0, qy = y - p1, qz = z - p2;
+                    double along = qx * u0 + qy * u1 + qz * u2;
+                    double d2 = qx * qx + qy * qy + qz * qz - along * along;
+                    if (!(d2 < rho2))
+                        continue;
+                    if (!(d2 > ring_min2) && !(along > above))
+                        continue;
+                    /* exact test in the camera frame: [q, 1] @ T.T, then (q_cam - p) @ F */
+                    double qc[3];
+                    to_camera(T, x, y, z, qc);
+                    double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
+                    double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
+                    double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
+                    double lz = (rx * F[2] + ry * F[5]) + rz * F[8];
+                    double r = sqrt(lx * lx + ly * ly);
+                    if (lz > inside_h && r < radius)
+                        return 1;
+                    if (r > ring_in && r < ring_out) {
+                        int bin = fast_bin(lx, ly, g->edges);
+                        if (bin == -2)
+                            bin = bin_of(atan2(ly, lx), g->edges);
+                        double hz = lz - z_off;
+                        if (bin >= 0 && hz > h[bin]) {
+                            if (h[bin] == -INFINITY)
+                                filled++;
+                            h[bin] = hz;
+                        }
+                    }
+                }
+            }
+        }
+        /* can the remaining slices still matter? (bound on t of their points within rho) */
+        if (step + 1 < n_a && filled == NBINS) {
+            double t_rem = ua > 0 ? (lo[a] + s * cell - p[a] + rho) / ua : (lo[a] + (s + 1) * cell - p[a] - rho) / ua;
+            if (t_rem + margin < above) {
+                double hmin = h[0];
+                for (int b = 1; b < NBINS; b++)
+                    hmin = h[b] < hmin ? h[b] : hmin;
+                if (hmin + z_off - margin > t_rem)
+                    break;
+            }
+        }
+    }
+    return 0;
 }
 
 /* seal_profiles(xyz, offsets, lo, cell, dims, T, p_cam, F, p_obj, u_obj, edges, params,
@@ -87,6 +247,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         return NULL;
     Py_buffer b_xyz = {0}, b_off = {0}, b_lo = {0}, b_dims = {0}, b_T = {0}, b_pc = {0}, b_F = {0}, b_po = {0},
               b_uo = {0}, b_edges = {0}, b_par = {0}, b_h = {0}, b_fail = {0};
+    Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_par, &b_h, &b_fail};
     PyObject *ret = NULL;
     if (PyObject_GetBuffer(o_fail, &b_fail, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
         goto done;
@@ -109,26 +270,43 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         get_buf(o_par, &b_par, 0, 8, 9, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
         goto done;
 
-    const double *X = (const double *)b_xyz.buf, *Y = X + M, *Z = X + 2 * M;
-    const int64_t *off = (const int64_t *)b_off.buf;
-    const double *lo = (const double *)b_lo.buf, *T = (const double *)b_T.buf;
+    const double *par = (const double *)b_par.buf;
+    struct seal_grid g;
+    g.X = (const double *)b_xyz.buf;
+    g.Y = g.X + M;
+    g.Z = g.X + 2 * M;
+    g.off = (const int64_t *)b_off.buf;
+    g.lo = (const double *)b_lo.buf;
+    g.dims = dims;
+    g.strides[0] = dims[1] * dims[2];
+    g.strides[1] = dims[2];
+    g.strides[2] = 1;
+    g.cell = cell;
+    g.half_diag = cell * sqrt(3.0) / 2;
+    g.T = (const double *)b_T.buf;
+    g.edges = (const double *)b_edges.buf;
+    g.rho = par[0];
+    g.ring_min = par[1];
+    g.above = par[2];
+    g.margin = par[3];
+    g.z_off = par[4];
+    g.inside_h = par[5];
+    g.radius = par[6];
+    g.ring_in = par[7];
+    g.ring_out = par[8];
+    g.r_vox = g.rho + g.half_diag + 1e-9;
+    g.r_vox2 = g.r_vox * g.r_vox;
+    g.rho2 = g.rho * g.rho;
+    g.ring_min2 = g.ring_min * g.ring_min;
     const double *PC = (const double *)b_pc.buf, *FF = (const double *)b_F.buf;
     const double *PO = (const double *)b_po.buf, *UO = (const double *)b_uo.buf;
-    const double *edges = (const double *)b_edges.buf, *par = (const double *)b_par.buf;
     double *H = (double *)b_h.buf;
     uint8_t *failed = (uint8_t *)b_fail.buf;
-    const double rho = par[0], ring_min = par[1], above = par[2], margin = par[3], z_off = par[4];
-    const double inside_h = par[5], radius = par[6], ring_in = par[7], ring_out = par[8];
-    const double half_diag = cell * sqrt(3.0) / 2;
-    const double r_vox = rho + half_diag + 1e-9;
-    const double rho2 = rho * rho, ring_min2 = ring_min * ring_min, r_vox2 = r_vox * r_vox;
-    const int64_t strides[3] = {dims[1] * dims[2], dims[2], 1};
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < K; k++) {
         failed[k] = 0;
         const double *p = PO + 3 * k, *u = UO + 3 * k, *pc = PC + 3 * k, *F = FF + 9 * k;
-        double *h = H + NBINS * k;
         int finite = 1;
         for (int i = 0; i < 3; i++)
             finite &= isfinite(p[i]) && isfinite(u[i]) && isfinite(pc[i]);
@@ -136,120 +314,16 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
             finite &= isfinite(F[i]);
         if (!finite)
             continue; /* NaN frame or direction: seal 0 (decided by the caller) */
-        int filled = 0;
-        for (int b = 0; b < NBINS; b++)
-            filled += h[b] > -INFINITY;
-        /* dominant axis a of u, the other two b, c */
-        int a = 0;
-        for (int i = 1; i < 3; i++)
-            if (fabs(u[i]) > fabs(u[a]))
-                a = i;
-        int bx = (a + 1) % 3, cx = (a + 2) % 3;
-        double ua = u[a];
-        double R = r_vox / fabs(ua) + 1e-9; /* in-plane reach of the cylinder in a slice */
-        int64_t n_a = dims[a];
-        for (int64_t step = 0; step < n_a; step++) {
-            int64_t s = ua > 0 ? n_a - 1 - step : step; /* highest t first */
-            double ac = lo[a] + (s + 0.5) * cell;
-            double ts = (ac - p[a]) / ua;
-            double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
-            double fb0 = ceil((Lb - R - lo[bx]) / cell - 0.5), fb1 = floor((Lb + R - lo[bx]) / cell - 0.5);
-            double fc0 = ceil((Lc - R - lo[cx]) / cell - 0.5), fc1 = floor((Lc + R - lo[cx]) / cell - 0.5);
-            if (fb0 < 0) fb0 = 0;
-            if (fc0 < 0) fc0 = 0;
-            if (fb1 > dims[bx] - 1) fb1 = (double)(dims[bx] - 1);
-            if (fc1 > dims[cx] - 1) fc1 = (double)(dims[cx] - 1);
-            for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1 && !failed[k]; ib++) {
-                for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
-                    int64_t idx3[3];
-                    idx3[a] = s;
-                    idx3[bx] = ib;
-                    idx3[cx] = ic;
-                    int64_t lin = idx3[0] * strides[0] + idx3[1] * strides[1] + idx3[2];
-                    int64_t j0 = off[lin], j1 = off[lin + 1];
-                    if (j0 == j1)
-                        continue;
-                    double V0 = lo[0] + (idx3[0] + 0.5) * cell - p[0];
-                    double V1 = lo[1] + (idx3[1] + 0.5) * cell - p[1];
-                    double V2 = lo[2] + (idx3[2] + 0.5) * cell - p[2];
-                    double va = V0 * u[0] + V1 * u[1] + V2 * u[2];
-                    double vd2 = V0 * V0 + V1 * V1 + V2 * V2 - va * va;
-                    if (vd2 > r_vox2)
-                        continue;
-                    /* the whole cell well inside the ring and low: nothing in it can matter */
-                    if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
-                        continue;
-                    for (int64_t j = j0; j < j1; j++) {
-                        double x = X[j], y = Y[j], z = Z[j];
-                        double qx = x - p[0], qy = y - p[1], qz = z - p[2];
-                        double along = qx * u[0] + qy * u[1] + qz * u[2];
-                        double d2 = qx * qx + qy * qy + qz * qz - along * along;
-                        if (!(d2 < rho2))
-                            continue;
-                        if (!(d2 > ring_min2) && !(along > above))
-                            continue;
-                        /* exact test in the camera frame: [q, 1] @ T.T, then (q_cam - p) @ F */
-                        double qc[3];
-                        to_camera(T, x, y, z, qc);
-                        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
-                        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
-                        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
-                        double lz = (rx * F[2] + ry * F[5]) + rz * F[8];
-                        double r = sqrt(lx * lx + ly * ly);
-                        if (lz > inside_h && r < radius) {
-                            failed[k] = 1;
-                            break;
-                        }
-                        if (r > ring_in && r < ring_out) {
-                            int bin = bin_of(atan2(ly, lx), edges);
-                            double hz = lz - z_off;
-                            if (bin >= 0 && hz > h[bin]) {
-                                if (h[bin] == -INFINITY)
-                                    filled++;
-                                h[bin] = hz;
-                            }
-                        }
-                    }
-                    if (failed[k])
-                        break;
-                }
-            }
-            if (failed[k])
-                break;
-            /* can the remaining slices still matter? (bound on t of their points within rho) */
-            if (step + 1 < n_a && filled == NBINS) {
-                double t_rem = ua > 0 ? (lo[a] + s * cell - p[a] + rho) / ua
-                                      : (lo[a] + (s + 1) * cell - p[a] - rho) / ua;
-                if (t_rem + margin < above) {
-                    double hmin = h[0];
-                    for (int b = 1; b < NBINS; b++)
-                        hmin = h[b] < hmin ? h[b] : hmin;
-                    if (hmin + z_off - margin > t_rem)
-                        break;
-                }
-            }
-        }
+        failed[k] = (uint8_t)seal_one(&g, p, u, pc, F, H + NBINS * k);
     }
     Py_END_ALLOW_THREADS
     ret = Py_None;
     Py_INCREF(ret);
 done:
-    {
-        Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_par, &b_h, &b_fail};
-        for (size_t i = 0; i < sizeof(all) / sizeof(all[0]); i++)
-            if (all[i]->obj)
-                PyBuffer_Release(all[i]);
-    }
+    release_all(all, sizeof(all) / sizeof(all[0]));
     return ret;
 }
 
-
-static void release_all(Py_buffer **bufs, size_t n)
-{
-    for (size_t i = 0; i < n; i++)
-        if (bufs[i]->obj)
-            PyBuffer_Release(bufs[i]);
-}
 
 static inline size_t hash_key(int64_t key)
 {
@@ -467,7 +541,37 @@ done:
     return ret;
 }
 
+/* rim_bins(lx, ly, edges, out): the rim bin the seal kernel gives each point (x, y) of the
+ * seal frame (int64 out, -1 on an edge) — exposed for the tests of fast_bin. */
+static PyObject *rim_bins(PyObject *self, PyObject *args)
+{
+    PyObject *o_x, *o_y, *o_e, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOO", &o_x, &o_y, &o_e, &o_out))
+        return NULL;
+    Py_buffer b_x = {0}, b_y = {0}, b_e = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_x, &b_y, &b_e, &b_out};
+    PyObject *ret = NULL;
+    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+        goto done;
+    Py_ssize_t n = b_out.len / 8;
+    if (get_buf(o_x, &b_x, 0, 8, n, "lx") < 0 || get_buf(o_y, &b_y, 0, 8, n, "ly") < 0 ||
+        get_buf(o_e, &b_e, 0, 8, NBINS + 1, "edges") < 0)
+        goto done;
+    const double *x = (const double *)b_x.buf, *y = (const double *)b_y.buf, *e = (const double *)b_e.buf;
+    int64_t *out = (int64_t *)b_out.buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        int b = fast_bin(x[i], y[i], e);
+        out[i] = b == -2 ? bin_of(atan2(y[i], x[i]), e) : b;
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
 static PyMethodDef methods[] = {
+    {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
     {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows bucketed in cells (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},

@@ -138,6 +138,29 @@ def _lines(gt, shape, obj: int, view: int, n: int, seed: int):
 
 
 @needs_kernels
+def test_kernel_rim_bins_equal_atan2_bins():
+    """The kernel's cheap angle decides a bin only far from its edges; on or near an edge (and
+    at ±π, on the axes, for tiny and huge radii) it must agree with ``bin_of(arctan2)``."""
+    rng = np.random.default_rng(7)
+    from evaluator.seal import BIN_EDGES, bin_of
+
+    theta = np.concatenate([
+        rng.uniform(-np.pi, np.pi, 200_000),
+        np.repeat(BIN_EDGES, 200) + rng.normal(scale=1e-6, size=200 * BIN_EDGES.size),  # around the guard
+        np.repeat(BIN_EDGES, 20) + rng.normal(scale=1e-14, size=20 * BIN_EDGES.size),  # ulps from edges
+        np.nextafter(BIN_EDGES, np.inf), np.nextafter(BIN_EDGES, -np.inf), BIN_EDGES,
+        [0.0, np.pi / 2, -np.pi / 2, np.pi, -np.pi],
+    ])
+    r = rng.choice([1e-300, 1e-9, 0.01, 1.0, 1e200], size=theta.size)
+    lx, ly = r * np.cos(theta), r * np.sin(theta)
+    lx = np.concatenate([lx, [-1.0, -1.0, 0.0, 0.0, 1.0]])
+    ly = np.concatenate([ly, [0.0, -0.0, 1.0, -1.0, -0.0]])
+    out = np.empty(lx.size, dtype=np.int64)
+    kernels.active().rim_bins(lx, ly, BIN_EDGES, out)
+    np.testing.assert_array_equal(out, bin_of(np.arctan2(ly, lx)))
+
+
+@needs_kernels
 @pytest.mark.parametrize("obj", [0, 1])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_seal_kernel_equals_brute_force_profile(obj, seed):
