@@ -74,6 +74,8 @@ static const double ATAN_C[8] = {0.9999993359849498, -0.3332986254815738, 0.1994
                                  0.021866130621257866, -0.004055474856126189};
 /* an angle this close to a bin edge is decided with the exact atan2 */
 #define ATAN_GUARD 1e-6
+/* points of a cell handled per batch in the seal kernel */
+#define CHUNK 128
 
 /* The rim bin of the point (lx, ly) without atan2 when the cheap angle is farther than
  * ATAN_GUARD from every bin edge (then the exact angle lies in the same bin); -2 otherwise. */
@@ -88,12 +90,9 @@ static inline int fast_bin(double lx, double ly, const double *edges)
     for (int i = 6; i >= 0; i--)
         t = t * x + ATAN_C[i];
     t *= a;
-    if (ay > ax)
-        t = M_PI / 2 - t;
-    if (lx < 0)
-        t = M_PI - t;
-    if (ly < 0)
-        t = -t;
+    t = ay > ax ? M_PI / 2 - t : t;
+    t = lx < 0 ? M_PI - t : t;
+    t = ly < 0 ? -t : t;
     double est = floor((t + M_PI) * ((double)NBINS / (2 * M_PI)));
     if (!(est >= 0 && est <= NBINS - 1))
         return -2;
@@ -173,34 +172,49 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 /* the whole cell well inside the ring and low: nothing in it can matter */
                 if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
                     continue;
-                for (int64_t j = j0; j < j1; j++) {
-                    double x = X[j], y = Y[j], z = Z[j];
-                    double qx = x - p0, qy = y - p1, qz = z - p2;
-                    double along = qx * u0 + qy * u1 + qz * u2;
-                    double d2 = qx * qx + qy * qy + qz * qz - along * along;
-                    if (!(d2 < rho2))
-                        continue;
-                    if (!(d2 > ring_min2) && !(along > above))
-                        continue;
-                    /* exact test in the camera frame: [q, 1] @ T.T, then (q_cam - p) @ F */
-                    double qc[3];
-                    to_camera(T, x, y, z, qc);
-                    double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
-                    double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
-                    double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
-                    double lz = (rx * F[2] + ry * F[5]) + rz * F[8];
-                    double r = sqrt(lx * lx + ly * ly);
-                    if (lz > inside_h && r < radius)
-                        return 1;
-                    if (r > ring_in && r < ring_out) {
-                        int bin = fast_bin(lx, ly, g->edges);
-                        if (bin == -2)
-                            bin = bin_of(atan2(ly, lx), g->edges);
-                        double hz = lz - z_off;
-                        if (bin >= 0 && hz > h[bin]) {
-                            if (h[bin] == -INFINITY)
-                                filled++;
-                            h[bin] = hz;
+                /* in chunks, three branch-free passes (so that independent points overlap in the
+                 * pipeline) and one pass of decisions */
+                for (int64_t c0 = j0; c0 < j1; c0 += CHUNK) {
+                    int64_t c1 = c0 + CHUNK < j1 ? c0 + CHUNK : j1;
+                    int n = 0;
+                    int32_t sel[CHUNK];
+                    for (int64_t j = c0; j < c1; j++) { /* object-frame pre-selection */
+                        double qx = X[j] - p0, qy = Y[j] - p1, qz = Z[j] - p2;
+                        double along = qx * u0 + qy * u1 + qz * u2;
+                        double d2 = qx * qx + qy * qy + qz * qz - along * along;
+                        sel[n] = (int32_t)(j - c0);
+                        n += (d2 < rho2) & ((d2 > ring_min2) | (along > above));
+                    }
+                    double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
+                    for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
+                        int64_t j = c0 + sel[i];
+                        double qc[3];
+                        to_camera(T, X[j], Y[j], Z[j], qc);
+                        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
+                        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
+                        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
+                        LX[i] = lx;
+                        LY[i] = ly;
+                        LZ[i] = (rx * F[2] + ry * F[5]) + rz * F[8];
+                        RR[i] = sqrt(lx * lx + ly * ly);
+                    }
+                    int BIN[CHUNK];
+                    for (int i = 0; i < n; i++)
+                        BIN[i] = fast_bin(LX[i], LY[i], g->edges);
+                    for (int i = 0; i < n; i++) {
+                        double r = RR[i], lz = LZ[i];
+                        if (lz > inside_h && r < radius)
+                            return 1;
+                        if (r > ring_in && r < ring_out) {
+                            int bin = BIN[i];
+                            if (bin == -2)
+                                bin = bin_of(atan2(LY[i], LX[i]), g->edges);
+                            double hz = lz - z_off;
+                            if (bin >= 0 && hz > h[bin]) {
+                                if (h[bin] == -INFINITY)
+                                    filled++;
+                                h[bin] = hz;
+                            }
                         }
                     }
                 }
