@@ -228,7 +228,7 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
         return np.concatenate(clouds), np.concatenate(owners)
 
     for o in np.unique(kept_obj[rows]):
-        r_o = rows[kept_obj[rows] == o]
+        r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
         obj, pose = gt.objects[o], poses[o]
         centers[local[r_o]] = transform_points(obj.dense_mean[None, :], pose)[0]
         inv = np.linalg.inv(pose.astype(np.float64))
@@ -243,13 +243,16 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
         F = seal_frames(dirs[rows])
         frame_ok = np.isfinite(F).all(axis=(1, 2))
         heights = np.full((rows.size, P.SEAL_BINS), -np.inf)
-        failed = np.zeros(rows.size, dtype=bool)
+        failed = np.zeros(rows.size, dtype=np.uint8)
+        p_rows = np.ascontiguousarray(pts[rows])
         for o, (r_o, p_o, u_o) in frames.items():
-            at = local[r_o]
-            heights[at], failed[at] = rim_heights_object(
-                gt.objects[o].dense_index, poses[o], pts[r_o], F[at], p_o, u_o, kernel,
-                rho=rho, ring_min=ring_min, above=above, margin=_FRAME_MARGIN)
-        seal[rows] = seal_from_heights(heights, failed, frame_ok)
+            # kept rows are grouped by object, so each object's rows are one slice (written in place)
+            a = int(local[r_o[0]])
+            at = slice(a, a + r_o.size)
+            rim_heights_object(gt.objects[o].dense_index, poses[o], p_rows[at], F[at], p_o, u_o, kernel,
+                               rho=rho, ring_min=ring_min, above=above, margin=_FRAME_MARGIN,
+                               heights=heights[at], failed=failed[at])
+        seal[rows] = seal_from_heights(heights, failed.astype(bool), frame_ok)
         return seal, wrench
 
     cloud, owner = gather(frames, t_min=-_BACK_REACH)

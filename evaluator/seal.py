@@ -150,7 +150,8 @@ def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, i
 
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
                        points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
-                       ring_min: float, above: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+                       ring_min: float, above: float, margin: float, heights: np.ndarray | None = None,
+                       failed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The rim profile (``heights`` (K,72), ``failed`` (K,)) of K suctions on one object, with
     the compiled kernel (see :mod:`evaluator.kernels`).
 
@@ -159,17 +160,19 @@ def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndar
     camera frame; ``points_obj``/``dirs_obj`` (K,3) the same lines in the object frame (unit
     directions). ``rho``/``ring_min``/``above`` the object-frame pre-selection radii (m) with
     their safety ``margin`` built in. Same result as :func:`rim_heights` over every dense point.
+    ``heights`` ((K,72) float64, initially ``-inf``) and ``failed`` ((K,) uint8), C-contiguous,
+    are written in place when given; the returned ``failed`` is then that uint8 array.
     """
     K = points.shape[0]
-    heights = np.full((K, P.SEAL_BINS), -np.inf)
-    failed = np.zeros(K, dtype=np.uint8)
+    heights = np.full((K, P.SEAL_BINS), -np.inf) if heights is None else heights
+    out = np.zeros(K, dtype=np.uint8) if failed is None else failed
     if K == 0 or index.xyz.shape[1] == 0:
-        return heights, failed.astype(bool)
+        return heights, out if failed is not None else out.astype(bool)
     params = np.array([rho, ring_min, above, margin, P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT,
                        P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER])
     c = np.ascontiguousarray
     kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims,
                          c(T, dtype=np.float64), c(points, dtype=np.float64), c(frames, dtype=np.float64),
                          c(points_obj, dtype=np.float64), c(dirs_obj, dtype=np.float64), BIN_EDGES, params,
-                         heights, failed)
-    return heights, failed.astype(bool)
+                         heights, out)
+    return heights, out if failed is not None else out.astype(bool)
