@@ -555,6 +555,126 @@ done:
     return ret;
 }
 
+/* Scan scene points order[j0..j1-1] for the nearest to x by sqrt((dx² + dy²) + dz²), lowest
+ * index on equal distances; best, best2 and bi hold the running minimum (distance, its square,
+ * index). The square only filters: points that cannot reach the best distance skip the sqrt
+ * (distances that round to the same value have squares within a few ulps). */
+static inline void nn_scan(const double *S, const int64_t *order, int64_t j0, int64_t j1, const double *x,
+                           double *best, double *best2, int64_t *bi)
+{
+    for (int64_t m = j0; m < j1; m++) {
+        int64_t j = order[m];
+        double dx = S[3 * j] - x[0], dy = S[3 * j + 1] - x[1], dz = S[3 * j + 2] - x[2];
+        double d2 = (dx * dx + dy * dy) + dz * dz;
+        if (d2 <= *best2 * (1 + 1e-15)) {
+            double d = sqrt(d2);
+            if (d < *best || (d == *best && j < *bi)) {
+                *best = d;
+                *best2 = d2 < *best2 ? d2 : *best2;
+                *bi = j;
+            }
+        }
+    }
+}
+
+/* nearest_points(scene, order, clusters, queries, out)
+ *
+ * For each query (Q,3) the index of its nearest scene point (N,3) (camera frame, metres): the
+ * smallest sqrt((dx² + dy²) + dz²), the lowest index among equal distances (what a linear scan
+ * finds). The points are grouped into small clusters: cluster c is order[clusters[c] ..
+ * clusters[c+1]]. Each cluster's bounding sphere is computed here from its points; a query scans
+ * the cluster nearest to it first, then every cluster whose sphere could hold a point as close as
+ * the best so far. out (Q,) int64.
+ */
+static PyObject *nearest_points(PyObject *self, PyObject *args)
+{
+    PyObject *o_s, *o_ord, *o_cl, *o_q, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOO", &o_s, &o_ord, &o_cl, &o_q, &o_out))
+        return NULL;
+    Py_buffer b_s = {0}, b_ord = {0}, b_cl = {0}, b_q = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_s, &b_ord, &b_cl, &b_q, &b_out};
+    PyObject *ret = NULL;
+    double *sph = NULL;
+    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0 ||
+        PyObject_GetBuffer(o_s, &b_s, PyBUF_C_CONTIGUOUS) < 0 || PyObject_GetBuffer(o_cl, &b_cl, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    Py_ssize_t Q = b_out.len / 8, N = b_s.len / 24, C = b_cl.len / 8 - 1;
+    if (b_s.len != 24 * N || C < 1 || get_buf(o_q, &b_q, 0, 8, 3 * Q, "queries") < 0 ||
+        get_buf(o_ord, &b_ord, 0, 8, N, "order") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "expected scene (N,3), order (N,), clusters (C+1,)");
+        goto done;
+    }
+    const double *S = (const double *)b_s.buf, *X = (const double *)b_q.buf;
+    const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf;
+    int64_t *out = (int64_t *)b_out.buf;
+    if (cl[0] != 0 || cl[C] != N) {
+        PyErr_SetString(PyExc_ValueError, "clusters must cover the scene points");
+        goto done;
+    }
+    sph = (double *)malloc((size_t)C * 4 * sizeof(double));
+    if (!sph) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t c = 0; c < C; c++) { /* bounding spheres: box centre, farthest point */
+        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+        for (int64_t m = cl[c]; m < cl[c + 1]; m++)
+            for (int a = 0; a < 3; a++) {
+                double v = S[3 * order[m] + a];
+                lo[a] = v < lo[a] ? v : lo[a];
+                hi[a] = v > hi[a] ? v : hi[a];
+            }
+        double *sp = sph + 4 * c, r2 = 0;
+        for (int a = 0; a < 3; a++)
+            sp[a] = (lo[a] + hi[a]) / 2;
+        for (int64_t m = cl[c]; m < cl[c + 1]; m++) {
+            const double *v = S + 3 * order[m];
+            double ex = v[0] - sp[0], ey = v[1] - sp[1], ez = v[2] - sp[2];
+            double d2 = ex * ex + ey * ey + ez * ez;
+            r2 = d2 > r2 ? d2 : r2;
+        }
+        sp[3] = sqrt(r2) * (1 + 1e-12) + 1e-15; /* covers the rounding of the distances above */
+    }
+    for (Py_ssize_t q = 0; q < Q; q++) {
+        const double *x = X + 3 * q;
+        double best = INFINITY, best2 = INFINITY;
+        int64_t bi = -1;
+        /* lower bound of the distance to each cluster; start with the smallest */
+        Py_ssize_t first = 0;
+        double first_lb = INFINITY;
+        for (Py_ssize_t c = 0; c < C; c++) {
+            const double *sp = sph + 4 * c;
+            double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+            double lb = sqrt(ex * ex + ey * ey + ez * ez) - sp[3];
+            if (lb < first_lb) {
+                first_lb = lb;
+                first = c;
+            }
+        }
+        nn_scan(S, order, cl[first], cl[first + 1], x, &best, &best2, &bi);
+        for (Py_ssize_t c = 0; c < C; c++) {
+            if (c == first)
+                continue;
+            const double *sp = sph + 4 * c;
+            double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+            double lb = sqrt(ex * ex + ey * ey + ez * ez) - sp[3];
+            if (lb * (1 - 1e-12) - 1e-15 > best) /* a safe lower bound */
+                continue;
+            nn_scan(S, order, cl[c], cl[c + 1], x, &best, &best2, &bi);
+        }
+        out[q] = bi;
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(sph);
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
 /* rim_bins(lx, ly, edges, out): the rim bin the seal kernel gives each point (x, y) of the
  * seal frame (int64 out, -1 on an edge) — exposed for the tests of fast_bin. */
 static PyObject *rim_bins(PyObject *self, PyObject *args)
@@ -586,6 +706,7 @@ done:
 
 static PyMethodDef methods[] = {
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
+    {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
     {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows bucketed in cells (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},

@@ -31,6 +31,20 @@ def nearest_object(points: np.ndarray, scene_points: np.ndarray, labels: np.ndar
     return labels[best].astype(np.int64)
 
 
+def nearest_object_clustered(kernel, points: np.ndarray, scene_points: np.ndarray, labels: np.ndarray,
+                             order: np.ndarray, clusters: np.ndarray) -> np.ndarray:
+    """:func:`nearest_object` with the compiled search over clusters of scene points
+    (:mod:`evaluator.kernels`): cluster ``c`` is ``scene_points[order[clusters[c]:clusters[c+1]]]``
+    (any grouping gives the same answer; compact groups make it fast). Same result, including the
+    first-index rule on exact ties. Inputs must be finite."""
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    idx = np.empty(points.shape[0], dtype=np.int64)
+    kernel.nearest_points(np.ascontiguousarray(scene_points, dtype=np.float64), np.asarray(order, dtype=np.int64),
+                          np.asarray(clusters, dtype=np.int64), np.ascontiguousarray(points, dtype=np.float64), idx)
+    return np.asarray(labels)[idx].astype(np.int64)
+
+
 def cap_per_object(obj_of_row: np.ndarray, scores: np.ndarray, n_objects: int,
                    cap: int = P.MAX_PER_OBJECT) -> list[np.ndarray]:
     """For each object (XML order), the indices of its first ``cap`` rows by score (stable).

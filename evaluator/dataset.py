@@ -156,6 +156,9 @@ def read_annotation_xml(path: str | Path) -> tuple[list[int], np.ndarray]:
 
 
 # --------------------------------------------------------------------------- objects
+#: edge (m) of the cells that group an object's model points for the nearest-point search
+MODEL_CLUSTER_CELL = 0.02
+
 @dataclass
 class ObjectGT:
     """Per-object ground truth in the OBJECT frame (metres), shared by every scene it appears in.
@@ -171,6 +174,7 @@ class ObjectGT:
     dense_mean: np.ndarray
     dense_radius: float
     _index: object = None
+    _clusters: tuple | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
@@ -186,6 +190,24 @@ class ObjectGT:
                     self.dense = index.points
                     self._index = index
         return self._index
+
+    @property
+    def model_clusters(self) -> tuple[np.ndarray, np.ndarray]:
+        """``model`` grouped into cells of :data:`MODEL_CLUSTER_CELL` m (object frame), for the
+        compiled nearest-point search: ``order`` (M,) point indices cell by cell (increasing
+        within a cell) and ``offsets`` (C+1,) into it. Built on first use."""
+        if self._clusters is None:
+            m = self.model
+            if m.shape[0] == 0:
+                self._clusters = (np.zeros(0, np.int64), np.zeros(1, np.int64))
+            else:
+                k = np.floor((m - m.min(axis=0)) / MODEL_CLUSTER_CELL).astype(np.int64)
+                key = (k[:, 0] * (k[:, 1].max() + 1) + k[:, 1]) * (k[:, 2].max() + 1) + k[:, 2]
+                order = np.argsort(key, kind="stable")
+                sk = key[order]
+                starts = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
+                self._clusters = (order.astype(np.int64), np.append(starts, m.shape[0]).astype(np.int64))
+        return self._clusters
 
     @property
     def nbytes(self) -> int:

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from . import protocol as P
 from .aggregate import metrics as _metrics
-from .association import cap_per_object, nearest_object
+from .association import cap_per_object, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
 from .geometry import transform_points
@@ -142,9 +142,19 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     labels = np.repeat(np.arange(n_obj), [m.shape[0] for m in models_cam])
     if scene_pts.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
-    tree = cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)  # built per view: cheap build
-    obj_of = nearest_object(surv[:, P.COL_POINT], scene_pts, labels, tree)
     starts = np.cumsum([0] + [m.shape[0] for m in models_cam])
+    kernel = kernels.active()
+    q = surv[:, P.COL_POINT]
+    tree = None
+    if kernel is not None and np.isfinite(q).all():
+        # each object's model points grouped in its own frame (cached), indices into scene_pts
+        clusters = [o.model_clusters for o in gt.objects]
+        order = np.concatenate([c[0] + s for c, s in zip(clusters, starts)])
+        offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, starts)])
+        obj_of = nearest_object_clustered(kernel, q, scene_pts, labels, order, offsets)
+    else:  # the numpy path shares one per-view KD-tree between association and collision
+        tree = cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)
+        obj_of = nearest_object(q, scene_pts, labels, tree)
     per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], n_obj)
     kept_idx = np.concatenate(per_obj).astype(np.int64)
     kept = surv[kept_idx]
@@ -162,7 +172,6 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
         m_hi = np.stack([m.max(axis=0) for m in models_cam])
     lo, hi = m_lo - P.COLLISION_BOX_MARGIN, m_hi + P.COLLISION_BOX_MARGIN
     table = table_points()
-    kernel = kernels.active()
     if kernel is not None:
         window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
         spheres = np.column_stack([(m_lo + m_hi) / 2, np.linalg.norm(m_hi - m_lo, axis=1) / 2 * (1 + 1e-9)])
@@ -170,6 +179,7 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
                                         table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
     else:
         centers = cup_bound_centers(pts, dirs)
+        tree = tree if tree is not None else cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)
         m_idx, m_own = cup_candidates(tree, centers)
         t_idx, t_own = _table_candidates(centers, T_ct)
         cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])

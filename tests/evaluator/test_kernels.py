@@ -92,6 +92,35 @@ def test_nms_kernel_handles_far_points():
     assert f.size < rows.shape[0]  # suppression happened
 
 
+# ----------------------------------------------------------------------------- association
+@needs_kernels
+@settings(max_examples=40, deadline=None, database=None)
+@given(n=st.integers(1, 300), m=st.integers(1, 400), seed=st.integers(0, 2**32 - 1),
+       groups=st.integers(1, 40), grid=st.booleans())
+def test_nearest_clustered_equals_kd_tree(n, m, seed, groups, grid):
+    """Any grouping of the scene points gives the KD-tree's answer, ties included: ``grid`` puts
+    points and queries on a coarse lattice (many exact distance ties, duplicate points with
+    different labels)."""
+    from scipy.spatial import cKDTree
+
+    from evaluator.association import nearest_object, nearest_object_clustered
+
+    rng = np.random.default_rng(seed)
+    if grid:
+        scene = rng.integers(-3, 4, size=(m, 3)) * 0.01
+        q = rng.integers(-5, 6, size=(n, 3)) * 0.005
+    else:
+        scene = rng.normal(scale=0.05, size=(m, 3))
+        q = np.concatenate([rng.normal(scale=0.05, size=(n, 3)), [[1.0, 1.0, 3.0]]])  # one far away
+    labels = rng.integers(0, 5, size=m)
+    group = rng.integers(0, groups, size=m)
+    order = np.argsort(group, kind="stable")
+    offsets = np.searchsorted(group[order], np.arange(groups + 1))
+    got = nearest_object_clustered(kernels.active(), q, scene, labels, order, offsets)
+    want = nearest_object(q, scene, labels, cKDTree(scene))
+    np.testing.assert_array_equal(got, want)
+
+
 # ----------------------------------------------------------------------------- seal
 _DENSE = None
 
