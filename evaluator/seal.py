@@ -148,6 +148,23 @@ def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, i
     return seal_scores_batch(points, directions, index.points[idx], owner)
 
 
+def frame_margin(pose: np.ndarray, points_obj: np.ndarray, index) -> float:
+    """Safety margin (m) for pre-selecting seal candidates in the object frame.
+
+    The official test runs in the camera frame, through a float32 pose that is not exactly
+    orthonormal: if its singular values are within ``ε`` of 1 (``ε ≤ ‖MᵀM − I‖_F``), the
+    along-line coordinate and the radius of a point at distance ``w`` from the suction point
+    differ between the two frames by a few ``ε·w`` (``ε·w²/r`` for the radius at radius ``r``).
+    ``points_obj`` (K,3) the suction points and ``index`` the object's
+    :class:`evaluator.spatial.VoxelIndex` (its centre and radius bound ``w``), object frame."""
+    M = np.asarray(pose, dtype=np.float64)[:3, :3]
+    eps = float(np.linalg.norm(M.T @ M - np.eye(3)))
+    d = np.linalg.norm(points_obj - index.center, axis=1)
+    d = d[np.isfinite(d)]
+    reach = (float(d.max()) if d.size else 0.0) + index.radius
+    return 1e-6 + 8 * eps * reach * max(1.0, reach / P.SEAL_RING_INNER)
+
+
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
                        points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
                        ring_min: float, above: float, margin: float, heights: np.ndarray | None = None,

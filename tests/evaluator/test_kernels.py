@@ -19,8 +19,8 @@ from evaluator import kernels
 from evaluator import protocol as P
 from evaluator.geometry import transform_points
 from evaluator.nms import nms
-from evaluator.scene import _FRAME_MARGIN, score_view
-from evaluator.seal import CANDIDATE_RADIUS, rim_heights, rim_heights_object, seal_frames
+from evaluator.scene import score_view
+from evaluator.seal import frame_margin, rim_heights, rim_heights_object, seal_frames
 from tests.evaluator import helpers as H
 from tests.evaluator.test_reference_property import property_scene, random_suctions
 
@@ -197,9 +197,11 @@ def test_seal_kernel_equals_brute_force_profile(obj, seed):
     view = seed % 2
     p, d, p_o, u_o, pose = _lines(gt, shapes[obj], obj, view, 150, seed)
     index = gt.objects[obj].dense_index
+    m = frame_margin(pose, p_o, index)  # the margins score_view uses
+    assert 1e-6 < m < 1e-5
     h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(),
-                              rho=CANDIDATE_RADIUS + _FRAME_MARGIN, ring_min=P.SEAL_RING_INNER - _FRAME_MARGIN,
-                              above=P.SEAL_INSIDE_HEIGHT - _FRAME_MARGIN, margin=_FRAME_MARGIN)
+                              rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
+                              above=P.SEAL_INSIDE_HEIGHT - m, margin=m)
     # brute force: every dense point of the object against every suction
     cloud = transform_points(index.points, pose)
     K, M = p.shape[0], cloud.shape[0]
