@@ -345,60 +345,60 @@ static inline size_t hash_key(int64_t key)
     return (size_t)(x ^ (x >> 29));
 }
 
-/* nms_greedy(pts, dirs, cell_xyz, keys, starts, members, dist, dot_min, dot_max, removed)
+/* nms_greedy(pts, dirs, cell, dist, dot_min, dot_max, removed)
  *
  * Greedy NMS over N rows already in score order (§4.1): row j is removed by an earlier row i
  * that is not removed itself iff ‖p_i − p_j‖ < dist and dot_min ≤ d_i·d_j ≤ dot_max (raw
- * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64. Rows are
- * bucketed by the caller into cubic cells of edge ≥ dist: cell_xyz (N,3) int64 cell coordinates,
- * keys (C,) unique cell keys, starts (C+1,) CSR into members (N,) row ids, key of
- * (x, y, z) = ((x·2^21) + y)·2^21 + z with coordinates already offset to be non-negative.
- * removed (N,) uint8 out.
+ * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64, finite, with
+ * |coordinates| / cell < 2^19. Rows are hashed into cubic cells of edge `cell` (≥ dist), so every
+ * pair closer than dist lies in neighbouring cells. removed (N,) uint8 out.
  */
 static PyObject *nms_greedy(PyObject *self, PyObject *args)
 {
-    PyObject *o_p, *o_d, *o_c, *o_k, *o_s, *o_m, *o_r;
-    double dist, dmin, dmax;
-    if (!PyArg_ParseTuple(args, "OOOOOOdddO", &o_p, &o_d, &o_c, &o_k, &o_s, &o_m, &dist, &dmin, &dmax, &o_r))
+    PyObject *o_p, *o_d, *o_r;
+    double cell, dist, dmin, dmax;
+    if (!PyArg_ParseTuple(args, "OOddddO", &o_p, &o_d, &cell, &dist, &dmin, &dmax, &o_r))
         return NULL;
-    Py_buffer b_p = {0}, b_d = {0}, b_c = {0}, b_k = {0}, b_s = {0}, b_m = {0}, b_r = {0};
-    Py_buffer *all[] = {&b_p, &b_d, &b_c, &b_k, &b_s, &b_m, &b_r};
+    Py_buffer b_p = {0}, b_d = {0}, b_r = {0};
+    Py_buffer *all[] = {&b_p, &b_d, &b_r};
     PyObject *ret = NULL;
+    int64_t *slot_key = NULL, *head = NULL, *next = NULL, *cxyz = NULL;
     if (PyObject_GetBuffer(o_r, &b_r, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
         goto done;
     Py_ssize_t N = b_r.len;
-    if (PyObject_GetBuffer(o_k, &b_k, PyBUF_C_CONTIGUOUS) < 0)
-        goto done;
-    Py_ssize_t C = b_k.len / 8;
-    if (get_buf(o_p, &b_p, 0, 8, 3 * N, "pts") < 0 || get_buf(o_d, &b_d, 0, 8, 3 * N, "dirs") < 0 ||
-        get_buf(o_c, &b_c, 0, 8, 3 * N, "cell_xyz") < 0 || get_buf(o_s, &b_s, 0, 8, C + 1, "starts") < 0 ||
-        get_buf(o_m, &b_m, 0, 8, N, "members") < 0)
+    if (get_buf(o_p, &b_p, 0, 8, 3 * N, "pts") < 0 || get_buf(o_d, &b_d, 0, 8, 3 * N, "dirs") < 0)
         goto done;
     const double *p = (const double *)b_p.buf, *d = (const double *)b_d.buf;
-    const int64_t *cxyz = (const int64_t *)b_c.buf, *keys = (const int64_t *)b_k.buf;
-    const int64_t *starts = (const int64_t *)b_s.buf, *members = (const int64_t *)b_m.buf;
     uint8_t *removed = (uint8_t *)b_r.buf;
-    const int64_t S = (int64_t)1 << 21;
-    /* open-addressing hash of the occupied cells (key -> index into keys), load factor <= 1/2 */
     size_t cap = 16;
-    while (cap < 2 * (size_t)C)
+    while (cap < 2 * (size_t)N)
         cap <<= 1;
-    int64_t *slots = (int64_t *)malloc(cap * sizeof(int64_t));
-    if (!slots) {
+    const size_t mask = cap - 1;
+    slot_key = (int64_t *)malloc(cap * sizeof(int64_t));
+    head = (int64_t *)malloc(cap * sizeof(int64_t));
+    next = (int64_t *)malloc(((size_t)N + 1) * sizeof(int64_t));
+    cxyz = (int64_t *)malloc(((size_t)N + 1) * 3 * sizeof(int64_t));
+    if (!slot_key || !head || !next || !cxyz) {
         PyErr_NoMemory();
         goto done;
     }
-    const size_t mask = cap - 1;
-    for (size_t i = 0; i < cap; i++)
-        slots[i] = -1;
-    for (Py_ssize_t c = 0; c < C; c++) {
-        size_t h = hash_key(keys[c]) & mask;
-        while (slots[h] >= 0)
-            h = (h + 1) & mask;
-        slots[h] = c;
-    }
+    const int64_t S = (int64_t)1 << 21, OFF = (int64_t)1 << 20;
     Py_BEGIN_ALLOW_THREADS
     memset(removed, 0, (size_t)N);
+    for (size_t i = 0; i < cap; i++)
+        head[i] = -1;
+    /* each cell's rows as a linked list (built backwards: increasing row order) */
+    for (Py_ssize_t j = N - 1; j >= 0; j--) {
+        for (int a = 0; a < 3; a++)
+            cxyz[3 * j + a] = (int64_t)floor(p[3 * j + a] / cell) + OFF;
+        int64_t key = (cxyz[3 * j] * S + cxyz[3 * j + 1]) * S + cxyz[3 * j + 2];
+        size_t h = hash_key(key) & mask;
+        while (head[h] >= 0 && slot_key[h] != key)
+            h = (h + 1) & mask;
+        slot_key[h] = key;
+        next[j] = head[h];
+        head[h] = j;
+    }
     for (Py_ssize_t i = 0; i < N; i++) {
         if (removed[i])
             continue;
@@ -408,13 +408,9 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
                 for (int dz = -1; dz <= 1; dz++) {
                     int64_t key = ((cxyz[3 * i] + dx) * S + (cxyz[3 * i + 1] + dy)) * S + (cxyz[3 * i + 2] + dz);
                     size_t h = hash_key(key) & mask;
-                    int64_t c;
-                    while ((c = slots[h]) >= 0 && keys[c] != key)
+                    while (head[h] >= 0 && slot_key[h] != key)
                         h = (h + 1) & mask;
-                    if (c < 0)
-                        continue;
-                    for (int64_t m = starts[c]; m < starts[c + 1]; m++) {
-                        int64_t j = members[m];
+                    for (int64_t j = head[h]; j >= 0; j = next[j]) {
                         if (j <= i || removed[j])
                             continue;
                         const double *pj = p + 3 * j, *dj = d + 3 * j;
@@ -427,10 +423,13 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
                 }
     }
     Py_END_ALLOW_THREADS
-    free(slots);
     ret = Py_None;
     Py_INCREF(ret);
 done:
+    free(slot_key);
+    free(head);
+    free(next);
+    free(cxyz);
     release_all(all, sizeof(all) / sizeof(all[0]));
     return ret;
 }
@@ -708,7 +707,7 @@ static PyMethodDef methods[] = {
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
-    {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows bucketed in cells (see _kernels.c)."},
+    {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},
     {NULL, NULL, 0, NULL},
 };

@@ -8,9 +8,8 @@ from scipy.spatial import cKDTree
 from . import kernels
 from . import protocol as P
 
-#: grid coordinates beyond this (m) use the numpy path (the kernel's cell keys hold ±2^20 cells)
+#: coordinates beyond this (m) use the numpy path (the kernel's cell keys hold ±2^19 cells)
 _KERNEL_MAX_COORD = 1e4
-_KEY_BITS = 21
 
 
 def order_by_score(scores: np.ndarray) -> np.ndarray:
@@ -67,19 +66,8 @@ def nms(rows: np.ndarray) -> np.ndarray:
 
 
 def _nms_compiled(kernel, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """:func:`nms` with the compiled loop: rows bucketed into cubic cells a little larger than
-    the NMS distance, so every pair closer than it lies in neighbouring cells."""
-    n = pts.shape[0]
-    cells = np.floor(pts / (P.NMS_DIST * (1 + 1e-9))).astype(np.int64) + (1 << (_KEY_BITS - 1))
-    keys = (cells[:, 0] << (2 * _KEY_BITS)) + (cells[:, 1] << _KEY_BITS) + cells[:, 2]
-    members = np.argsort(keys, kind="stable")
-    sorted_keys = keys[members]
-    first = np.empty(n, dtype=bool)
-    first[0] = True
-    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
-    starts = np.append(np.flatnonzero(first), n)
-    unique = sorted_keys[first]
-    removed = np.zeros(n, dtype=np.uint8)
-    kernel.nms_greedy(pts, dirs, np.ascontiguousarray(cells), unique, starts, members.astype(np.int64),
-                      P.NMS_DIST, P.NMS_DOT_MIN, P.NMS_DOT_MAX, removed)
+    """:func:`nms` with the compiled loop: rows hashed into cubic cells a little larger than the
+    NMS distance, so every pair closer than it lies in neighbouring cells."""
+    removed = np.zeros(pts.shape[0], dtype=np.uint8)
+    kernel.nms_greedy(pts, dirs, P.NMS_DIST * (1 + 1e-9), P.NMS_DIST, P.NMS_DOT_MIN, P.NMS_DOT_MAX, removed)
     return np.flatnonzero(removed == 0)
