@@ -237,11 +237,12 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
             return np.zeros((0, 3)), np.zeros(0, np.int64)
         return np.concatenate(clouds), np.concatenate(owners)
 
-    for o in np.unique(kept_obj[rows]):
+    objs = np.unique(kept_obj[rows])
+    invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
+    for o, inv in zip(objs, invs):
         r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
         obj, pose = gt.objects[o], poses[o]
         centers[local[r_o]] = transform_points(obj.dense_mean[None, :], pose)[0]
-        inv = np.linalg.inv(pose.astype(np.float64))
         with np.errstate(invalid="ignore", divide="ignore"):
             u = dirs[r_o] @ inv[:3, :3].T
             u = u / np.linalg.norm(u, axis=1, keepdims=True)

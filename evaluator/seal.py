@@ -7,6 +7,8 @@ score combines how flat the rim's height profile is (``fit``) and how much its e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import protocol as P
@@ -26,6 +28,10 @@ def _rim_geometry() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 BIN_EDGES, RIM_X, RIM_Y, IDEAL_EDGES = _rim_geometry()
+#: the next vertex of each rim vertex (cyclic), and each rim edge's squared x/y extent
+_NEXT = np.r_[1 : P.SEAL_BINS, 0]
+_EDGE_XY2 = (RIM_X[_NEXT] - RIM_X) ** 2 + (RIM_Y[_NEXT] - RIM_Y) ** 2
+_EYE3 = np.eye(3)
 #: candidates must lie within this distance of the approach line (ring outer radius + margin)
 CANDIDATE_RADIUS = P.SEAL_RING_OUTER + 2e-4
 
@@ -106,10 +112,8 @@ def seal_from_heights(heights: np.ndarray, failed: np.ndarray, frame_ok: np.ndar
     if not good.any():
         return out
     vz = heights[good]
-    dz = np.roll(vz, -1, axis=1) - vz
-    dx = np.roll(RIM_X, -1) - RIM_X
-    dy = np.roll(RIM_Y, -1) - RIM_Y
-    lengths = np.sqrt((dx * dx + dy * dy) + dz * dz)
+    dz = vz[:, _NEXT] - vz
+    lengths = np.sqrt(_EDGE_XY2 + dz * dz)
     deform = np.min(IDEAL_EDGES / lengths, axis=1)
     s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.sum((vz - np.mean(vz, axis=1, keepdims=True)) ** 2, axis=1)
     out[good] = np.exp(-s) * deform
@@ -158,10 +162,12 @@ def frame_margin(pose: np.ndarray, points_obj: np.ndarray, index) -> float:
     ``points_obj`` (K,3) the suction points and ``index`` the object's
     :class:`evaluator.spatial.VoxelIndex` (its centre and radius bound ``w``), object frame."""
     M = np.asarray(pose, dtype=np.float64)[:3, :3]
-    eps = float(np.linalg.norm(M.T @ M - np.eye(3)))
-    d = np.linalg.norm(points_obj - index.center, axis=1)
-    d = d[np.isfinite(d)]
-    reach = (float(d.max()) if d.size else 0.0) + index.radius
+    G = M.T @ M - _EYE3
+    eps = math.sqrt(float(np.vdot(G, G)))
+    v = points_obj - index.center
+    d2 = np.einsum("ij,ij->i", v, v)
+    d2 = d2[np.isfinite(d2)]
+    reach = (math.sqrt(float(d2.max())) if d2.size else 0.0) + index.radius
     return 1e-6 + 8 * eps * reach * max(1.0, reach / P.SEAL_RING_INNER)
 
 
