@@ -527,6 +527,7 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
             double tx = ((c[0] * Tct[0] + c[1] * Tct[1]) + c[2] * Tct[2]) + Tct[3];
             double ty = ((c[0] * Tct[4] + c[1] * Tct[5]) + c[2] * Tct[6]) + Tct[7];
             double tz = ((c[0] * Tct[8] + c[1] * Tct[9]) + c[2] * Tct[10]) + Tct[11];
+            const double tr2 = (br * (1 + 1e-5) + 1e-9) * (br * (1 + 1e-5) + 1e-9);
             if (isfinite(tx) && isfinite(ty) && tz - br <= hi_z && tz + br >= lo_z) {
                 int64_t ix0 = (int64_t)floor((tx - br - x0) / step) - 1;
                 int64_t iy0 = (int64_t)floor((ty - br - y0) / step) - 1;
@@ -534,6 +535,11 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
                     for (int64_t iy = iy0 < 0 ? 0 : iy0; iy < iy0 + w && iy < ny && !hit; iy++)
                         for (int64_t iz = 0; iz < nz && !hit; iz++) {
                             const double *g = TB + 3 * ((ix * ny + iy) * nz + iz);
+                            /* outside the cup's sphere in the table frame too (with room for a
+                             * table pose that is not exactly orthonormal): skip the transform */
+                            double gx = g[0] - tx, gy = g[1] - ty, gz = g[2] - tz;
+                            if (gx * gx + gy * gy + gz * gz > tr2)
+                                continue;
                             double qc[3];
                             to_camera(Ttc, g[0], g[1], g[2], qc);
                             double qx = qc[0], qy = qc[1], qz = qc[2];
@@ -640,15 +646,16 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
         const double *x = X + 3 * q;
         double best = INFINITY, best2 = INFINITY;
         int64_t bi = -1;
-        /* lower bound of the distance to each cluster; start with the smallest */
+        /* start with the cluster whose centre is nearest (any start is correct; a near one
+         * prunes the most) */
         Py_ssize_t first = 0;
-        double first_lb = INFINITY;
+        double first_d2 = INFINITY;
         for (Py_ssize_t c = 0; c < C; c++) {
             const double *sp = sph + 4 * c;
             double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
-            double lb = sqrt(ex * ex + ey * ey + ez * ez) - sp[3];
-            if (lb < first_lb) {
-                first_lb = lb;
+            double d2 = ex * ex + ey * ey + ez * ez;
+            if (d2 < first_d2) {
+                first_d2 = d2;
                 first = c;
             }
         }
@@ -658,8 +665,10 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
                 continue;
             const double *sp = sph + 4 * c;
             double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
-            double lb = sqrt(ex * ex + ey * ey + ez * ez) - sp[3];
-            if (lb * (1 - 1e-12) - 1e-15 > best) /* a safe lower bound */
+            /* every point of the cluster is farther than best when the centre is farther than
+             * best + radius (compared squared, with room for rounding) */
+            double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
+            if (ex * ex + ey * ey + ez * ez > reach * reach)
                 continue;
             nn_scan(S, order, cl[c], cl[c + 1], x, &best, &best2, &bi);
         }
