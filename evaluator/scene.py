@@ -23,7 +23,7 @@ from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
 from . import kernels
-from .seal import CANDIDATE_RADIUS, frame_margin, rim_heights, rim_heights_object, seal_frames, seal_from_heights
+from .seal import CANDIDATE_RADIUS, frame_margin, pose_deviation, rim_heights, rim_heights_object, seal_frames, seal_from_heights
 from .wrench import gravity_in_camera, wrench_scores
 
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
@@ -256,12 +256,13 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
         heights = np.full((rows.size, P.SEAL_BINS), -np.inf)
         failed = np.zeros(rows.size, dtype=np.uint8)
         p_rows = np.ascontiguousarray(pts[rows])
+        eps = dict(zip(objs.tolist(), pose_deviation(poses[objs])))
         for o, (r_o, p_o, u_o) in frames.items():
             # kept rows are grouped by object, so each object's rows are one slice (written in place)
             a = int(local[r_o[0]])
             at = slice(a, a + r_o.size)
             index = gt.objects[o].dense_index
-            m = frame_margin(poses[o], p_o, index)
+            m = frame_margin(eps[o], p_o, index)
             rim_heights_object(index, poses[o], p_rows[at], F[at], p_o, u_o, kernel,
                                rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
                                above=P.SEAL_INSIDE_HEIGHT - m, margin=m, heights=heights[at], failed=failed[at])

@@ -152,23 +152,28 @@ def seal_scores(points: np.ndarray, directions: np.ndarray, dense: np.ndarray, i
     return seal_scores_batch(points, directions, index.points[idx], owner)
 
 
-def frame_margin(pose: np.ndarray, points_obj: np.ndarray, index) -> float:
+def pose_deviation(poses: np.ndarray) -> np.ndarray:
+    """``‖MᵀM − I‖_F`` of each pose's 3×3 block (n,4,4) → (n,): it bounds how far the singular
+    values of a float32 pose, which is not exactly orthonormal, are from 1."""
+    M = np.asarray(poses, dtype=np.float64)[..., :3, :3]
+    G = np.einsum("nji,njk->nik", M, M) - _EYE3
+    return np.sqrt(np.einsum("nij,nij->n", G, G))
+
+
+def frame_margin(eps: float, points_obj: np.ndarray, index) -> float:
     """Safety margin (m) for pre-selecting seal candidates in the object frame.
 
-    The official test runs in the camera frame, through a float32 pose that is not exactly
-    orthonormal: if its singular values are within ``ε`` of 1 (``ε ≤ ‖MᵀM − I‖_F``), the
-    along-line coordinate and the radius of a point at distance ``w`` from the suction point
-    differ between the two frames by a few ``ε·w`` (``ε·w²/r`` for the radius at radius ``r``).
-    ``points_obj`` (K,3) the suction points and ``index`` the object's
-    :class:`evaluator.spatial.VoxelIndex` (its centre and radius bound ``w``), object frame."""
-    M = np.asarray(pose, dtype=np.float64)[:3, :3]
-    G = M.T @ M - _EYE3
-    eps = math.sqrt(float(np.vdot(G, G)))
+    The official test runs in the camera frame through the pose; if its singular values are
+    within ``eps`` of 1 (:func:`pose_deviation`), the along-line coordinate and the radius of a
+    point at distance ``w`` from the suction point differ between the two frames by a few
+    ``eps·w`` (``eps·w²/r`` for the radius at radius ``r``). ``points_obj`` (K,3) the suction
+    points and ``index`` the object's :class:`evaluator.spatial.VoxelIndex` (its centre and radius
+    bound ``w``), object frame."""
     v = points_obj - index.center
     d2 = np.einsum("ij,ij->i", v, v)
     d2 = d2[np.isfinite(d2)]
     reach = (math.sqrt(float(d2.max())) if d2.size else 0.0) + index.radius
-    return 1e-6 + 8 * eps * reach * max(1.0, reach / P.SEAL_RING_INNER)
+    return 1e-6 + 8 * float(eps) * reach * max(1.0, reach / P.SEAL_RING_INNER)
 
 
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,

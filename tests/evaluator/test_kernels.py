@@ -20,7 +20,7 @@ from evaluator import protocol as P
 from evaluator.geometry import transform_points
 from evaluator.nms import nms
 from evaluator.scene import score_view
-from evaluator.seal import frame_margin, rim_heights, rim_heights_object, seal_frames
+from evaluator.seal import frame_margin, pose_deviation, rim_heights, rim_heights_object, seal_frames
 from tests.evaluator import helpers as H
 from tests.evaluator.test_reference_property import property_scene, random_suctions
 
@@ -197,7 +197,7 @@ def test_seal_kernel_equals_brute_force_profile(obj, seed):
     view = seed % 2
     p, d, p_o, u_o, pose = _lines(gt, shapes[obj], obj, view, 150, seed)
     index = gt.objects[obj].dense_index
-    m = frame_margin(pose, p_o, index)  # the margins score_view uses
+    m = frame_margin(pose_deviation(pose[None])[0], p_o, index)  # the margins score_view uses
     assert 1e-6 < m < 1e-5
     h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(),
                               rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
