@@ -93,7 +93,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if kernels.active() is None and not args.quiet:
         print("note: scoring with the numpy path (compiled kernels " +
               ("disabled by SUCTIONBOARD_NO_KERNELS" if kernels.available() else "not built: no C compiler at install")
-              + "); same results, about 3x slower", file=sys.stderr)
+              + "); same results, about 5x slower", file=sys.stderr)
     ev = evaluate(args.root, args.dump, args.camera, list(scenes), workers=args.workers, progress=not args.quiet)
     print(format_table(ev.summary))
     if args.out:

@@ -1,9 +1,10 @@
 """The optional compiled loops (``evaluator._kernels``, built from ``_kernels.c`` by ``setup.py``).
 
-They run the seal profile (PROTOCOL.md §4.5) and the greedy NMS (§4.1) point by point in C with
-the numpy code's float64 arithmetic. When the extension is not built (no C compiler at install
+They run the greedy NMS (PROTOCOL.md §4.1), the nearest-object search (§4.2), the cup collision
+(§4.4) and the seal rim profile (§4.5) point by point in C with the numpy code's float64
+arithmetic. When the extension is not built (no C compiler at install
 time) or ``SUCTIONBOARD_NO_KERNELS=1`` is set, the evaluator uses its vectorised numpy path
-instead: same decisions and scores, several times slower. The tests run both and compare them.
+instead: same decisions and scores, about five times slower. The tests run both and compare them.
 """
 
 from __future__ import annotations
