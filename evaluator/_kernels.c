@@ -148,10 +148,13 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
         double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
         double fb0 = ceil((Lb - R - lo[bx]) / cell - 0.5), fb1 = floor((Lb + R - lo[bx]) / cell - 0.5);
         double fc0 = ceil((Lc - R - lo[cx]) / cell - 0.5), fc1 = floor((Lc + R - lo[cx]) / cell - 0.5);
-        if (fb0 < 0) fb0 = 0;
-        if (fc0 < 0) fc0 = 0;
-        if (fb1 > dims[bx] - 1) fb1 = (double)(dims[bx] - 1);
-        if (fc1 > dims[cx] - 1) fc1 = (double)(dims[cx] - 1);
+        /* clip to the grid before any conversion to integers (far lines give huge values) */
+        fb0 = fb0 > 0 ? fb0 : 0;
+        fc0 = fc0 > 0 ? fc0 : 0;
+        fb1 = fb1 < (double)(dims[bx] - 1) ? fb1 : (double)(dims[bx] - 1);
+        fc1 = fc1 < (double)(dims[cx] - 1) ? fc1 : (double)(dims[cx] - 1);
+        if (!(fb0 <= fb1 && fc0 <= fc1))
+            continue;
         for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1; ib++) {
             for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
                 int64_t idx3[3];
@@ -528,7 +531,10 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
             double ty = ((c[0] * Tct[4] + c[1] * Tct[5]) + c[2] * Tct[6]) + Tct[7];
             double tz = ((c[0] * Tct[8] + c[1] * Tct[9]) + c[2] * Tct[10]) + Tct[11];
             const double tr2 = (br * (1 + 1e-5) + 1e-9) * (br * (1 + 1e-5) + 1e-9);
-            if (isfinite(tx) && isfinite(ty) && tz - br <= hi_z && tz + br >= lo_z) {
+            /* only near the grid (this also keeps the integer conversions below in range) */
+            int near = tz - br <= hi_z && tz + br >= lo_z && tx + br >= x0 - 2 * step &&
+                       tx - br <= x0 + (nx + 1) * step && ty + br >= y0 - 2 * step && ty - br <= y0 + (ny + 1) * step;
+            if (near) {
                 int64_t ix0 = (int64_t)floor((tx - br - x0) / step) - 1;
                 int64_t iy0 = (int64_t)floor((ty - br - y0) / step) - 1;
                 for (int64_t ix = ix0 < 0 ? 0 : ix0; ix < ix0 + w && ix < nx && !hit; ix++)

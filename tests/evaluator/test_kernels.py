@@ -232,3 +232,37 @@ def test_score_view_kernels_equal_numpy(n, seed, view):
     np.testing.assert_allclose(fast.seal, slow.seal, rtol=0, atol=1e-12)
     np.testing.assert_allclose(fast.wrench, slow.wrench, rtol=0, atol=0, equal_nan=True)
     np.testing.assert_array_equal(fast.precision, slow.precision)
+
+
+@needs_kernels
+@pytest.mark.parametrize("scale", [5e3, 1e6, 1e20, 1e100])
+def test_far_suctions_are_scored_like_numpy(scale):
+    """Suction points far outside every grid (either sign on every axis) stay in bounds in the
+    kernels and give the numpy path's decisions (the scoring core accepts any finite array)."""
+    gt, _ = property_scene()
+    rng = np.random.default_rng(int(np.log10(scale)))
+    arr = random_suctions(60, 3, 0)
+    far = rng.random(60) < 0.4
+    arr[far, 4:7] = rng.choice([-scale, scale], size=(int(far.sum()), 3)) * rng.uniform(0.5, 1, (int(far.sum()), 3))
+    fast, slow = _both(score_view, arr, gt, 0, keep_nms=True)
+    np.testing.assert_array_equal(fast.rows, slow.rows)
+    np.testing.assert_array_equal(fast.obj_index, slow.obj_index)
+    np.testing.assert_array_equal(fast.collision, slow.collision)
+    np.testing.assert_allclose(fast.seal, slow.seal, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fast.precision, slow.precision)
+
+
+@needs_kernels
+def test_seal_kernel_far_lines_stay_in_the_grid():
+    """Lines 1e100 m away (any sign) miss the object: empty profiles, no failure, no wild index
+    (checked under UBSan while developing: the slice ranges are clipped before any conversion)."""
+    gt, _ = dense_scene()
+    index = gt.objects[0].dense_index
+    pose = gt.poses[0, 0].astype(np.float64)
+    p_o = np.array([[1e100, 1e100, 1e100], [-1e100, 1e100, -1e100], [1e100, -1e100, 0.0], [0.0, 0.0, -1e100]])
+    u_o = np.array([[0.9, 0.3, 0.1], [0.1, 0.9, 0.3], [0.3, 0.1, 0.9], [0.0, 0.0, 1.0]])
+    u_o /= np.linalg.norm(u_o, axis=1, keepdims=True)
+    p, d = p_o @ pose[:3, :3].T + pose[:3, 3], u_o @ pose[:3, :3].T
+    h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(), rho=P.SEAL_RING_OUTER + 1e-6,
+                              ring_min=P.SEAL_RING_INNER - 1e-6, above=P.SEAL_INSIDE_HEIGHT - 1e-6, margin=1e-6)
+    assert not f[:3].any() and np.isneginf(h[:3]).all()
