@@ -217,8 +217,23 @@ class SplitResult(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
 
 
+class SceneAttempt(Base):
+    """Scoring attempts of one scene of a run that started and never ended: a worker process that
+    dies while scoring (SIGKILL, out of memory, a crash) leaves its attempt here. Every ending the
+    worker sees (success, failure, cancellation, retry) takes it back, so a scene that kills its
+    worker every time is caught after ``Settings.max_scene_crashes`` re-deliveries."""
+
+    __tablename__ = "scene_attempts"
+
+    submission_id: Mapped[int] = mapped_column(ForeignKey("submissions.id", ondelete="CASCADE"), primary_key=True)
+    run: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scene_id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    unfinished: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+
+
 __all__ = [
     "ACTIVE_STATUSES", "ApiToken", "Base", "Benchmark", "DETAIL_LEVELS", "RESULT_SPLITS",
-    "STATUSES", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
+    "STATUSES", "SceneAttempt", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
     "UTCDateTime", "User", "utcnow",
 ]

@@ -44,6 +44,8 @@ class Settings(BaseSettings):
     # Redis re-delivery of unacknowledged tasks; None -> task_time_limit + 60 s
     broker_visibility_timeout: int | None = Field(None, gt=0)
     stuck_after_seconds: int = Field(1800, gt=0)
+    # a scene whose scoring killed the worker this many times fails its submission (poison task)
+    max_scene_crashes: int = Field(3, ge=1)
     reaper_interval: int = Field(60, gt=0)
 
     # accounts

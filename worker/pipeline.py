@@ -203,7 +203,13 @@ def _run_validator(settings: Settings, job: Job) -> Any:
 # --------------------------------------------------------------------------------------------
 
 def score(settings: Settings, submission_id: int, run: int, scene_id: int) -> bool:
-    """Score one scene and upsert its row. Returns True when every scene of the run has a row."""
+    """Score one scene and upsert its row. Returns True when every scene of the run has a row.
+
+    The attempt is recorded (committed) before the scoring starts and taken back however the
+    scoring ends in Python; attempts left behind are worker deaths. At
+    ``settings.max_scene_crashes`` of them the scene is not tried again: the submission fails
+    with that reason instead of being re-delivered forever.
+    """
     with session_scope(settings) as s:
         sub = _current(s, submission_id, run, {"queued", "running"})
         if sub is None:
@@ -212,11 +218,24 @@ def score(settings: Settings, submission_id: int, run: int, scene_id: int) -> bo
         if scene_id not in job.scenes:
             return False
         already = scene_id in results.scene_ids_done(s, submission_id, run)
+        if not already:
+            crashes = results.scene_attempts_unfinished(s, submission_id, run, scene_id)
+            if crashes >= settings.max_scene_crashes:
+                transition(s, sub, "failed",
+                           f"scene {scene_id}: scoring was interrupted {crashes} times without finishing "
+                           "(the worker process was killed, ran out of memory or crashed); not retried")
+                log.error("submission %s run %s: scene %s interrupted %s times, failing it",
+                          submission_id, run, scene_id, crashes)
+                return False
+            results.begin_scene_attempt(s, submission_id, run, scene_id)
         if sub.status == "queued":
             transition(s, sub, "running")
 
     if not already:
-        res, metrics, breakdown = _score_scene(settings, job, scene_id)
+        try:
+            res, metrics, breakdown = _score_scene(settings, job, scene_id)
+        finally:  # any ending Python sees (including errors and retries) is not a crash
+            _end_scene_attempt(settings, submission_id, run, scene_id)
         with session_scope(settings) as s:
             sub = _current(s, submission_id, run, {"running"})
             if sub is None:
@@ -232,6 +251,15 @@ def score(settings: Settings, submission_id: int, run: int, scene_id: int) -> bo
 
     with session_scope(settings) as s:
         return results.count_scene_results(s, submission_id, run) >= len(job.scenes)
+
+
+def _end_scene_attempt(settings: Settings, submission_id: int, run: int, scene_id: int) -> None:
+    try:
+        with session_scope(settings) as s:
+            results.end_scene_attempt(s, submission_id, run, scene_id)
+    except TRANSIENT_ERRORS:  # the database is away: the attempt stays counted (logged, not raised)
+        log.warning("submission %s run %s: could not record the end of scene %s's attempt",
+                    submission_id, run, scene_id)
 
 
 def _evaluator_version() -> str:

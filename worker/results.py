@@ -17,7 +17,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.models import SceneResult, SplitResult, Submission, utcnow
+from server.models import SceneAttempt, SceneResult, SplitResult, Submission, utcnow
 
 
 def encode_res(res: np.ndarray) -> bytes:
@@ -49,6 +49,32 @@ def lock_submission(session: Session, submission_id: int) -> Submission | None:
     return session.execute(
         select(Submission).where(Submission.id == submission_id).execution_options(populate_existing=True)
     ).scalar_one()
+
+
+def scene_attempts_unfinished(session: Session, submission_id: int, run: int, scene_id: int) -> int:
+    """Attempts at scoring this scene that started and never ended (worker deaths)."""
+    row = session.get(SceneAttempt, (submission_id, run, scene_id))
+    return int(row.unfinished) if row is not None else 0
+
+
+def begin_scene_attempt(session: Session, submission_id: int, run: int, scene_id: int) -> None:
+    """Count an attempt as started. Call with the submission locked (:func:`lock_submission`):
+    the lock serialises the get-or-create."""
+    row = session.get(SceneAttempt, (submission_id, run, scene_id))
+    if row is None:
+        session.add(SceneAttempt(submission_id=submission_id, run=run, scene_id=scene_id, unfinished=1))
+    else:
+        row.unfinished = int(row.unfinished) + 1
+
+
+def end_scene_attempt(session: Session, submission_id: int, run: int, scene_id: int) -> None:
+    """Take back an attempt that ended in a way the worker saw (never below zero)."""
+    session.execute(
+        update(SceneAttempt)
+        .where(SceneAttempt.submission_id == submission_id, SceneAttempt.run == run,
+               SceneAttempt.scene_id == scene_id, SceneAttempt.unfinished > 0)
+        .values(unfinished=SceneAttempt.unfinished - 1, updated_at=utcnow())
+    )
 
 
 def scene_ids_done(session: Session, submission_id: int, run: int) -> set[int]:

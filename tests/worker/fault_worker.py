@@ -7,7 +7,9 @@ all worker processes and restarts (a marker file in ``SB_FAULT_DIR`` records tha
   (a transient database error: the task must be retried and the submission complete);
 - ``hang:finish:SECONDS`` — the first aggregation sleeps (a window to SIGKILL the worker in);
 - ``hang:validate:SECONDS`` — the first validation sleeps;
-- ``hang:score:SECONDS`` — the first scene scoring sleeps after the ground truth is loaded.
+- ``hang:score:SECONDS`` — the first scene scoring sleeps after the ground truth is loaded;
+- ``crash:score:SCENE`` — EVERY scoring of scene ``SCENE`` kills its process (``os._exit``, as a
+  segfault or the OOM killer would): a poison task.
 
 The patches are applied before Celery forks its pool, so every pool process inherits them.
 """
@@ -64,6 +66,18 @@ def _install(spec: str) -> None:
             return original(*args, **kwargs)
 
         setattr(pipeline, attr, hanging)
+        return
+    if kind == "crash" and target == "score":
+        scene = int(rest[0])
+        original = pipeline._score_scene
+
+        def crashing(settings, job, scene_id):  # type: ignore[no-untyped-def]
+            if scene_id == scene:
+                Path(os.environ["SB_FAULT_DIR"], f"{name}.{time.time_ns()}.crashed").write_text(str(os.getpid()))
+                os._exit(70)
+            return original(settings, job, scene_id)
+
+        pipeline._score_scene = crashing
         return
     raise SystemExit(f"unknown fault {spec!r}")
 

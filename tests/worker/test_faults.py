@@ -96,6 +96,26 @@ def test_sigkill_of_a_pool_process_is_redelivered(sqlite_url: str, redis_url: st
     assert "WorkerLostError" in worker.log_text() or "Worker exited prematurely" in worker.log_text()
 
 
+def test_scene_that_kills_its_worker_every_time_fails_the_submission(sqlite_url: str, redis_url: str,  # type: ignore[no-untyped-def]
+                                                                     service_factory, worker_factory, tiny_zip_of,
+                                                                     reference_of) -> None:
+    """A poison scene: every attempt kills the pool process. acks_late re-delivers it; after
+    ``max_scene_crashes`` deaths the submission fails with the reason instead of looping."""
+    reference = reference_of(ONE_SPLIT)
+    victim = reference["scene_ids"][0]
+    svc = service_factory(sqlite_url, redis_url, stuck_after_seconds=600, max_scene_crashes=2)
+    env = {**svc.env, "SB_FAULTS": f"crash:score:{victim}"}
+    worker = worker_factory(env, concurrency=1, launcher=FAULT_WORKER)
+    sid = svc.submit(tiny_zip_of(ONE_SPLIT), splits=ONE_SPLIT)
+    st = _terminal(svc.settings, sid)
+    assert st["status"] == "failed", st
+    assert f"scene {victim}: scoring was interrupted 2 times" in st["reason"], st
+    crashes = list(svc.tmp.glob(f"crash-score.*.crashed"))
+    assert len(crashes) == 2  # tried exactly twice, then never again
+    assert victim not in [scene for _, scene in helpers.scene_rows(svc.settings, sid)]
+    assert worker.alive()  # the worker itself survives and serves the next submission
+
+
 def test_redis_restart_mid_run(sqlite_url: str, redis_url: str, redis_server, service_factory,  # type: ignore[no-untyped-def]
                                worker_factory, tiny_zip_of, reference_of) -> None:
     reference = reference_of(TWO_SPLITS)

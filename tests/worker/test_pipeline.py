@@ -97,3 +97,34 @@ def test_reaper_finishes_requeues_then_fails(svc, tiny_zip: Path, reference) -> 
     assert [a.action for a in final] == ["failed"]
     st = helpers.state(svc.settings, lost)
     assert st["status"] == "failed" and "re-queues by the reaper" in st["reason"] and "uploaded" in st["reason"]
+
+
+def test_interrupted_scene_attempts_fail_the_submission_at_the_limit(svc, tiny_zip: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Attempts that end in Python (even with an error) are taken back; attempts whose end is never
+    recorded (the process died) accumulate, and at ``max_scene_crashes`` the scene is not tried
+    again: the submission fails with the reason."""
+    sid = helpers.create_submission(svc.settings, svc.benchmark_id, tiny_zip)
+    plan = pipeline.prepare(svc.settings, sid, 1)
+    scene = plan.scenes[0]
+
+    def boom(*_args):  # type: ignore[no-untyped-def]
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(pipeline, "_score_scene", boom)
+    for _ in range(svc.settings.max_scene_crashes + 2):  # ordinary errors never count
+        with pytest.raises(RuntimeError):
+            pipeline.score(svc.settings, sid, 1, scene)
+    assert helpers.state(svc.settings, sid)["status"] == "running"
+    # the worker "dies" inside the scoring: the end of the attempt is never recorded
+    monkeypatch.setattr(pipeline, "_end_scene_attempt", lambda *_args: None)
+    for _ in range(svc.settings.max_scene_crashes):
+        with pytest.raises(RuntimeError):
+            pipeline.score(svc.settings, sid, 1, scene)
+    assert helpers.state(svc.settings, sid)["status"] == "running"
+    calls = []
+    monkeypatch.setattr(pipeline, "_score_scene", lambda *a: calls.append(a))
+    assert pipeline.score(svc.settings, sid, 1, scene) is False
+    assert calls == []  # not tried again
+    st = helpers.state(svc.settings, sid)
+    assert st["status"] == "failed"
+    assert f"scene {scene}: scoring was interrupted {svc.settings.max_scene_crashes} times" in st["reason"]
