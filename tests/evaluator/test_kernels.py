@@ -266,3 +266,30 @@ def test_seal_kernel_far_lines_stay_in_the_grid():
     h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(), rho=P.SEAL_RING_OUTER + 1e-6,
                               ring_min=P.SEAL_RING_INNER - 1e-6, above=P.SEAL_INSIDE_HEIGHT - 1e-6, margin=1e-6)
     assert not f[:3].any() and np.isneginf(h[:3]).all()
+
+
+@needs_kernels
+def test_synthetic_benchmark_scores_identically_on_both_paths(tiny_dataset, tiny_submission):
+    """The synthetic benchmark (meshes from pybullet_data, sensor noise, both realistic and
+    awkward geometry) scored from the Normal-STD baseline: every decision and every P@k equal on
+    the compiled and the numpy path."""
+    from evaluator.dataset import Dataset
+    from evaluator.evaluate import score_submission_scene
+    from evaluator.submission import open_submission
+
+    ds = Dataset(tiny_dataset)
+    scenes = ds.manifest.test_scenes()[:2]
+    with open_submission(tiny_submission) as reader:
+        fast = [score_submission_scene(ds, reader, s, "realsense", keep_nms=True) for s in scenes]
+        with kernels.disabled():
+            slow = [score_submission_scene(ds, reader, s, "realsense", keep_nms=True) for s in scenes]
+    n_kept = 0
+    for f, s in zip(fast, slow):
+        np.testing.assert_array_equal(f.res, s.res)
+        for a, b in zip(f.views, s.views):
+            np.testing.assert_array_equal(a.nms, b.nms)
+            np.testing.assert_array_equal(a.rows, b.rows)
+            np.testing.assert_array_equal(a.collision, b.collision)
+            np.testing.assert_allclose(a.seal, b.seal, rtol=0, atol=1e-12)
+            n_kept += a.rows.shape[0]
+    assert n_kept > 0 and any(v.seal.max(initial=0) > 0.5 for r in fast for v in r.views)
