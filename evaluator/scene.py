@@ -123,6 +123,40 @@ def _table_candidates(centers_cam: np.ndarray, camera_to_table: np.ndarray) -> t
     return flat[valid], owner[valid]
 
 
+@dataclass
+class _ViewScene:
+    """The models of one view in the camera frame, shared by the steps of :func:`score_view`:
+    ``points`` (M,3) every object's model concatenated in XML order, object ``o`` being
+    ``points[starts[o]:starts[o+1]]`` (``labels`` (M,) its position), and their boxes."""
+
+    points: np.ndarray
+    labels: np.ndarray
+    starts: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    _tree: cKDTree | None = None
+
+    @classmethod
+    def of(cls, gt: SceneGT, view: int) -> "_ViewScene":
+        models = [transform_points(o.model, gt.poses[view, i]) for i, o in enumerate(gt.objects)]
+        points = np.concatenate(models) if models else np.zeros((0, 3))
+        sizes = [m.shape[0] for m in models]
+        starts = np.cumsum([0] + sizes)
+        if len(sizes) and min(sizes) > 0:  # one reduction over every object's segment
+            lo = np.minimum.reduceat(points, starts[:-1], axis=0)
+            hi = np.maximum.reduceat(points, starts[:-1], axis=0)
+        else:
+            lo = np.stack([m.min(axis=0) if len(m) else np.full(3, np.inf) for m in models]) if models else np.zeros((0, 3))
+            hi = np.stack([m.max(axis=0) if len(m) else np.full(3, -np.inf) for m in models]) if models else np.zeros((0, 3))
+        return cls(points, np.repeat(np.arange(len(models)), sizes), starts, lo, hi)
+
+    def tree(self) -> cKDTree:
+        """A KD-tree over ``points`` (the numpy path's association and collision share it)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)  # cheap build
+        return self._tree
+
+
 def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool = False) -> ViewDetail:
     """Score one view's suctions (N,≥7): score, direction, point (camera frame, metres)."""
     arr = np.asarray(suctions)
@@ -133,79 +167,71 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
         return _empty_detail(view, 0, keep_nms)
     rows = arr[:, : P.MIN_COLUMNS].astype(np.float64)
     rows = rows[order_by_score(rows[:, P.COL_SCORE])]
-    surv = rows[nms(rows)]
+    surv = rows[nms(rows)]  # §4.1
 
-    poses = gt.poses[view]
-    n_obj = len(gt.objects)
-    models_cam = [transform_points(o.model, poses[i]) for i, o in enumerate(gt.objects)]
-    scene_pts = np.concatenate(models_cam) if models_cam else np.zeros((0, 3))
-    labels = np.repeat(np.arange(n_obj), [m.shape[0] for m in models_cam])
-    if scene_pts.shape[0] == 0:
+    scene = _ViewScene.of(gt, view)
+    if scene.points.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
-    starts = np.cumsum([0] + [m.shape[0] for m in models_cam])
     kernel = kernels.active()
-    q = surv[:, P.COL_POINT]
-    tree = None
-    if kernel is not None and np.isfinite(q).all():
-        # each object's model points grouped in its own frame (cached), indices into scene_pts
-        clusters = [o.model_clusters for o in gt.objects]
-        order = np.concatenate([c[0] + s for c, s in zip(clusters, starts)])
-        offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, starts)])
-        obj_of = nearest_object_clustered(kernel, q, scene_pts, labels, order, offsets)
-    else:  # the numpy path shares one per-view KD-tree between association and collision
-        tree = cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)
-        obj_of = nearest_object(q, scene_pts, labels, tree)
-    per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], n_obj)
+    obj_of = _associate(kernel, gt, surv[:, P.COL_POINT], scene)  # §4.2
+    per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], len(gt.objects))  # §4.3
     kept_idx = np.concatenate(per_obj).astype(np.int64)
     kept = surv[kept_idx]
     kept_obj = obj_of[kept_idx]
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
-
-    # --- collision (§4.4): the models' camera-frame points and the table grid, cropped to the box
     T_tc = gt.table_to_camera[view]
-    T_ct = np.linalg.inv(T_tc)
-    if (np.diff(starts) > 0).all():  # one reduction over every object's segment
-        m_lo = np.minimum.reduceat(scene_pts, starts[:-1], axis=0)
-        m_hi = np.maximum.reduceat(scene_pts, starts[:-1], axis=0)
-    else:
-        m_lo = np.stack([m.min(axis=0) for m in models_cam])
-        m_hi = np.stack([m.max(axis=0) for m in models_cam])
-    lo, hi = m_lo - P.COLLISION_BOX_MARGIN, m_hi + P.COLLISION_BOX_MARGIN
-    table = table_points()
-    if kernel is not None:
-        window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
-        spheres = np.column_stack([(m_lo + m_hi) / 2, np.linalg.norm(m_hi - m_lo, axis=1) / 2 * (1 + 1e-9)])
-        collision = collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene_pts, starts, spheres,
-                                        table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
-    else:
-        centers = cup_bound_centers(pts, dirs)
-        tree = tree if tree is not None else cKDTree(scene_pts, balanced_tree=False, compact_nodes=False)
-        m_idx, m_own = cup_candidates(tree, centers)
-        t_idx, t_own = _table_candidates(centers, T_ct)
-        cand = np.concatenate([scene_pts[m_idx], transform_points(table[t_idx], T_tc)])
-        owner = np.concatenate([m_own, t_own])
-        box = kept_obj[owner]
-        inbox = np.all((cand > lo[box]) & (cand < hi[box]), axis=1)
-        collision = collision_batch(pts, dirs, cand[inbox], owner[inbox])
-
-    # --- seal (§4.5) and wrench (§4.6) for rows that do not collide
+    collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc)  # §4.4
+    # §4.5 seal and §4.6 wrench, for the rows that do not collide
     seal, wrench = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, gravity_in_camera(T_tc))
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
-    precision = precision_at_k(kept[:, P.COL_SCORE], quality)
+    precision = precision_at_k(kept[:, P.COL_SCORE], quality)  # §4.7
     return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
                       int(surv.shape[0]), surv if keep_nms else None)
+
+
+def _associate(kernel, gt: SceneGT, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
+    """Nearest object of each suction point (§4.2): the compiled search over each object's cached
+    model clusters, else the view's KD-tree. Same answer, ties included."""
+    if kernel is not None and np.isfinite(points).all():
+        clusters = [o.model_clusters for o in gt.objects]
+        order = np.concatenate([c[0] + s for c, s in zip(clusters, scene.starts)])
+        offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, scene.starts)])
+        return nearest_object_clustered(kernel, points, scene.points, scene.labels, order, offsets)
+    return nearest_object(points, scene.points, scene.labels, scene.tree())
+
+
+def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, scene: _ViewScene,
+             T_tc: np.ndarray) -> np.ndarray:
+    """Collision flag of each kept suction (§4.4) against the models (camera frame) and the table
+    grid, both cropped to the assigned object's box ± margin."""
+    T_ct = np.linalg.inv(T_tc)
+    lo, hi = scene.box_lo - P.COLLISION_BOX_MARGIN, scene.box_hi + P.COLLISION_BOX_MARGIN
+    table = table_points()
+    if kernel is not None:
+        window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
+        spheres = np.column_stack([(scene.box_lo + scene.box_hi) / 2,
+                                   np.linalg.norm(scene.box_hi - scene.box_lo, axis=1) / 2 * (1 + 1e-9)])
+        return collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene.points, scene.starts,
+                                   spheres, table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
+    centers = cup_bound_centers(pts, dirs)
+    m_idx, m_own = cup_candidates(scene.tree(), centers)
+    t_idx, t_own = _table_candidates(centers, T_ct)
+    cand = np.concatenate([scene.points[m_idx], transform_points(table[t_idx], T_tc)])
+    owner = np.concatenate([m_own, t_own])
+    box = kept_obj[owner]
+    inbox = np.all((cand > lo[box]) & (cand < hi[box]), axis=1)
+    return collision_batch(pts, dirs, cand[inbox], owner[inbox])
+
 
 def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
                      active: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once.
 
-    Seal candidates are searched per object in the object frame (its cached voxel index), mapped
-    to the camera frame with the official arithmetic, pooled, and tested exactly. Pass 1 covers
-    each approach line from ``-_BACK_REACH`` behind the suction point forwards; pass 2 the rest,
-    only for the suctions whose rim profile is incomplete or could be topped from further back.
-    Points well inside the ring and not high inside the cup cannot affect the test and are skipped.
+    Each object's suction lines are mapped into its frame, where its cached voxel index finds
+    the dense points near them (:func:`_rim_profiles_compiled` or :func:`_rim_profiles_numpy`);
+    those are tested exactly in the camera frame, with the official arithmetic.
     """
     K = pts.shape[0]
     seal, wrench = np.zeros(K), np.zeros(K)
@@ -213,73 +239,100 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     if rows.size == 0:
         return seal, wrench
     poses = gt.poses[view]
+    centers = np.empty((rows.size, 3))
+    lines: list[_ObjectLines] = []
+    objs = np.unique(kept_obj[rows])
+    invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
+    at = 0
+    for o, inv in zip(objs, invs):
+        r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
+        obj = gt.objects[o]
+        centers[at : at + r_o.size] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = dirs[r_o] @ inv[:3, :3].T
+            u = u / np.linalg.norm(u, axis=1, keepdims=True)
+        lines.append(_ObjectLines(int(o), slice(at, at + r_o.size), pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
+        at += r_o.size
+    wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
+    kernel = kernels.active()
+    if kernel is not None:
+        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, poses, lines, pts[rows], dirs[rows])
+    else:
+        heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
+    seal[rows] = seal_from_heights(heights, failed, frame_ok)
+    return seal, wrench
+
+
+@dataclass
+class _ObjectLines:
+    """The active suctions of one object: their positions ``at`` among the active rows (one
+    slice: rows come object by object) and their lines in the object frame (``points`` (k,3)
+    metres, ``dirs`` (k,3) unit)."""
+
+    obj: int
+    at: slice
+    points: np.ndarray
+    dirs: np.ndarray
+
+
+def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines], pts: np.ndarray,
+                           dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`evaluator.seal.rim_heights` of the active suctions (``pts``/``dirs`` (K,3), camera
+    frame) with the compiled kernel, one object at a time, written in place; the pre-selection
+    margins come from each pose's deviation from orthonormal."""
+    F = seal_frames(dirs)
+    frame_ok = np.isfinite(F).all(axis=(1, 2))
+    heights = np.full((pts.shape[0], P.SEAL_BINS), -np.inf)
+    failed = np.zeros(pts.shape[0], dtype=np.uint8)
+    p_rows = np.ascontiguousarray(pts)
+    eps = pose_deviation(poses[[ln.obj for ln in lines]])
+    for ln, e in zip(lines, eps):
+        index = gt.objects[ln.obj].dense_index
+        m = frame_margin(e, ln.points, index)
+        rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
+                           rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
+                           margin=m, heights=heights[ln.at], failed=failed[ln.at])
+    return heights, failed.astype(bool), frame_ok
+
+
+def _rim_profiles_numpy(gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines], pts: np.ndarray,
+                        dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`evaluator.seal.rim_heights` of the active suctions with numpy: candidates pooled
+    over the objects and tested at once. Pass 1 covers each approach line from ``-_BACK_REACH``
+    behind the suction point forwards; pass 2 the rest, only for the suctions whose rim profile is
+    incomplete or could be topped from further back. Points well inside the ring and not high
+    inside the cup cannot affect the test and are skipped."""
     ring_min, above = P.SEAL_RING_INNER - _FRAME_MARGIN, P.SEAL_INSIDE_HEIGHT - _FRAME_MARGIN
     rho = CANDIDATE_RADIUS + _FRAME_MARGIN
-    local = np.empty(K, dtype=np.int64)  # row -> position in ``rows``
-    local[rows] = np.arange(rows.size)
-    centers = np.empty((rows.size, 3))
-    frames = {}  # object -> (rows of it, p_o, u_o)
+    positions = np.arange(pts.shape[0])
 
-    def gather(objs, t_min=None, t_max=None, select=None):
+    def gather(t_min=None, t_max=None, select=None):
         clouds, owners = [], []
-        for o in objs:
-            r_o, p_o, u_o = frames[o]
+        for ln in lines:
+            own_rows, p_o, u_o = positions[ln.at], ln.points, ln.dirs
             if select is not None:
-                keep = select[local[r_o]]
-                r_o, p_o, u_o = r_o[keep], p_o[keep], u_o[keep]
-                if r_o.size == 0:
+                keep = select[ln.at]
+                own_rows, p_o, u_o = own_rows[keep], p_o[keep], u_o[keep]
+                if own_rows.size == 0:
                     continue
-            index = gt.objects[o].dense_index
+            index = gt.objects[ln.obj].dense_index
             idx, own = index.near_lines(p_o, u_o, rho, t_min=t_min, t_max=t_max, ring_min=ring_min, above=above)
-            clouds.append(index.transform(idx, poses[o]))
-            owners.append(local[r_o][own])
+            clouds.append(index.transform(idx, poses[ln.obj]))
+            owners.append(own_rows[own])
         if not clouds:
             return np.zeros((0, 3)), np.zeros(0, np.int64)
         return np.concatenate(clouds), np.concatenate(owners)
 
-    objs = np.unique(kept_obj[rows])
-    invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
-    for o, inv in zip(objs, invs):
-        r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
-        obj, pose = gt.objects[o], poses[o]
-        centers[local[r_o]] = transform_points(obj.dense_mean[None, :], pose)[0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = dirs[r_o] @ inv[:3, :3].T
-            u = u / np.linalg.norm(u, axis=1, keepdims=True)
-        frames[o] = (r_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u)
-    wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
-
-    kernel = kernels.active()
-    if kernel is not None:
-        F = seal_frames(dirs[rows])
-        frame_ok = np.isfinite(F).all(axis=(1, 2))
-        heights = np.full((rows.size, P.SEAL_BINS), -np.inf)
-        failed = np.zeros(rows.size, dtype=np.uint8)
-        p_rows = np.ascontiguousarray(pts[rows])
-        eps = dict(zip(objs.tolist(), pose_deviation(poses[objs])))
-        for o, (r_o, p_o, u_o) in frames.items():
-            # kept rows are grouped by object, so each object's rows are one slice (written in place)
-            a = int(local[r_o[0]])
-            at = slice(a, a + r_o.size)
-            index = gt.objects[o].dense_index
-            m = frame_margin(eps[o], p_o, index)
-            rim_heights_object(index, poses[o], p_rows[at], F[at], p_o, u_o, kernel,
-                               rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
-                               above=P.SEAL_INSIDE_HEIGHT - m, margin=m, heights=heights[at], failed=failed[at])
-        seal[rows] = seal_from_heights(heights, failed.astype(bool), frame_ok)
-        return seal, wrench
-
-    cloud, owner = gather(frames, t_min=-_BACK_REACH)
-    heights, failed, frame_ok = rim_heights(pts[rows], dirs[rows], cloud, owner)
+    cloud, owner = gather(t_min=-_BACK_REACH)
+    heights, failed, frame_ok = rim_heights(pts, dirs, cloud, owner)
     floor = -_BACK_REACH + _FRAME_MARGIN - P.SEAL_Z_OFFSET
     redo = frame_ok & ~failed & ~(heights.min(axis=1) >= floor)
     if redo.any():
-        cloud, owner = gather(frames, t_max=-_BACK_REACH, select=redo)
-        h2, f2, _ = rim_heights(pts[rows], dirs[rows], cloud, owner)
+        cloud, owner = gather(t_max=-_BACK_REACH, select=redo)
+        h2, f2, _ = rim_heights(pts, dirs, cloud, owner)
         heights = np.maximum(heights, h2)
         failed |= f2
-    seal[rows] = seal_from_heights(heights, failed, frame_ok)
-    return seal, wrench
+    return heights, failed, frame_ok
 
 
 @dataclass
