@@ -110,7 +110,7 @@ def test_scene_that_kills_its_worker_every_time_fails_the_submission(sqlite_url:
     st = _terminal(svc.settings, sid)
     assert st["status"] == "failed", st
     assert f"scene {victim}: scoring was interrupted 2 times" in st["reason"], st
-    crashes = list(svc.tmp.glob(f"crash-score.*.crashed"))
+    crashes = list(svc.tmp.glob("crash-score.*.crashed"))
     assert len(crashes) == 2  # tried exactly twice, then never again
     assert victim not in [scene for _, scene in helpers.scene_rows(svc.settings, sid)]
     assert worker.alive()  # the worker itself survives and serves the next submission
