@@ -352,9 +352,9 @@ static inline size_t hash_key(int64_t key)
  *
  * Greedy NMS over N rows already in score order (§4.1): row j is removed by an earlier row i
  * that is not removed itself iff ‖p_i − p_j‖ < dist and dot_min ≤ d_i·d_j ≤ dot_max (raw
- * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64, finite, with
- * |coordinates| / cell < 2^19. Rows are hashed into cubic cells of edge `cell` (≥ dist), so every
- * pair closer than dist lies in neighbouring cells. removed (N,) uint8 out.
+ * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64, finite. Rows
+ * are hashed into cubic cells of edge `cell` (≥ dist), so every pair closer than dist lies in
+ * neighbouring cells. removed (N,) uint8 out.
  */
 static PyObject *nms_greedy(PyObject *self, PyObject *args)
 {
@@ -392,8 +392,13 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
         head[i] = -1;
     /* each cell's rows as a linked list (built backwards: increasing row order) */
     for (Py_ssize_t j = N - 1; j >= 0; j--) {
-        for (int a = 0; a < 3; a++)
-            cxyz[3 * j + a] = (int64_t)floor(p[3 * j + a] / cell) + OFF;
+        /* cell coordinates clamped to ±(2^20 − 2): rows beyond share the outermost cells, and any
+         * two rows closer than `cell` still land in neighbouring cells */
+        for (int a = 0; a < 3; a++) {
+            double k = floor(p[3 * j + a] / cell);
+            k = k < -(double)(OFF - 2) ? -(double)(OFF - 2) : (k > (double)(OFF - 2) ? (double)(OFF - 2) : k);
+            cxyz[3 * j + a] = (int64_t)k + OFF;
+        }
         int64_t key = (cxyz[3 * j] * S + cxyz[3 * j + 1]) * S + cxyz[3 * j + 2];
         size_t h = hash_key(key) & mask;
         while (head[h] >= 0 && slot_key[h] != key)
@@ -579,7 +584,7 @@ static inline void nn_scan(const double *S, const int64_t *order, int64_t j0, in
         double d2 = (dx * dx + dy * dy) + dz * dz;
         if (d2 <= *best2 * (1 + 1e-15)) {
             double d = sqrt(d2);
-            if (d < *best || (d == *best && j < *bi)) {
+            if (d < *best || (d == *best && (j < *bi || *bi < 0))) { /* all-inf distances too */
                 *best = d;
                 *best2 = d2 < *best2 ? d2 : *best2;
                 *bi = j;

@@ -8,8 +8,6 @@ from scipy.spatial import cKDTree
 from . import kernels
 from . import protocol as P
 
-#: coordinates beyond this (m) use the numpy path (the kernel's cell keys hold ±2^19 cells)
-_KERNEL_MAX_COORD = 1e4
 
 
 def order_by_score(scores: np.ndarray) -> np.ndarray:
@@ -41,7 +39,7 @@ def nms(rows: np.ndarray) -> np.ndarray:
     pts = np.ascontiguousarray(rows[:, P.COL_POINT], dtype=np.float64)
     dirs = np.ascontiguousarray(rows[:, P.COL_DIR], dtype=np.float64)
     kernel = kernels.active()
-    if kernel is not None and np.isfinite(pts).all() and np.abs(pts).max() <= _KERNEL_MAX_COORD:
+    if kernel is not None and np.isfinite(pts).all():
         return _nms_compiled(kernel, pts, dirs)
     # Candidate pairs from a KD-tree with a slightly larger radius, then the exact official test.
     tree = cKDTree(pts)

@@ -77,9 +77,42 @@ def test_nms_kernel_equals_numpy(n, seed, spread):
 
 
 @needs_kernels
+def _greedy_nms_literal(rows: np.ndarray) -> list[int]:
+    """The official greedy loop, row by row (rows in score order)."""
+    removed = np.zeros(len(rows), dtype=bool)
+    for i in range(len(rows)):
+        if removed[i]:
+            continue
+        for j in range(i + 1, len(rows)):
+            e = rows[i, 4:7] - rows[j, 4:7]
+            with np.errstate(over="ignore", invalid="ignore"):
+                t = np.sqrt((e[0] * e[0] + e[1] * e[1]) + e[2] * e[2])
+            di, dj = rows[i, 1:4], rows[j, 1:4]
+            dot = (di[0] * dj[0] + di[1] * dj[1]) + di[2] * dj[2]
+            if t < P.NMS_DIST and P.NMS_DOT_MIN <= dot <= P.NMS_DOT_MAX:
+                removed[j] = True
+    return np.flatnonzero(~removed).tolist()
+
+
+@needs_kernels
+@pytest.mark.parametrize("scale", [2e4, 1e12, 1e200])
+def test_nms_kernel_huge_coordinates(scale):
+    """Rows beyond the kernel's cell range share its outermost cells: pairs 1 cm apart out there
+    are still suppressed, near ones unaffected (any finite array, PROTOCOL §6)."""
+    rows = _clustered_rows(120, 4, 0.01)
+    far = rows.copy()
+    far[::4, 4] = scale
+    far[1::4, 4] = scale * (1 + 1e-16) if scale > 1e15 else scale + 0.01  # the same point or 1 cm away
+    far[1::4, 1:4] = far[::4, 1:4][: len(far[1::4])]
+    far[2::4, 4:7] = -scale
+    got = nms(far).tolist()
+    assert got == _greedy_nms_literal(far)
+    assert len(got) < len(far)
+
+
 def test_nms_kernel_handles_far_points():
-    """Coordinates beyond the kernel's cell keys go to the numpy path (the scoring core accepts
-    any finite array, PROTOCOL §6)."""
+    """Far coordinates: the kernel and the numpy path agree (the scoring core accepts any finite
+    array, PROTOCOL §6)."""
     rows = _clustered_rows(200, 3, 0.01)
     far = rows.copy()
     far[5, 4:7] = [2e4, 0, 0]
@@ -119,6 +152,17 @@ def test_nearest_clustered_equals_kd_tree(n, m, seed, groups, grid):
     got = nearest_object_clustered(kernels.active(), q, scene, labels, order, offsets)
     want = nearest_object(q, scene, labels, cKDTree(scene))
     np.testing.assert_array_equal(got, want)
+
+
+@needs_kernels
+def test_nearest_clustered_with_overflowing_distances():
+    """Distances that overflow to inf still name a real point (the lowest index), never -1."""
+    from evaluator.association import nearest_object_clustered
+
+    scene = np.array([[1e200, 0, 0], [-1e200, 0, 0], [0, 0, 1.0]])
+    q = np.array([[-1e200, 1e200, 0.0], [0.0, 0.0, 0.5]])
+    got = nearest_object_clustered(kernels.active(), q, scene, np.array([7, 8, 9]), np.arange(3), np.array([0, 1, 3]))
+    assert got.tolist() == [7, 9]  # all distances inf: the lowest index, as a linear scan
 
 
 # ----------------------------------------------------------------------------- seal
@@ -293,3 +337,19 @@ def test_synthetic_benchmark_scores_identically_on_both_paths(tiny_dataset, tiny
             np.testing.assert_allclose(a.seal, b.seal, rtol=0, atol=1e-12)
             n_kept += a.rows.shape[0]
     assert n_kept > 0 and any(v.seal.max(initial=0) > 0.5 for r in fast for v in r.views)
+
+
+@needs_kernels
+@pytest.mark.parametrize("scale", [1e200, 1.7e308])
+def test_score_view_accepts_any_finite_coordinates(scale):
+    """Points whose distances overflow: scored (they seal nothing), never an error or a wild index."""
+    gt, _ = property_scene()
+    arr = random_suctions(60, 1, 0)
+    arr[::4, 4] = scale
+    arr[1::7, 5:7] = -scale
+    with np.errstate(all="ignore"):
+        d = score_view(arr, gt, 0)
+    far = np.abs(d.rows[:, 4:7]).max(axis=1) > 1e100
+    assert far.any() and (d.seal[far] == 0).all()
+    assert (d.seal[~far] > 0).any()  # the near rows are still scored
+    assert np.isfinite(d.precision).all()
