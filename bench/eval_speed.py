@@ -25,17 +25,16 @@ OFFICIAL_S_PER_VIEW = (0.27, 0.29)  # shared/golden/README.md, official code on 
 
 
 def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[int], q) -> None:
+    if kind == "numpy":  # the fast evaluator without its compiled kernels (the documented switch)
+        os.environ["SUCTIONBOARD_NO_KERNELS"] = "1"
     import numpy as np
 
+    from evaluator import kernels
     from evaluator.dataset import Dataset
     from evaluator.reference import reference_view
     from evaluator.scene import score_view
     from evaluator.submission import open_submission, view_member
 
-    from evaluator import kernels
-
-    if kind == "numpy":  # the fast evaluator without its compiled kernels
-        kernels._enabled = False
     fn = reference_view if kind == "reference" else score_view
     ds = Dataset(root)
     gt = ds.load_scene(scene, camera)

@@ -9,7 +9,6 @@ from . import kernels
 from . import protocol as P
 
 
-
 def order_by_score(scores: np.ndarray) -> np.ndarray:
     """Indices that sort ``scores`` descending; equal scores keep their input order (stable)."""
     return np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from . import protocol as P
 from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object, nearest_object_clustered
@@ -22,7 +23,6 @@ from .dataset import SceneGT, table_points
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
-from . import kernels
 from .seal import CANDIDATE_RADIUS, frame_margin, pose_deviation, rim_heights, rim_heights_object, seal_frames, seal_from_heights
 from .wrench import gravity_in_camera, wrench_scores
 
@@ -145,9 +145,9 @@ class _ViewScene:
         if len(sizes) and min(sizes) > 0:  # one reduction over every object's segment
             lo = np.minimum.reduceat(points, starts[:-1], axis=0)
             hi = np.maximum.reduceat(points, starts[:-1], axis=0)
-        else:
-            lo = np.stack([m.min(axis=0) if len(m) else np.full(3, np.inf) for m in models]) if models else np.zeros((0, 3))
-            hi = np.stack([m.max(axis=0) if len(m) else np.full(3, -np.inf) for m in models]) if models else np.zeros((0, 3))
+        else:  # an object without model points gets an empty (inverted) box
+            lo = np.array([m.min(axis=0) if len(m) else np.full(3, np.inf) for m in models]).reshape(-1, 3)
+            hi = np.array([m.max(axis=0) if len(m) else np.full(3, -np.inf) for m in models]).reshape(-1, 3)
         return cls(points, np.repeat(np.arange(len(models)), sizes), starts, lo, hi)
 
     def tree(self) -> cKDTree:
@@ -283,7 +283,7 @@ def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_
     F = seal_frames(dirs)
     frame_ok = np.isfinite(F).all(axis=(1, 2))
     heights = np.full((pts.shape[0], P.SEAL_BINS), -np.inf)
-    failed = np.zeros(pts.shape[0], dtype=np.uint8)
+    failed = np.zeros(pts.shape[0], dtype=np.uint8)  # written through rim_heights_object's bool view
     p_rows = np.ascontiguousarray(pts)
     eps = pose_deviation(poses[[ln.obj for ln in lines]])
     for ln, e in zip(lines, eps):
@@ -292,7 +292,7 @@ def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_
         rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
                            rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
                            margin=m, heights=heights[ln.at], failed=failed[ln.at])
-    return heights, failed.astype(bool), frame_ok
+    return heights, failed.view(bool), frame_ok
 
 
 def _rim_profiles_numpy(gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines], pts: np.ndarray,

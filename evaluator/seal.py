@@ -189,18 +189,18 @@ def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndar
     directions). ``rho``/``ring_min``/``above`` the object-frame pre-selection radii (m) with
     their safety ``margin`` built in. Same result as :func:`rim_heights` over every dense point.
     ``heights`` ((K,72) float64, initially ``-inf``) and ``failed`` ((K,) uint8), C-contiguous,
-    are written in place when given; the returned ``failed`` is then that uint8 array.
+    are written in place when given; ``failed`` is returned as a bool view of that array.
     """
     K = points.shape[0]
     heights = np.full((K, P.SEAL_BINS), -np.inf) if heights is None else heights
-    out = np.zeros(K, dtype=np.uint8) if failed is None else failed
+    failed = np.zeros(K, dtype=np.uint8) if failed is None else failed
     if K == 0 or index.xyz.shape[1] == 0:
-        return heights, out if failed is not None else out.astype(bool)
+        return heights, failed.view(bool)
     params = np.array([rho, ring_min, above, margin, P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT,
                        P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER])
     c = np.ascontiguousarray
     kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims,
                          c(T, dtype=np.float64), c(points, dtype=np.float64), c(frames, dtype=np.float64),
                          c(points_obj, dtype=np.float64), c(dirs_obj, dtype=np.float64), BIN_EDGES, params,
-                         heights, out)
-    return heights, out if failed is not None else out.astype(bool)
+                         heights, failed)
+    return heights, failed.view(bool)
