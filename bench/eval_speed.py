@@ -21,7 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-OFFICIAL_S_PER_VIEW = (0.27, 0.29)  # shared/golden/README.md, official code on this machine class
+OFFICIAL_S_PER_VIEW = (0.27, 0.29)  # tests/golden/README.md, official code on this machine class
 
 
 def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[int], q) -> None:
@@ -71,13 +71,13 @@ def measure(kind: str, *args) -> dict:
 
 
 def main() -> int:
-    golden = REPO.parent / "shared" / "golden" / "tiny"
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--root", default=str(golden / "dataset"))
-    ap.add_argument("--dump", default=str(golden / "submissions" / "clean"))
+    ap.add_argument("--root", help="dataset (default: the repository's golden tiny case)")
+    ap.add_argument("--dump", help="submission (default: the golden tiny/clean submission)")
     ap.add_argument("--camera", default="realsense")
     ap.add_argument("--scene", type=int, default=100)
-    ap.add_argument("--views", type=int, default=256, help="views scored by the fast evaluator")
+    ap.add_argument("--views", type=int, default=256,
+                    help="views scored by the fast evaluator (at most the views the submission holds)")
     ap.add_argument("--ref-views", type=int, default=6, help="views scored by the literal reference")
     ap.add_argument("--threads", type=int, default=1,
                     help="BLAS threads in each measured process (default 1: a single-core comparison)")
@@ -87,17 +87,27 @@ def main() -> int:
     # products would otherwise use several BLAS threads and inflate its CPU time
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(a.threads)
+    if a.root is None or a.dump is None:  # the repository's golden copy (a subset of the 256 views)
+        from tests.golden import store
+
+        golden = store.extract(store.default_cache())
+        case = next(c for c in store.cases() if c.case == "tiny" and c.name == "clean")
+        a.root = a.root or str(golden / case.case / "dataset")
+        a.dump = a.dump or str(golden / case.submission)
+        views = list(case.views)[: a.views]
+    else:
+        views = list(range(a.views))
     common = (a.root, a.dump, a.camera, a.scene)
-    fast = measure("fast", *common, list(range(a.views)))
-    numpy_path = measure("numpy", *common, list(range(a.views))) if fast["compiled"] else None
-    step = max(a.views // a.ref_views, 1)
-    ref_views = list(range(0, a.views, step))[: a.ref_views + 1]
+    fast = measure("fast", *common, views)
+    numpy_path = measure("numpy", *common, views) if fast["compiled"] else None
+    step = max(len(views) // a.ref_views, 1)
+    ref_views = views[::step][: a.ref_views + 1]
     ref = measure("reference", *common, ref_views)
     # same numbers on the views both scored
     import numpy as np
 
     fast_res = np.array(fast["res"])
-    idx = [v - 1 for v in ref_views[1:] if 1 <= v < a.views]
+    idx = [views.index(v) - 1 for v in ref_views[1:]]
     agree = bool(np.allclose(fast_res[idx], np.array(ref["res"])[: len(idx)], atol=1e-12, rtol=0)) if idx else None
     ratio = ref["ms_wall"] / fast["ms_wall"]
     report = {
@@ -129,7 +139,7 @@ def main() -> int:
     print(f"speed-up           : {ratio:.0f}x vs the literal reference measured in this run "
           f"(wall time, {a.threads} BLAS thread(s) each)")
     print(f"vs official code   : {report['speedup_vs_official_published']:.0f}x (official 0.27-0.29 s/view, "
-          "figure from shared/golden/README.md, not measured here)")
+          "figure from tests/golden/README.md, not measured here)")
     print(f"results agree on the views both scored: {agree}")
     return 0
 

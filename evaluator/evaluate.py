@@ -38,12 +38,14 @@ class Evaluation:
 
 
 def score_submission_scene(dataset: Dataset, reader, scene_id: int, camera: str, *,
-                           keep_nms: bool = False, on_view=None) -> SceneResult:
-    """Score one scene of an opened submission against the dataset's ground truth."""
+                           views: Sequence[int] | None = None, keep_nms: bool = False,
+                           on_view=None) -> SceneResult:
+    """Score one scene of an opened submission against the dataset's ground truth
+    (``views``: a subset of the scene's view ids, default all, in that order)."""
     gt = dataset.load_scene(scene_id, camera)
     split = dataset.manifest.split_of(scene_id)
     return score_scene(gt, lambda v: reader.load(view_member(scene_id, camera, v, split)),
-                       keep_nms=keep_nms, on_view=on_view)
+                       views, keep_nms=keep_nms, on_view=on_view)
 
 
 # --- process pool plumbing (one Dataset per worker process, reused across its scenes)

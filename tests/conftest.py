@@ -1,3 +1,3 @@
-"""Root test configuration: paths to the read-only golden data and shared dataset fixtures."""
+"""Root test configuration: the CI policy plugin (no silent skips) and the shared fixtures."""
 
-pytest_plugins = ["tests.fixtures.datasets", "tests.fixtures.postgres", "tests.fixtures.services"]
+pytest_plugins = ["tests.fixtures.ci_policy", "tests.fixtures.datasets", "tests.fixtures.postgres", "tests.fixtures.services"]

@@ -1,7 +1,8 @@
 """Parity with the official evaluator on every golden case (PROTOCOL.md §7 tolerances).
 
-Cases are discovered from ``../shared/golden/*/`` (each: dataset/, submissions/<name>/,
-official/<name>/{res.npy, summary.json, details/}); nothing is copied into the repository.
+The cases are the repository's copy of the official material (``tests/golden/``, see its README):
+each dataset whole, the submissions and per-view details thinned to the views listed in the
+manifest, ``res.npy`` and ``summary.json`` whole. New cases are picked up from the manifest.
 """
 
 from __future__ import annotations
@@ -18,19 +19,9 @@ from evaluator import protocol as P
 from evaluator.dataset import Dataset
 from evaluator.evaluate import build_summary, score_submission_scene
 from evaluator.submission import open_submission, parse_member
-from tests.fixtures.datasets import GOLDEN_DIR
+from tests.golden import store
 
-
-def _cases() -> list[tuple[str, str]]:
-    out = []
-    for case in sorted(GOLDEN_DIR.glob("*/")):
-        for sub in sorted((case / "official").glob("*/")):
-            if (case / "submissions" / sub.name).is_dir():
-                out.append((case.name, sub.name))
-    return out
-
-
-CASES = _cases()
+CASES = store.cases()
 
 
 def _scenes_and_camera(sub_dir: Path) -> tuple[list[int], str]:
@@ -46,37 +37,39 @@ def _scenes_and_camera(sub_dir: Path) -> tuple[list[int], str]:
 #: both implementations of the inner loops must reproduce the official numbers: the compiled
 #: kernels (when built) and the numpy path they fall back to (see evaluator.kernels)
 PATHS = ["compiled", "numpy"] if kernels.active() is not None else ["numpy"]
-PARAMS = [(c, s, path) for c, s in CASES for path in PATHS]
+PARAMS = [(c, path) for c in CASES for path in PATHS]
 
 
-@pytest.fixture(scope="module", params=PARAMS, ids=[f"{c}-{s}-{p}" for c, s, p in PARAMS])
-def scored(request):
-    case, name, path = request.param
-    root = GOLDEN_DIR / case
-    sub_dir = root / "submissions" / name
+@pytest.fixture(scope="module", params=PARAMS, ids=[f"{c.id}-{p}" for c, p in PARAMS])
+def scored(request, golden_dir):
+    case, path = request.param
+    root = golden_dir / case.case
+    sub_dir = golden_dir / case.submission
     scenes, camera = _scenes_and_camera(sub_dir)
     ds = Dataset(root / "dataset")
     mode = kernels.disabled() if path == "numpy" else contextlib.nullcontext()
     with open_submission(sub_dir) as reader, mode:
-        results = [score_submission_scene(ds, reader, s, camera, keep_nms=True) for s in scenes]
-    return root / "official" / name, ds, scenes, camera, results
+        results = [score_submission_scene(ds, reader, s, camera, views=case.views, keep_nms=True) for s in scenes]
+    return root / "official" / case.name, ds, scenes, camera, results, case
 
 
 def test_golden_cases_exist():
-    assert CASES, f"no golden cases found under {GOLDEN_DIR}"
+    names = {c.case for c in CASES}
+    assert {"tiny", "tiny-f32"} <= names, names
+    assert all(len(c.views) >= 32 for c in CASES)
 
 
 def test_res_matches_official(scored):
-    official, _, _, _, results = scored
+    official, _, _, _, results, case = scored
     res = np.stack([r.res for r in results])
-    expected = np.load(official / "res.npy")
+    expected = np.load(official / "res.npy")[:, list(case.views)]
     assert res.shape == expected.shape
     assert res.dtype == np.float64
     np.testing.assert_allclose(res, expected, rtol=0, atol=1e-12)
 
 
 def test_every_decision_matches_official(scored):
-    official, _, scenes, _, results = scored
+    official, _, scenes, _, results, _ = scored
     mismatches = []
     for scene_id, result in zip(scenes, results):
         for d in result.views:
@@ -97,47 +90,51 @@ def test_every_decision_matches_official(scored):
 
 
 def test_summary_matches_official(scored):
-    official, ds, scenes, camera, results = scored
-    res = np.stack([r.res for r in results])
+    """The aggregation of the official ``res`` (all views) reproduces the official summary."""
+    official, ds, scenes, camera, _, _ = scored
+    res = np.load(official / "res.npy")
     summary = build_summary(res, scenes, camera, ds.manifest, n_boot=50)
     expected = json.loads((official / "summary.json").read_text())
-    for section in ("overall", "per_split", "per_scene"):
-        exp = expected[section] if section == "overall" else expected[section]
-        got = summary[section]
-        if section == "overall":
-            exp, got = {"_": exp}, {"_": got}
-        for key, metrics in exp.items():
-            for name, value in metrics.items():
-                assert got[key][name] == pytest.approx(value, abs=1e-12), (section, key, name)
+    assert expected["per_scene"] and expected["per_split"]
+    pairs = [(expected["overall"], summary["overall"])]
+    pairs += [(m, summary["per_split"][k]) for k, m in expected["per_split"].items()]
+    pairs += [(m, summary["per_scene"][k]) for k, m in expected["per_scene"].items()]
+    for exp, got in pairs:
+        assert set(exp) == set(P.METRIC_NAMES)
+        for name, value in exp.items():
+            assert got[name] == pytest.approx(value, abs=1e-12), name
 
 
-def test_cli_eval_reproduces_first_case(tmp_path, capsys):
+def test_cli_eval_reproduces_first_case(golden_dir, tmp_path, capsys):
+    """The whole CLI (validate, score, aggregate, write) on the kept views of the first case."""
     from suctionboard.cli import main
 
-    case, name = CASES[0]
-    root = GOLDEN_DIR / case
-    scenes, camera = _scenes_and_camera(root / "submissions" / name)
-    rc = main(["eval", "--root", str(root / "dataset"), "--dump", str(root / "submissions" / name),
-               "--camera", camera, "--scenes", ",".join(map(str, scenes)), "--out", str(tmp_path), "--quiet"])
+    case = next(c for c in CASES if c.name == "clean")
+    ds, sub = store.renumbered_view_subset(golden_dir, case, tmp_path / "in")
+    scenes, camera = _scenes_and_camera(sub)
+    official = golden_dir / case.case / "official" / case.name
+    rc = main(["eval", "--root", str(ds), "--dump", str(sub), "--camera", camera,
+               "--scenes", ",".join(map(str, scenes)), "--out", str(tmp_path / "out"), "--quiet"])
     assert rc == 0
-    np.testing.assert_allclose(np.load(tmp_path / "res.npy"), np.load(root / "official" / name / "res.npy"),
-                               rtol=0, atol=1e-12)
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    expected = json.loads((root / "official" / name / "summary.json").read_text())
-    assert summary["overall"]["AP"] == pytest.approx(expected["overall"]["AP"], abs=1e-12)
+    expected_res = np.load(official / "res.npy")[:, list(case.views)]
+    np.testing.assert_allclose(np.load(tmp_path / "out" / "res.npy"), expected_res, rtol=0, atol=1e-12)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    ap = float(np.mean(expected_res))  # AP: mean precision over views, k and thresholds (PROTOCOL §5)
+    assert summary["overall"]["AP"] == pytest.approx(ap, abs=1e-12)
     out = capsys.readouterr().out
-    assert f"{100 * expected['overall']['AP']:.2f}" in out
+    assert f"{100 * ap:.2f}" in out
 
 
-def test_cli_eval_rejects_invalid_edge_submission_unless_allowed(tmp_path):
+def test_cli_eval_rejects_invalid_edge_submission_unless_allowed(golden_dir, tmp_path):
     from suctionboard.cli import main
 
-    edge = [c for c in CASES if c[1] == "edge"]
-    if not edge:
-        pytest.skip("no edge case in the golden data")
-    case, name = edge[0]
-    root = GOLDEN_DIR / case
-    scenes, camera = _scenes_and_camera(root / "submissions" / name)
-    args = ["eval", "--root", str(root / "dataset"), "--dump", str(root / "submissions" / name),
-            "--camera", camera, "--scenes", ",".join(map(str, scenes)), "--quiet"]
+    case = next(c for c in CASES if c.name == "edge")
+    ds, sub = store.renumbered_view_subset(golden_dir, case, tmp_path / "in")
+    scenes, camera = _scenes_and_camera(sub)
+    args = ["eval", "--root", str(ds), "--dump", str(sub), "--camera", camera,
+            "--scenes", ",".join(map(str, scenes)), "--quiet"]
     assert main(args) == 1
+    assert main(args + ["--allow-invalid", "--out", str(tmp_path / "out")]) == 0
+    official = golden_dir / case.case / "official" / case.name
+    np.testing.assert_allclose(np.load(tmp_path / "out" / "res.npy"),
+                               np.load(official / "res.npy")[:, list(case.views)], rtol=0, atol=1e-12)

@@ -3,6 +3,7 @@ uvicorn thread serving an app on 127.0.0.1, and screenshots under ``test-output/
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -54,8 +55,16 @@ class ServerThread:
 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[object]:
-    playwright = pytest.importorskip("playwright.sync_api")
+    ci = os.environ.get("CI", "").lower() == "true"
+    try:
+        import playwright.sync_api as playwright
+    except ImportError:
+        if ci:
+            pytest.fail("playwright is not installed (required when CI=true)")
+        pytest.skip("playwright is not installed")
     if not Path(CHROMIUM).is_file():
+        if ci:
+            pytest.fail(f"{CHROMIUM} not installed (required when CI=true: apt-get install chromium)")
         pytest.skip(f"{CHROMIUM} not installed")
     with playwright.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
