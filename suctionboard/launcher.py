@@ -1,12 +1,14 @@
 """``suctionboard up``: the whole service on one machine with its embedded defaults.
 
-1. generates the synthetic ``mini`` benchmark if it is missing (``<data-dir>/benchmarks/synth-mini``);
-2. picks a broker: ``$SUCTIONBOARD_BROKER_URL`` / ``$REDIS_URL`` if set, else a ``redis-server`` from
+1. picks a broker: ``$SUCTIONBOARD_BROKER_URL`` / ``$REDIS_URL`` if set, else a ``redis-server`` from
    PATH started on a free loopback port, else Celery over kombu's SQLAlchemy transport on SQLite;
-3. applies the migrations, creates the ``admin`` account and registers the benchmark (once);
-4. starts the Celery worker process(es) and the HTTP server;
-5. seeds the baseline entries (normal-std, random, oracle × each camera) through the public upload
-   API the first time, and prints the URL and a fresh admin token.
+2. applies the migrations and creates the ``admin`` account (once);
+3. starts the Celery worker process(es) and the HTTP server, and prints the URL and a fresh admin
+   token as soon as the server answers (seconds, on the first run too);
+4. in a background process (:mod:`suctionboard.seeding`), generates the synthetic ``mini``
+   benchmark if it is missing (``<data-dir>/benchmarks/synth-mini``), registers it, and seeds the
+   baseline entries (normal-std, random, oracle × each camera) through the public upload API; every
+   page shows its progress in a banner until the entries are evaluated.
 
 Ctrl-C stops everything it started; a second run reuses the data.
 """
@@ -22,14 +24,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-
-BASELINES = {
-    "normal-std": ("Normal-STD (baseline)", "The paper's heuristic: 1 − normalised std of depth normals on object pixels."),
-    "random": ("Random (baseline)", "1024 random valid depth pixels with image normals and random scores."),
-    "oracle": ("Ground-truth oracle (sanity bound)",
-               "Not a method: visible ground-truth surface points scored with the evaluator itself."),
-}
-
 
 def free_port(preferred: int | None = None) -> int:
     """A free loopback TCP port: ``preferred`` if it is free, else any."""
@@ -60,12 +54,6 @@ def _wait_http(url: str, timeout: float, procs: list[subprocess.Popen]) -> None:
     raise RuntimeError(f"{url} did not answer within {timeout:.0f} s")
 
 
-def _cli(*args: str, env: dict) -> str:
-    out = subprocess.run([sys.executable, "-m", "suctionboard.cli", *args], env=env, check=True,
-                         capture_output=True, text=True)
-    return out.stdout
-
-
 def _start_redis(data_dir: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
     rdir = data_dir / "redis"
@@ -86,56 +74,19 @@ def _start_redis(data_dir: Path) -> tuple[subprocess.Popen, str]:
     raise RuntimeError("redis-server did not start")
 
 
-def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cameras: list[str],
-                   out_dir: Path, workers: int = 1) -> list[int]:
-    """Run the three baselines per camera (cached on disk) and upload each as a baseline entry."""
-    import httpx
-
-    from evaluator.baselines import run_baseline
-
-    from .pack import pack_submission
-
-    ids = []
-    headers = {"Authorization": f"Bearer {token}"}
-    for camera in cameras:
-        for name, (method, description) in BASELINES.items():
-            dump = out_dir / f"{name}-{camera}"
-            marker = dump.with_name(dump.name + ".complete")
-            if not marker.is_file():
-                print(f"  computing baseline {name} / {camera} ...", flush=True)
-                run_baseline(name, data=data_root, camera=camera, out=dump, workers=workers, progress=False)
-                marker.write_text("ok\n")
-            archive = out_dir / f"{name}-{camera}.zip"
-            if not archive.is_file():
-                pack_submission(dump, archive, camera=camera)
-            with open(archive, "rb") as fh:
-                r = httpx.post(f"{server}/api/v1/submissions", headers=headers, timeout=600,
-                               data={"benchmark": benchmark, "camera": camera, "method_name": method,
-                                     "description": description, "is_public": "true"},
-                               files={"file": (archive.name, fh, "application/zip")})
-            if r.status_code == 409:
-                continue  # already submitted in an earlier run
-            r.raise_for_status()
-            sid = r.json()["id"]
-            httpx.patch(f"{server}/api/v1/submissions/{sid}", headers=headers, json={"is_baseline": True},
-                        timeout=60).raise_for_status()
-            ids.append(sid)
-            print(f"  uploaded {method} [{camera}] as submission {sid}", flush=True)
-    return ids
-
-
 def cmd_up(args: argparse.Namespace) -> int:
     data_dir = Path(args.data_dir).resolve()
     (data_dir / "logs").mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env["SUCTIONBOARD_DATA_DIR"] = str(data_dir)
-    procs: list[subprocess.Popen] = []
+    procs: list[subprocess.Popen] = []  # the service: any of these stopping stops everything
+    helpers: list[subprocess.Popen] = []  # the background set-up: may end on its own
 
     def stop(*_a) -> None:
-        for p in reversed(procs):
+        for p in reversed(helpers + procs):
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for p in reversed(procs):
+        for p in reversed(helpers + procs):
             try:
                 p.wait(timeout=15)
             except subprocess.TimeoutExpired:
@@ -143,11 +94,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     try:
         bench_root = Path(args.benchmark_root).resolve() if args.benchmark_root else data_dir / "benchmarks" / f"synth-{args.preset}"
-        if not (bench_root / "benchmark.json").is_file():
-            print(f"generating the synthetic '{args.preset}' benchmark in {bench_root} (first run only) ...", flush=True)
-            from evaluator.synth import generate
-
-            generate(bench_root, preset=args.preset, seed=args.seed, progress=True)
+        name = args.benchmark or _benchmark_name(bench_root, args.preset)
 
         broker = env.get("SUCTIONBOARD_BROKER_URL") or env.get("REDIS_URL")
         if not broker:
@@ -160,21 +107,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                 print(f"broker: no redis-server found; using kombu's SQLAlchemy transport ({broker})", flush=True)
         env["SUCTIONBOARD_BROKER_URL"] = broker
 
-        _cli("db", "upgrade", env=env)
-        from evaluator.dataset import load_manifest
-
-        manifest = load_manifest(bench_root)
-        name = args.benchmark or manifest.name
-        try:
-            _cli("admin", "create-user", "admin", "--admin", env=env)
-        except subprocess.CalledProcessError:
-            pass  # exists already
-        token = _cli("admin", "token", "admin", env=env).strip().splitlines()[-1]
-        try:
-            _cli("admin", "add-benchmark", "--name", name, "--root", str(bench_root), env=env)
-        except subprocess.CalledProcessError:
-            pass  # registered already
-
+        token = _admin_token(env)
         port = free_port(args.port)
         logs = data_dir / "logs"
         procs.append(subprocess.Popen(
@@ -186,17 +119,22 @@ def cmd_up(args: argparse.Namespace) -> int:
         url = f"http://{args.host}:{port}"
         _wait_http(f"{url}/api/v1/health", 60, procs)
 
-        marker = data_dir / f".seeded-{name}"
-        if not args.no_seed and not marker.is_file():
-            print("seeding the baseline entries (first run only) ...", flush=True)
-            seed_baselines(url, token, name, bench_root, list(manifest.cameras), data_dir / "baselines",
-                           workers=args.concurrency)
-            marker.write_text("ok\n")
+        # the benchmark, its registration and the baseline entries: in the background, with the
+        # progress on every page (server.setup_status); its output goes to the console and setup.log
+        seed_env = dict(env, SUCTIONBOARD_SEED_TOKEN=token)
+        cmd = [sys.executable, "-m", "suctionboard.seeding", "--data-dir", str(data_dir),
+               "--benchmark-root", str(bench_root), "--benchmark", name, "--preset", args.preset,
+               "--seed", str(args.seed), "--server", url, "--workers", str(args.concurrency)]
+        if args.no_seed:
+            cmd.append("--no-seed")
+        helpers.append(subprocess.Popen(cmd, env=seed_env))
 
         print("", flush=True)
         print(f"SuctionBoard is running at {url}/  (leaderboard: {url}/leaderboard/{name})", flush=True)
         print(f"API docs: {url}/docs    logs: {logs}", flush=True)
         print(f"admin token: {token}", flush=True)
+        if not (bench_root / "benchmark.json").is_file() or not (data_dir / f".seeded-{name}").is_file():
+            print("preparing the demo in the background (first run only): the pages show its progress", flush=True)
         print("Press Ctrl-C to stop.", flush=True)
         while all(p.poll() is None for p in procs):
             time.sleep(1)
@@ -205,8 +143,42 @@ def cmd_up(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("\nstopping ...", flush=True)
         return 0
+    except subprocess.CalledProcessError as exc:  # a set-up command failed: its own words, no traceback
+        detail = (exc.stderr or exc.stdout or "").strip().splitlines()[-3:]
+        print(f"error: {' '.join(map(str, exc.cmd[:4]))} ... failed (exit {exc.returncode})", file=sys.stderr)
+        for line in detail:
+            print(f"  {line}", file=sys.stderr)
+        return 1
+    except (RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     finally:
         stop()
+
+
+def _benchmark_name(bench_root: Path, preset: str) -> str:
+    """The benchmark's name: its manifest's, or the one the synthetic preset will write."""
+    if (bench_root / "benchmark.json").is_file():
+        from evaluator.dataset import load_manifest
+
+        return load_manifest(bench_root).name
+    from evaluator.synth.presets import benchmark_name
+
+    return benchmark_name(preset)
+
+
+def _admin_token(env: dict) -> str:
+    """Migrate the database, create the ``admin`` account once, and mint a fresh token for it,
+    in one child process (one interpreter start instead of three)."""
+    code = ("import sys; from suctionboard.cli import main\n"
+            "if main(['db', 'upgrade']) != 0: sys.exit(1)\n"
+            "import contextlib, io\n"
+            "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+            "    try: main(['admin', 'create-user', 'admin', '--admin'])\n"
+            "    except SystemExit: pass\n"
+            "sys.exit(main(['admin', 'token', 'admin']))\n")
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+    return out.stdout.strip().splitlines()[-1]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -26,7 +27,7 @@ import numpy as np
 from evaluator import protocol as P
 from evaluator.synth import cameras, catalogue, physics, writers
 from evaluator.synth.mesh import Mesh
-from evaluator.synth.presets import Preset, get_preset, pool_of_split
+from evaluator.synth.presets import Preset, benchmark_name, get_preset, pool_of_split
 from evaluator.synth.render import SceneRenderer
 from evaluator.synth.sampling import dense_cloud, drop_points_inside_other_hulls, model_cloud
 
@@ -149,7 +150,7 @@ def build_manifest(preset: Preset, seed: int, objects: list[int], layouts: dict[
     """The ``benchmark.json`` content (without ``gt_sha256``)."""
     cat = catalogue.catalogue()
     return {
-        "name": f"suctionboard-synth-{preset.name}",
+        "name": benchmark_name(preset),
         "version": f"synth-{GENERATOR_VERSION}.{catalogue.CATALOGUE_VERSION}",
         "protocol": P.PROTOCOL_ID,
         "seed": seed,
@@ -181,8 +182,12 @@ def write_manifest(out: Path, manifest: dict) -> str:
     return manifest["gt_sha256"]
 
 
-def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, progress: bool = True) -> Path:
+def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, progress: bool = True,
+             on_step: Callable[[str, int, int], None] | None = None) -> Path:
     """Generate a synthetic benchmark into ``out_dir`` and return its path.
+
+    ``on_step(stage, done, total)`` (optional) is called as work completes, stage one of
+    ``"settle"`` (scenes), ``"objects"``, ``"render"`` (scenes), e.g. to show progress elsewhere.
 
     ``preset`` is a name in :data:`~evaluator.synth.presets.PRESETS` or a :class:`Preset`. The
     manifest is written last, so a folder with ``benchmark.json`` is complete. An existing
@@ -202,14 +207,20 @@ def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, 
             shutil.rmtree(out / sub)
     t0 = time.perf_counter()
     scenes = [(split, s) for split, ids in cfg.splits.items() for s in ids]
-    layouts = {scene_id: layout_scene(scene_id, split, cfg, seed)
-               for split, scene_id in tqdm(scenes, desc="settle", unit="scene", disable=not progress)}
+    step = on_step or (lambda _stage, _done, _total: None)
+    layouts = {}
+    for i, (split, scene_id) in enumerate(tqdm(scenes, desc="settle", unit="scene", disable=not progress)):
+        step("settle", i, len(scenes))
+        layouts[scene_id] = layout_scene(scene_id, split, cfg, seed)
     used = sorted({i for lay in layouts.values() for i in lay.obj_ids})
     objects = list(range(len(catalogue.catalogue()))) if cfg.all_objects else used
-    for obj_id in tqdm(objects, desc="objects", unit="obj", disable=not progress):
+    for i, obj_id in enumerate(tqdm(objects, desc="objects", unit="obj", disable=not progress)):
+        step("objects", i, len(objects))
         write_object(out, object_assets(obj_id))
-    for _split, scene_id in tqdm(scenes, desc="render", unit="scene", disable=not progress):
+    for i, (_split, scene_id) in enumerate(tqdm(scenes, desc="render", unit="scene", disable=not progress)):
+        step("render", i, len(scenes))
         write_scene(out, layouts[scene_id], cfg, seed)
+    step("render", len(scenes), len(scenes))
     gt = write_manifest(out, build_manifest(cfg, seed, objects, layouts))
     if progress:
         print(f"synth {cfg.name}: {len(scenes)} scenes, {len(objects)} objects, "

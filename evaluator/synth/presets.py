@@ -50,3 +50,8 @@ def get_preset(name: str) -> Preset:
         return PRESETS[name]
     except KeyError:
         raise ValueError(f"unknown preset {name!r} (expected one of {', '.join(PRESETS)})") from None
+
+
+def benchmark_name(preset: str | Preset) -> str:
+    """The benchmark name a preset's manifest carries (``suctionboard-synth-<preset>``)."""
+    return f"suctionboard-synth-{preset if isinstance(preset, str) else preset.name}"

@@ -127,6 +127,12 @@
     const initial = select.dataset.initial || decodeURIComponent((location.pathname.split("/leaderboard/")[1] || ""));
     let list = [];
     try { list = await SB.fillBenchmarkSelect(select, initial); } catch (e) { status(`Could not list benchmarks: ${e.message}`, true); }
+    // the demo's set-up (setup.js): a benchmark registered meanwhile reloads the page, new baseline
+    // results reload the rows
+    window.addEventListener("suctionboard:setup", async () => {
+      if (list.length) { load(); return; }
+      try { if ((await SB.benchmarks()).length) location.reload(); } catch (e) { /* next poll */ }
+    });
     if (!list.length) { if (!$("lb-status").textContent) status("No benchmark registered yet."); render(); return; }
     applyBenchmark(list.find((b) => b.name === select.value) || list[0]);
     select.addEventListener("change", () => { applyBenchmark(list.find((b) => b.name === select.value)); load(); });
