@@ -1,0 +1,75 @@
+"""The CI policy plugin (``tests/fixtures/ci_policy.py``): under ``CI=true`` an unlisted skip fails
+the run, a listed one does not, an empty parameter set fails at collection, and the per-area counts
+are printed. Each case runs pytest in a child process on a small generated test file."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SAMPLE = '''
+import pytest
+
+def test_passes():
+    assert True
+
+def test_skips():
+    pytest.skip("no widget here")
+'''
+
+
+def _pytest(tmp_path: Path, source: str, ci: bool, allowlist: str | None = None) -> subprocess.CompletedProcess:
+    (tmp_path / "test_sample.py").write_text(source)
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "SUCTIONBOARD_SKIP_ALLOWLIST")}
+    if ci:
+        env["CI"] = "true"
+    if allowlist is not None:
+        (tmp_path / "allow.toml").write_text(allowlist)
+        env["SUCTIONBOARD_SKIP_ALLOWLIST"] = str(tmp_path / "allow.toml")
+    env["PYTHONPATH"] = str(ROOT)
+    return subprocess.run([sys.executable, "-m", "pytest", "-p", "tests.fixtures.ci_policy", "-c", str(ROOT / "pyproject.toml"),
+                           "--rootdir", str(tmp_path), "-p", "no:cacheprovider", str(tmp_path / "test_sample.py")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_unlisted_skip_fails_under_ci(tmp_path):
+    r = _pytest(tmp_path, SAMPLE, ci=True)
+    assert r.returncode == 1, r.stdout
+    assert "skips not on tests/ci_skip_allowlist.toml (a failure under CI=true)" in r.stdout
+    assert "test_sample.py::test_skips: Skipped: no widget here" in r.stdout
+    assert "executed    1  passed    1" in r.stdout
+
+
+def test_skip_is_only_reported_outside_ci(tmp_path):
+    r = _pytest(tmp_path, SAMPLE, ci=False)
+    assert r.returncode == 0, r.stdout
+    assert "test_sample.py::test_skips" in r.stdout
+
+
+def test_listed_skip_passes_under_ci(tmp_path):
+    r = _pytest(tmp_path, SAMPLE, ci=True,
+                allowlist='[[allow]]\nnodeid = "*test_sample.py::test_skips"\nreason = "the widget is optional"\n')
+    assert r.returncode == 0, r.stdout
+
+
+def test_allowlist_entry_without_reason_is_refused(tmp_path):
+    r = _pytest(tmp_path, SAMPLE, ci=True, allowlist='[[allow]]\nnodeid = "*test_skips"\nreason = " "\n')
+    assert r.returncode != 0
+    assert "needs a nodeid and a reason" in r.stdout + r.stderr
+
+
+def test_empty_parameter_set_fails_at_collection(tmp_path):
+    r = _pytest(tmp_path, "import pytest\n\n@pytest.mark.parametrize('x', [])\ndef test_x(x):\n    pass\n", ci=False)
+    assert r.returncode != 0
+    assert "Empty parameter set" in r.stdout
+
+
+def test_the_repository_allowlist_has_reasons():
+    from tests.fixtures.ci_policy import ALLOWLIST, load_allowlist
+
+    entries = load_allowlist(ALLOWLIST)
+    assert all(len(e["reason"]) > 20 for e in entries)
