@@ -54,8 +54,8 @@ def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
     tests = subprocess.run(["bin/run-tests", "tests/evaluator/test_parity.py", "-q",
                             f"--basetemp={tmp_path / 'inner-pytest'}"],
                            cwd=clone, env=dict(env, CI="true"), capture_output=True, text=True, timeout=2400)
-    out = tests.stdout + tests.stderr
-    assert tests.returncode == 0, out[-6000:]
+    out = tests.stdout
+    assert tests.returncode == 0, out[-6000:] + "\n--- stderr ---\n" + tests.stderr[-1500:]
     m = re.search(r"^(\d+) passed", out, re.M)
     assert m and int(m.group(1)) >= 12, out[-3000:]
     assert not re.search(r"\b(failed|error|errors|skipped)\b", out.splitlines()[-1]), out[-2000:]
