@@ -1,4 +1,4 @@
-"""``suctionboard baseline {normal-std,random,oracle}``: write a baseline submission for a dataset."""
+"""``suctionboard baseline {normal-std,random,oracle,surface-noise}``: write a baseline submission for a dataset."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from evaluator.protocol import CAMERAS
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "baseline",
-        help="write a baseline submission (normal-std, random, oracle) in the official dump layout",
+        help="write a baseline submission (normal-std, random, oracle, surface-noise) in the official dump layout",
         description="Write a baseline submission: "
         + "; ".join(f"{name}: {text}" for name, text in BASELINES.items()),
     )
@@ -26,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="scene ids, e.g. 100-129,160 (default: the dataset's test scenes)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (the dump root)")
     parser.add_argument("--workers", type=int, default=1, help="processes (one scene each)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random and oracle baselines")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random, oracle and surface-noise baselines")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=handle)
 

@@ -16,7 +16,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from evaluator.baselines.run import BASELINES, run_baseline
+from evaluator.baselines.run import run_baseline
 from evaluator.protocol import PAPER_METRICS, TEST_SPLITS
 
 
@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--data", required=True, type=Path)
     parser.add_argument("--work", required=True, type=Path, help="folder for the submissions")
     parser.add_argument("--cameras", default="realsense,kinect")
-    parser.add_argument("--baselines", default=",".join(BASELINES))
+    parser.add_argument("--baselines", default="normal-std,random,oracle")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON")
     parser.add_argument("--no-progress", action="store_true")

@@ -25,6 +25,8 @@ BASELINES: dict[str, str] = {
     "random": "random valid depth pixels with image normals and random scores (lower bound)",
     "oracle": "ground-truth surface points scored with the evaluator's seal x wrench (upper-bound sanity entry, "
     "uses hidden GT: NOT a method)",
+    "surface-noise": "noisy samples of the visible ground-truth surface with perturbed normals and random scores, "
+    "1024 rows per view, no images needed (real-size submissions for benches and tests; uses hidden GT: NOT a method)",
 }
 
 ViewSolver = Callable[[int], np.ndarray]
@@ -42,6 +44,10 @@ def scene_solver(name: str, data: Path, scene_id: int, camera: str, seed: int) -
         from evaluator.baselines.oracle import OracleScene
 
         return OracleScene(data, scene_id, camera, seed).view_rows
+    if name == "surface-noise":
+        from evaluator.baselines.surface_noise import SurfaceNoiseScene
+
+        return SurfaceNoiseScene(data, scene_id, camera, seed).view_rows
     raise ValueError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
 
 
@@ -83,7 +89,7 @@ def run_baseline(
     """Write baseline ``name``'s submission for ``data`` (camera ``camera``) under ``out``; returns ``out``.
 
     scenes: scene ids (default: the manifest's test scenes); every scene gets the manifest's
-    ``views_per_scene`` views. ``seed`` only affects the random and oracle baselines.
+    ``views_per_scene`` views. ``seed`` only affects the random, oracle and surface-noise baselines.
     """
     from evaluator.dataset import load_manifest
 

@@ -103,10 +103,11 @@ def camera_trajectory(scene_id: int, camera: str, preset: Preset, seed: int) -> 
 
 
 def write_camera(out: Path, layout: SceneLayout, camera: str, cam_to_table: np.ndarray,
-                 preset: Preset, seed: int, renderer: SceneRenderer) -> None:
-    """Write one scene's camera folder: poses, intrinsics, annotations, images and meta."""
+                 preset: Preset, seed: int, renderer: SceneRenderer | None) -> None:
+    """Write one scene's camera folder: poses, intrinsics, annotations, images and meta
+    (``renderer=None``: no images and no meta, only what the evaluator reads)."""
     d = out / "scenes" / P.scene_dir(layout.scene_id) / camera
-    for sub in ("annotations", "depth", "rgb", "label", "meta"):
+    for sub in ("annotations",) + (("depth", "rgb", "label", "meta") if renderer is not None else ()):
         (d / sub).mkdir(parents=True, exist_ok=True)
     K = cameras.intrinsics(camera, preset.image_size)
     writers.write_npy(d / "camK.npy", K)
@@ -117,6 +118,8 @@ def write_camera(out: Path, layout: SceneLayout, camera: str, cam_to_table: np.n
         obj_to_cam = np.linalg.inv(cam_to_table[v])[None] @ layout.poses  # (n,4,4)
         name = P.view_name(v)
         (d / "annotations" / f"{name}.xml").write_text(writers.annotation_xml(layout.obj_ids, obj_to_cam))
+        if renderer is None:
+            continue
         noise = np.random.default_rng([seed, layout.scene_id, 10 + P.CAMERAS.index(camera), v]) if preset.noise else None
         frame = renderer.render(cam_to_table[v], K, preset.image_size, noise)
         depth_mm = np.clip(np.round(frame.depth * 1000.0), 0, 65535).astype(np.uint16)
@@ -131,9 +134,10 @@ def write_camera(out: Path, layout: SceneLayout, camera: str, cam_to_table: np.n
         })
 
 
-def write_scene(out: Path, lay: SceneLayout, cfg: Preset, seed: int) -> None:
-    """Write one scene folder: object list, both cameras' folders and ``rs_wrt_kn.npy``."""
-    renderer = SceneRenderer([object_mesh(i) for i in lay.obj_ids], lay.poses, lay.obj_ids)
+def write_scene(out: Path, lay: SceneLayout, cfg: Preset, seed: int, eval_only: bool = False) -> None:
+    """Write one scene folder: object list, both cameras' folders and ``rs_wrt_kn.npy``
+    (``eval_only``: no images, see :func:`generate`)."""
+    renderer = None if eval_only else SceneRenderer([object_mesh(i) for i in lay.obj_ids], lay.poses, lay.obj_ids)
     sdir = out / "scenes" / P.scene_dir(lay.scene_id)
     sdir.mkdir(parents=True, exist_ok=True)
     (sdir / "object_id_list.txt").write_text("".join(f"{i}\n" for i in lay.obj_ids))
@@ -183,8 +187,14 @@ def write_manifest(out: Path, manifest: dict) -> str:
 
 
 def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, progress: bool = True,
-             on_step: Callable[[str, int, int], None] | None = None) -> Path:
+             on_step: Callable[[str, int, int], None] | None = None, eval_only: bool = False) -> Path:
     """Generate a synthetic benchmark into ``out_dir`` and return its path.
+
+    ``eval_only`` writes only what the evaluator reads — models, dense clouds, annotations, camera
+    poses (and ``camK.npy``) — and no depth/RGB/label images or meta files: the ground truth (and
+    its ``gt_sha256``) is the same as without it, at a fraction of the time and disk. Image-based
+    baselines (normal-std, random) and ``export-public`` need the images; ``surface-noise`` and
+    ``oracle`` do not.
 
     ``on_step(stage, done, total)`` (optional) is called as work completes, stage one of
     ``"settle"`` (scenes), ``"objects"``, ``"render"`` (scenes), e.g. to show progress elsewhere.
@@ -219,9 +229,12 @@ def generate(out_dir: str | Path, preset: str | Preset = "tiny", seed: int = 0, 
         write_object(out, object_assets(obj_id))
     for i, (_split, scene_id) in enumerate(tqdm(scenes, desc="render", unit="scene", disable=not progress)):
         step("render", i, len(scenes))
-        write_scene(out, layouts[scene_id], cfg, seed)
+        write_scene(out, layouts[scene_id], cfg, seed, eval_only=eval_only)
     step("render", len(scenes), len(scenes))
-    gt = write_manifest(out, build_manifest(cfg, seed, objects, layouts))
+    manifest = build_manifest(cfg, seed, objects, layouts)
+    if eval_only:  # (absent otherwise: manifests of full benchmarks are unchanged)
+        manifest["extra"]["eval_only"] = True
+    gt = write_manifest(out, manifest)
     if progress:
         print(f"synth {cfg.name}: {len(scenes)} scenes, {len(objects)} objects, "
               f"{cfg.views} views x {len(cfg.cameras)} cameras in {time.perf_counter() - t0:.1f} s; gt_sha256 {gt[:12]}")

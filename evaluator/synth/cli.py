@@ -1,6 +1,6 @@
 """``suctionboard synth``: generate a synthetic benchmark, export its public part, print realism stats.
 
-    suctionboard synth [--out DIR] --preset {tiny,mini,standard} --seed S
+    suctionboard synth [--out DIR] --preset {tiny,mini,standard,full} --seed S [--eval-only]
     suctionboard synth export-public --data DIR --out PUBLIC
     suctionboard synth stats --data DIR [--camera realsense] [--max-per-object 400]
 """
@@ -27,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", help="dataset folder (export-public, stats)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="benchmark size (generate)")
     p.add_argument("--seed", type=int, default=0, help="random seed (generate)")
+    p.add_argument("--eval-only", action="store_true",
+                   help="generate: only what the evaluator reads (models, dense clouds, annotations, poses), no images")
     p.add_argument("--camera", default="realsense", help="camera for stats")
     p.add_argument("--max-per-object", type=int, default=400, help="stats: candidates sampled per object")
     p.add_argument("--json", action="store_true", help="stats: print JSON instead of the table")
@@ -51,8 +53,10 @@ def run(args: argparse.Namespace) -> int:
             args.out = f"var/synth-{args.preset}-seed{args.seed}"
 
         t0 = time.perf_counter()
-        out = generate(args.out, preset=args.preset, seed=args.seed, progress=progress)
-        print(f"wrote {out} ({args.preset}, seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
+        out = generate(args.out, preset=args.preset, seed=args.seed, progress=progress, eval_only=args.eval_only)
+        size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+        print(f"wrote {out} ({args.preset}{', eval-only' if args.eval_only else ''}, seed {args.seed}) "
+              f"in {time.perf_counter() - t0:.1f} s, {size / 2**30:.2f} GiB")
         return 0
     if args.action == "export-public":
         if not _need(args, "data", "out"):

@@ -56,6 +56,8 @@ def export_public(data: str | Path, out: str | Path, progress: bool = True) -> P
     if dst.resolve() == root.resolve():
         raise ValueError("the public export must not overwrite the full dataset")
     manifest = json.loads((root / MANIFEST_NAME).read_text())
+    if manifest.get("extra", {}).get("eval_only"):
+        raise ValueError(f"{root} was generated with --eval-only: it has no images to export")
     test_scenes = {s for split in P.TEST_SPLITS for s in manifest["splits"].get(split, [])}
     dst.mkdir(parents=True, exist_ok=True)
     for obj_id in public_objects(root, manifest):

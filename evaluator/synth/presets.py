@@ -37,6 +37,14 @@ PRESETS: dict[str, Preset] = {
                 "test_similar": list(range(130, 160)), "test_novel": list(range(160, 190))},
         views=8, image_size=(1280, 720), objects_per_scene=(5, 12), all_objects=True,
     ),
+    # the official test set's real size: 90 test scenes x 256 views x both cameras (23,040 views per
+    # camera); meant for ``--eval-only`` (no images: what the evaluator reads), see the synth README
+    "full": Preset(
+        name="full",
+        splits={"train": [0], "test_seen": list(range(100, 130)),
+                "test_similar": list(range(130, 160)), "test_novel": list(range(160, 190))},
+        views=256, image_size=(1280, 720), objects_per_scene=(5, 12), all_objects=True,
+    ),
 }
 
 

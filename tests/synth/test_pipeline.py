@@ -142,3 +142,23 @@ def test_evaluator_scores_the_tiny_benchmark(tiny_dataset, tmp_path):
     assert set(per) == set(P.TEST_SPLITS)
     assert 0.05 < ev.summary["overall"]["AP"] < 1.0
     assert per["test_novel"] < per["test_seen"]
+
+
+def test_eval_only_writes_the_same_ground_truth_without_images(tmp_path):
+    """``--eval-only``: the files the evaluator reads are byte-identical to a full generation's
+    (same ``gt_sha256``), and there are no images or meta files; ``export-public`` refuses it."""
+    from evaluator.synth import generate
+    from evaluator.synth.export import export_public
+
+    full = generate(tmp_path / "full", preset=MICRO, seed=5, progress=False)
+    lean = generate(tmp_path / "lean", preset=MICRO, seed=5, progress=False, eval_only=True)
+    mf, ml = (json.loads((d / "benchmark.json").read_text()) for d in (full, lean))
+    assert ml["gt_sha256"] == mf["gt_sha256"] and ml["extra"]["eval_only"] is True
+    assert "eval_only" not in mf["extra"]
+    df, dl = _tree_digest(full), _tree_digest(lean)
+    assert set(dl) < set(df)
+    assert all(df[k] == v for k, v in dl.items() if k != "benchmark.json")
+    missing = {k.split("/")[-2] for k in set(df) - set(dl)}
+    assert missing == {"depth", "rgb", "label", "meta"}
+    with pytest.raises(ValueError, match="eval-only"):
+        export_public(lean, tmp_path / "public", progress=False)
