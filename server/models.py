@@ -2,7 +2,7 @@
 
 Timestamps are timezone-aware UTC (``UTCDateTime`` normalises SQLite's naive values).
 ``SceneResult.res`` holds ``np.save`` bytes of a float64 (V, 50, 4) array (views x top-k x
-friction thresholds), exactly the evaluator's per-scene result.
+quality thresholds 0.2, 0.4, 0.6, 0.8), exactly the evaluator's per-scene result.
 """
 
 from __future__ import annotations

@@ -43,15 +43,19 @@ def can_transition(from_status: str, to_status: str) -> bool:
     return to_status in ALLOWED.get(from_status, frozenset())
 
 
-def transition(session: Session, submission: Submission, to_status: str, reason: str | None = None) -> SubmissionEvent:
+def transition(session: Session, submission: Submission, to_status: str, reason: str | None = None, *,
+               _rerun: bool = False) -> SubmissionEvent:
     """Move ``submission`` to ``to_status``: checks the edge, sets the timestamp, logs an event.
 
     ``failed`` requires a ``reason`` (a failed submission always says why). ``uploaded -> finished``
-    requires ``reused_from_id``; ``* -> uploaded`` is reserved for ``start_rerun``. Does not commit.
+    requires ``reused_from_id``; ``* -> uploaded`` is reserved for :func:`start_rerun` (which also
+    bumps the run number and resets the progress). Does not commit.
     """
     from_status = submission.status
     if not can_transition(from_status, to_status):
         raise InvalidTransition(f"submission {submission.id}: cannot go from {from_status!r} to {to_status!r}")
+    if to_status == "uploaded" and not _rerun:
+        raise InvalidTransition(f"submission {submission.id}: only start_rerun() may send it back to 'uploaded'")
     if to_status == "failed" and not (reason and reason.strip()):
         raise InvalidTransition("a failed submission needs a reason")
     if from_status == "uploaded" and to_status == "finished" and submission.reused_from_id is None:
@@ -98,6 +102,6 @@ def start_rerun(session: Session, submission: Submission, reason: str = "re-eval
     submission.progress_done = 0
     submission.heartbeat_at = None
     submission.validating_at = submission.queued_at = submission.started_at = submission.finished_at = None
-    event = transition(session, submission, "uploaded", reason)
+    event = transition(session, submission, "uploaded", reason, _rerun=True)
     submission.status_reason = None
     return event

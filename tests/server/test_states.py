@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from server.models import Benchmark, Submission, SubmissionEvent, User
-from server.states import ALLOWED, InvalidTransition, record_created, start_rerun, transition
+from server.states import InvalidTransition, record_created, start_rerun, transition
 
 
 @pytest.fixture
@@ -46,21 +46,52 @@ def test_happy_path_sets_timestamps_and_events(session) -> None:  # type: ignore
     assert sub.validating_at <= sub.queued_at <= sub.started_at <= sub.finished_at
 
 
-def test_every_disallowed_edge_raises(session) -> None:  # type: ignore[no-untyped-def]
-    statuses = list(ALLOWED)
-    for frm in statuses:
-        for to in statuses:
+#: the state machine as the protocol of the service states it (README / server/states.py
+#: docstring), written out independently of ``ALLOWED``: every edge ``transition()`` must accept
+EXPECTED_EDGES = {
+    ("uploaded", "validating"), ("validating", "queued"), ("queued", "running"), ("running", "finished"),
+    # any non-terminal state may fail or be cancelled
+    ("uploaded", "failed"), ("validating", "failed"), ("queued", "failed"), ("running", "failed"),
+    ("uploaded", "cancelled"), ("validating", "cancelled"), ("queued", "cancelled"), ("running", "cancelled"),
+}
+STATUSES = ("uploaded", "validating", "queued", "running", "finished", "failed", "cancelled")
+
+
+def test_every_edge_is_accepted_or_refused_as_specified(session) -> None:  # type: ignore[no-untyped-def]
+    accepted = set()
+    for frm in STATUSES:
+        for to in STATUSES:
             sub = _sub(session)
             sub.status = frm
             sub.reused_from_id = None
-            allowed = to in ALLOWED[frm] and not (frm == "uploaded" and to == "finished")
-            if allowed:
-                transition(session, sub, to, "because" if to == "failed" else None)
-                assert sub.status == to
+            try:
+                transition(session, sub, to, "because")
+            except InvalidTransition:
+                assert sub.status == frm  # a refused change changes nothing
             else:
-                with pytest.raises(InvalidTransition):
-                    transition(session, sub, to, "because")
-                assert sub.status == frm
+                assert sub.status == to
+                accepted.add((frm, to))
+    assert accepted == EXPECTED_EDGES
+
+
+def test_reuse_may_finish_an_uploaded_submission(session) -> None:  # type: ignore[no-untyped-def]
+    donor, sub = _sub(session), _sub(session)
+    with pytest.raises(InvalidTransition, match="reused evaluation"):
+        transition(session, sub, "finished")
+    sub.reused_from_id = donor.id
+    transition(session, sub, "finished")
+    assert sub.status == "finished" and sub.finished_at is not None
+
+
+def test_only_start_rerun_goes_back_to_uploaded(session) -> None:  # type: ignore[no-untyped-def]
+    for terminal in ("finished", "failed", "cancelled"):
+        sub = _sub(session)
+        sub.status = terminal
+        with pytest.raises(InvalidTransition, match="start_rerun"):
+            transition(session, sub, "uploaded", "sneaky")
+        assert sub.status == terminal and sub.run == 1
+        start_rerun(session, sub)
+        assert (sub.status, sub.run) == ("uploaded", 2)
 
 
 def test_failed_needs_a_reason_and_keeps_it(session) -> None:  # type: ignore[no-untyped-def]
