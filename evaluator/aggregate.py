@@ -11,8 +11,16 @@ from . import protocol as P
 
 
 def metrics(res: np.ndarray) -> dict[str, float]:
-    """The ten named metrics of a result array (..., 50, 4) (any set of views)."""
+    """The ten named metrics of a result array (..., 50, 4) (any set of views).
+
+    Raises ``ValueError`` unless the last two axes are (top-k, thresholds) = (50, 4).
+    """
     res = np.asarray(res, dtype=np.float64)
+    if res.ndim < 2 or res.shape[-2:] != (P.TOP_K, len(P.THRESHOLDS)):
+        if res.size == 0:
+            return {name: float("nan") for name in P.METRIC_NAMES}
+        raise ValueError(f"a result array ends in ({P.TOP_K}, {len(P.THRESHOLDS)}) (top-k x thresholds), "
+                         f"got shape {res.shape}")
     if res.size == 0:
         return {name: float("nan") for name in P.METRIC_NAMES}
     out = {"AP": float(np.mean(res[..., : P.TOP_K, :]))}

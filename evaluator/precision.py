@@ -13,8 +13,15 @@ def precision_at_k(scores: np.ndarray, quality: np.ndarray, top_k: int = P.TOP_K
     """P@k for k = 1…top_k and each threshold, (top_k, len(thresholds)) float64.
 
     ``scores`` (n,) predicted scores of the kept rows; ``quality`` (n,) seal × wrench (NaN = failure).
-    Rows are ranked by score (stable); fewer than k rows count as failures.
+    Rows are ranked by score (stable); fewer than k rows count as failures. Raises ``ValueError``
+    when ``scores`` and ``quality`` are not 1-D arrays of the same length (as scikit-learn's metrics do).
     """
+    scores, quality = np.asarray(scores), np.asarray(quality)
+    if scores.ndim != 1 or quality.ndim != 1 or scores.shape[0] != quality.shape[0]:
+        raise ValueError(f"scores and quality must be 1-D arrays of one length, got shapes "
+                         f"{scores.shape} and {quality.shape}")
+    if top_k < 1:
+        raise ValueError(f"top_k must be at least 1, got {top_k}")
     out = np.zeros((top_k, len(thresholds)), dtype=np.float64)
     n = len(scores)
     if n == 0:

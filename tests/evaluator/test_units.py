@@ -584,3 +584,20 @@ def test_written_dataset_loads_back(tmp_path):
             np.testing.assert_allclose(gt.poses[v, o], T_tc @ o2t, atol=3e-4)
     ids, poses = read_annotation_xml(tmp_path / "scenes/scene_0100/realsense/annotations/0001.xml")
     assert ids == [0, 1] and np.array_equal(poses, gt.poses[1])
+
+
+def test_metric_functions_reject_mismatched_inputs():
+    """Like scikit-learn's metrics: inputs of mismatched lengths or shapes are an error, not a guess."""
+    from evaluator.aggregate import metrics, paired_difference
+
+    with pytest.raises(ValueError, match="one length"):
+        precision_at_k(np.array([0.9, 0.8, 0.7]), np.array([0.5, 0.5]))
+    with pytest.raises(ValueError, match="1-D"):
+        precision_at_k(np.zeros((2, 2)), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="top_k"):
+        precision_at_k(np.array([1.0]), np.array([1.0]), top_k=0)
+    with pytest.raises(ValueError, match=r"\(50, 4\)"):
+        metrics(np.zeros((3, 50, 3)))
+    with pytest.raises(ValueError, match="shapes differ"):
+        paired_difference(np.zeros((2, 3, 50, 4)), np.zeros((2, 4, 50, 4)), n_boot=2)
+    assert np.isnan(metrics(np.zeros((0, 50, 4)))["AP"])
