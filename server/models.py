@@ -73,8 +73,18 @@ class User(Base):
     name: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
     is_admin: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    email: Mapped[str | None] = mapped_column(String(254), nullable=True)  # contact only, never verified
+    password_hash: Mapped[str | None] = mapped_column(String(255), nullable=True)  # argon2id; None: token-only
+    is_approved: Mapped[bool] = mapped_column(Boolean, default=True, nullable=False)
+    is_disabled: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    password_changed_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
     tokens: Mapped[list[ApiToken]] = relationship(back_populates="user", cascade="all, delete-orphan")
+
+    @property
+    def is_active(self) -> bool:
+        """May sign in and use tokens: approved and not disabled."""
+        return bool(self.is_approved) and not self.is_disabled
 
 
 class ApiToken(Base):
@@ -88,8 +98,36 @@ class ApiToken(Base):
     expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     revoked: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    name: Mapped[str] = mapped_column(String(100), default="", nullable=False)  # owner's label
 
     user: Mapped[User] = relationship(back_populates="tokens")
+
+
+class WebSession(Base):
+    """A browser login: the cookie holds a random secret, the table its SHA-256 (``id``)."""
+
+    __tablename__ = "web_sessions"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)  # sha256 hex of the cookie value
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), nullable=False, index=True)
+    csrf_token: Mapped[str] = mapped_column(String(64), nullable=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    expires_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, nullable=False)
+    last_seen_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class AuditEntry(Base):
+    """One admin action (append-only: ``server.audit`` refuses updates and deletes of these rows)."""
+
+    __tablename__ = "audit_log"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False, index=True)
+    actor_id: Mapped[int | None] = mapped_column(Integer, nullable=True)  # no FK: survives user removal
+    actor_name: Mapped[str] = mapped_column(String(64), nullable=False)
+    action: Mapped[str] = mapped_column(String(64), nullable=False)
+    target: Mapped[str] = mapped_column(String(200), nullable=False)  # e.g. "user:3", "submission:12"
+    details: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
 
 class Benchmark(Base):
@@ -233,7 +271,7 @@ class SceneAttempt(Base):
 
 
 __all__ = [
-    "ACTIVE_STATUSES", "ApiToken", "Base", "Benchmark", "DETAIL_LEVELS", "RESULT_SPLITS",
+    "ACTIVE_STATUSES", "ApiToken", "AuditEntry", "Base", "Benchmark", "DETAIL_LEVELS", "RESULT_SPLITS",
     "STATUSES", "SceneAttempt", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
-    "UTCDateTime", "User", "utcnow",
+    "UTCDateTime", "User", "WebSession", "utcnow",
 ]

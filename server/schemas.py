@@ -45,6 +45,128 @@ class UserOut(BaseModel):
     id: int
     name: str
     is_admin: bool
+    email: str | None = None
+    is_approved: bool = True
+    is_disabled: bool = False
+    has_password: bool = False
+    created_at: dt.datetime | None = None
+
+
+# ----------------------------------------------------------------------------- accounts
+class SignupIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(max_length=64, description="public username (3-64 of letters, digits, . _ -)")
+    email: str = Field(max_length=254, description="contact address (not verified, never shown publicly)")
+    password: str = Field(max_length=1024)
+
+
+class SignupOut(BaseModel):
+    user: UserOut
+    active: bool = Field(description="false: the account waits for an administrator's approval")
+    message: str
+
+
+class LoginIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(max_length=254)
+    password: str = Field(max_length=1024)
+
+
+class SessionOut(BaseModel):
+    user: UserOut | None
+    via: Literal["session", "token"] | None = None
+    csrf_token: str | None = Field(None, description="send as X-CSRF-Token on state-changing cookie requests")
+
+
+class CsrfOut(BaseModel):
+    csrf_token: str
+
+
+class PasswordChangeIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    current_password: str = Field(max_length=1024)
+    new_password: str = Field(max_length=1024)
+
+
+class TokenCreateIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=100, description="a label, e.g. the machine using it")
+
+
+class TokenOut(BaseModel):
+    id: int
+    name: str
+    prefix: str
+    created_at: dt.datetime
+    expires_at: dt.datetime | None
+    last_used_at: dt.datetime | None
+    revoked: bool
+
+
+class TokenCreated(TokenOut):
+    token: str = Field(description="the secret, shown this once")
+
+
+class AdminUserPatch(BaseModel):
+    """Admin changes of an account; each changed field is one audit entry."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    is_approved: bool | None = None
+    is_disabled: bool | None = None
+    is_admin: bool | None = None
+
+
+class PasswordResetIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    password: str | None = Field(None, max_length=1024, description="omit to have a random one generated")
+
+
+class PasswordResetOut(BaseModel):
+    user: UserOut
+    password: str | None = Field(None, description="the generated password (only when none was given)")
+    sessions_ended: int
+
+
+class UserList(BaseModel):
+    items: list[UserOut]
+    total: int
+
+
+class AuditOut(BaseModel):
+    id: int
+    at: dt.datetime
+    actor: str
+    action: str
+    target: str
+    details: dict[str, Any] | None
+
+
+class AuditList(BaseModel):
+    items: list[AuditOut]
+    total: int
+    limit: int
+    offset: int
+
+
+class BenchmarkRegisterIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")
+    root: str = Field(min_length=1, max_length=4096, description="dataset folder on the server")
+    detail_level: DetailLevel = "per_scene"
+    update: bool = False
+
+
+class BenchmarkPatch(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    detail_level: DetailLevel
 
 
 class BenchmarkOut(BaseModel):

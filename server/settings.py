@@ -50,6 +50,16 @@ class Settings(BaseSettings):
 
     # accounts
     token_expiry_days: int = Field(365, gt=0)
+    signup_enabled: bool = True  # the web / API sign-up form
+    signup_requires_approval: bool = True  # new accounts wait for an admin (False: active at once)
+    password_min_length: int = Field(10, ge=8, le=128)
+    session_lifetime_seconds: int = Field(7 * 24 * 3600, gt=0)  # absolute lifetime of a login
+    cookie_secure: bool = False  # set the Secure flag on cookies (True behind HTTPS)
+    # attempts per rate_limit_window_seconds; over the limit -> 429 with Retry-After
+    rate_limit_window_seconds: int = Field(300, gt=0)
+    login_attempts_per_account: int = Field(5, ge=1)  # failed logins per account name
+    login_attempts_per_ip: int = Field(20, ge=1)  # every login attempt per client address
+    signup_attempts_per_ip: int = Field(5, ge=1)  # every sign-up attempt per client address
 
     # leaderboard cache
     leaderboard_cache_seconds: float = Field(1.0, ge=0)  # max staleness for worker-written results

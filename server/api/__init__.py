@@ -2,11 +2,13 @@
 
 from fastapi import APIRouter
 
-from server.api import benchmarks, health, leaderboards, submissions, users
+from server.api import admin, auth, benchmarks, health, leaderboards, submissions, users
 
 api_router = APIRouter(prefix="/api/v1")
 api_router.include_router(health.router)
+api_router.include_router(auth.router)
 api_router.include_router(users.router)
 api_router.include_router(benchmarks.router)
 api_router.include_router(submissions.router)
 api_router.include_router(leaderboards.router)
+api_router.include_router(admin.router)

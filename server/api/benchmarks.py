@@ -6,6 +6,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from server import audit
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_enqueuer
 from server.models import Benchmark, Submission, User
 from server.queue import Enqueuer
@@ -58,6 +59,8 @@ def rerun_benchmark(
     for sub in subs:
         start_rerun(session, sub, f"bulk re-evaluation of {bench.name} by {admin.name}")
         runs.append((sub.id, sub.run))
+    audit.record(session, admin, "benchmark.rerun", f"benchmark:{bench.name}", count=len(runs),
+                 include_failed=include_failed)
     session.commit()
     boards_changed(request)
     for sid, run in runs:

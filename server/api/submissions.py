@@ -13,7 +13,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from server import access, submissions as subs_svc
+from server import access, audit, submissions as subs_svc
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_settings, get_enqueuer
 from server.archive_checks import ArchiveLimits, ArchiveRejected, check_archive
 from server.models import TERMINAL_STATUSES, Benchmark, Submission, User, utcnow
@@ -302,10 +302,13 @@ def patch_submission(
             raise HTTPException(422, detail=f"{key} cannot be null")
     if "description" in changes and changes["description"] is None:
         changes["description"] = ""
+    changed = {k: v for k, v in changes.items() if getattr(sub, k) != v}
     for key, value in changes.items():
         setattr(sub, key, value)
     if changes:
         sub.updated_at = utcnow()
+    if user.is_admin and changed and (not access.is_owner(sub, user) or set(changed) & access.ADMIN_FIELDS):
+        audit.record(session, user, "submission.edit", f"submission:{sub.id}", changes=changed)
     session.commit()
     boards_changed(request)
     return subs_svc.detail(session, sub, user)
@@ -326,6 +329,8 @@ def cancel_submission(
         transition(session, sub, "cancelled", f"cancelled by {user.name}")
     except InvalidTransition as exc:
         raise HTTPException(409, detail=str(exc)) from None
+    if user.is_admin and not access.is_owner(sub, user):
+        audit.record(session, user, "submission.cancel", f"submission:{sub.id}")
     session.commit()
     boards_changed(request)
     revoke_submission(sub.id, sub.run, settings)
@@ -345,6 +350,7 @@ def rerun_submission(
         start_rerun(session, sub, f"re-evaluation requested by {admin.name}")
     except InvalidTransition as exc:
         raise HTTPException(409, detail=str(exc)) from None
+    audit.record(session, admin, "submission.rerun", f"submission:{sub.id}", run=sub.run)
     session.commit()
     boards_changed(request)
     enqueue(sub.id, sub.run)

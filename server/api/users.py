@@ -1,17 +1,62 @@
-"""``GET /api/v1/me``: who the token belongs to."""
+"""``GET /me`` (who is calling) and the caller's own named API tokens under ``/me/tokens``."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Response
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
-from server.api.deps import errors
-from server.models import User
-from server.schemas import UserOut
-from server.security import require_user
+from server.api.auth import user_out
+from server.api.deps import errors, get_app_settings
+from server.models import ApiToken, User
+from server.schemas import TokenCreated, TokenCreateIn, TokenOut, UserOut
+from server.security import get_session, issue_token_row, require_user
+from server.settings import Settings
 
 router = APIRouter(tags=["users"])
+MAX_TOKENS = 50  # live (not revoked) tokens per user
+
+
+def token_out(row: ApiToken) -> TokenOut:
+    return TokenOut(id=row.id, name=row.name, prefix=row.prefix, created_at=row.created_at,
+                    expires_at=row.expires_at, last_used_at=row.last_used_at, revoked=row.revoked)
 
 
 @router.get("/me", response_model=UserOut, responses=errors(401))
 def me(user: User = Depends(require_user)) -> UserOut:
-    return UserOut(id=user.id, name=user.name, is_admin=user.is_admin)
+    return user_out(user)
+
+
+@router.get("/me/tokens", response_model=list[TokenOut], responses=errors(401))
+def list_tokens(user: User = Depends(require_user), session: Session = Depends(get_session)) -> list[TokenOut]:
+    """My tokens, newest first: name, prefix, creation, expiry, last use, revoked (never the secret)."""
+    rows = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id.desc())).all()
+    return [token_out(r) for r in rows]
+
+
+@router.post("/me/tokens", status_code=201, response_model=TokenCreated, responses=errors(401, 403, 409, 422))
+def create_token(
+    body: TokenCreateIn, user: User = Depends(require_user), settings: Settings = Depends(get_app_settings),
+    session: Session = Depends(get_session),
+) -> TokenCreated:
+    """A new named token; the secret is in this answer only."""
+    live = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked.is_(False))).all()
+    if len(live) >= MAX_TOKENS:
+        raise HTTPException(409, detail=f"at most {MAX_TOKENS} live tokens; revoke one first")
+    row, secret = issue_token_row(session, user, settings, body.name.strip())
+    session.commit()
+    return TokenCreated(**token_out(row).model_dump(), token=secret)
+
+
+@router.delete("/me/tokens/{token_id}", status_code=204, responses=errors(401, 403, 404))
+def revoke_token(
+    token_id: int = PathParam(ge=1, le=2**31 - 1), user: User = Depends(require_user),
+    session: Session = Depends(get_session),
+) -> Response:
+    """Revoke one of my tokens (404 for anybody else's)."""
+    row = session.get(ApiToken, token_id)
+    if row is None or row.user_id != user.id:
+        raise HTTPException(404, detail=f"token {token_id} not found")
+    row.revoked = True
+    session.commit()
+    return Response(status_code=204)

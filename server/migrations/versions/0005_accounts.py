@@ -1,0 +1,72 @@
+"""Accounts in the browser: passwords, approval/disabled flags, e-mail, named tokens, web sessions,
+the admin audit log.
+
+Revision ID: 0005
+Revises: 0002
+Create Date: 2026-12-16 01:50:00
+"""
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = "0005"
+down_revision = "0002"
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("users") as batch:
+        batch.add_column(sa.Column("email", sa.String(length=254), nullable=True))
+        batch.add_column(sa.Column("password_hash", sa.String(length=255), nullable=True))
+        batch.add_column(sa.Column("is_approved", sa.Boolean(), nullable=False, server_default=sa.true()))
+        batch.add_column(sa.Column("is_disabled", sa.Boolean(), nullable=False, server_default=sa.false()))
+        batch.add_column(sa.Column("password_changed_at", sa.DateTime(timezone=True), nullable=True))
+    with op.batch_alter_table("api_tokens") as batch:
+        batch.add_column(sa.Column("name", sa.String(length=100), nullable=False, server_default=""))
+    # the server defaults only fill existing rows; the models set the values from now on
+    with op.batch_alter_table("users") as batch:
+        batch.alter_column("is_approved", server_default=None)
+        batch.alter_column("is_disabled", server_default=None)
+    with op.batch_alter_table("api_tokens") as batch:
+        batch.alter_column("name", server_default=None)
+    op.create_table(
+        "web_sessions",
+        sa.Column("id", sa.String(length=64), nullable=False),
+        sa.Column("user_id", sa.Integer(), nullable=False),
+        sa.Column("csrf_token", sa.String(length=64), nullable=False),
+        sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
+        sa.Column("expires_at", sa.DateTime(timezone=True), nullable=False),
+        sa.Column("last_seen_at", sa.DateTime(timezone=True), nullable=True),
+        sa.ForeignKeyConstraint(["user_id"], ["users.id"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("id"),
+    )
+    op.create_index("ix_web_sessions_user_id", "web_sessions", ["user_id"])
+    op.create_table(
+        "audit_log",
+        sa.Column("id", sa.Integer(), nullable=False),
+        sa.Column("at", sa.DateTime(timezone=True), nullable=False),
+        sa.Column("actor_id", sa.Integer(), nullable=True),
+        sa.Column("actor_name", sa.String(length=64), nullable=False),
+        sa.Column("action", sa.String(length=64), nullable=False),
+        sa.Column("target", sa.String(length=200), nullable=False),
+        sa.Column("details", sa.JSON(), nullable=True),
+        sa.PrimaryKeyConstraint("id"),
+    )
+    op.create_index("ix_audit_log_at", "audit_log", ["at"])
+
+
+def downgrade() -> None:
+    op.drop_index("ix_audit_log_at", table_name="audit_log")
+    op.drop_table("audit_log")
+    op.drop_index("ix_web_sessions_user_id", table_name="web_sessions")
+    op.drop_table("web_sessions")
+    with op.batch_alter_table("api_tokens") as batch:
+        batch.drop_column("name")
+    with op.batch_alter_table("users") as batch:
+        batch.drop_column("password_changed_at")
+        batch.drop_column("is_disabled")
+        batch.drop_column("is_approved")
+        batch.drop_column("password_hash")
+        batch.drop_column("email")
