@@ -45,6 +45,11 @@ class UserOut(BaseModel):
     id: int
     name: str
     is_admin: bool
+
+
+class AccountOut(UserOut):
+    """An account as its owner and admins see it."""
+
     email: str | None = None
     is_approved: bool = True
     is_disabled: bool = False
@@ -62,7 +67,7 @@ class SignupIn(BaseModel):
 
 
 class SignupOut(BaseModel):
-    user: UserOut
+    user: AccountOut
     active: bool = Field(description="false: the account waits for an administrator's approval")
     message: str
 
@@ -75,7 +80,7 @@ class LoginIn(BaseModel):
 
 
 class SessionOut(BaseModel):
-    user: UserOut | None
+    user: AccountOut | None
     via: Literal["session", "token"] | None = None
     csrf_token: str | None = Field(None, description="send as X-CSRF-Token on state-changing cookie requests")
 
@@ -128,13 +133,13 @@ class PasswordResetIn(BaseModel):
 
 
 class PasswordResetOut(BaseModel):
-    user: UserOut
+    user: AccountOut
     password: str | None = Field(None, description="the generated password (only when none was given)")
     sessions_ended: int
 
 
 class UserList(BaseModel):
-    items: list[UserOut]
+    items: list[AccountOut]
     total: int
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 
 from web.access import may_inspect_scene, split_of
@@ -37,12 +37,41 @@ templates = Jinja2Templates(directory=str(TEMPLATES_DIR))
 router = APIRouter(include_in_schema=False)
 
 
-def _page(request: Request, template: str, title: str, **context: Any) -> HTMLResponse:
+def session_viewer(request: Request) -> dict[str, Any] | None:
+    """The logged-in user of the ``sb_session`` cookie as ``{id, name, is_admin, csrf_token}``, else None.
+
+    Pages use it for the header and the CSRF token (``<meta name="csrf-token">``); the data itself
+    comes from the API, which applies the same session rules."""
+    cookie = request.cookies.get("sb_session")
+    maker = getattr(request.app.state, "sessionmaker", None)
+    if not cookie or maker is None:
+        return None
+    from server.security import find_session
+
+    with maker() as s:
+        found = find_session(s, cookie)
+        if found is None:
+            return None
+        row, user = found
+        return {"id": user.id, "name": user.name, "is_admin": bool(user.is_admin), "csrf_token": row.csrf_token}
+
+
+def _page(request: Request, template: str, title: str, status_code: int = 200, **context: Any) -> HTMLResponse:
+    viewer = context.pop("viewer", None) or session_viewer(request)
     return templates.TemplateResponse(
         request,
         template,
-        {"title": title, "api_prefix": API_PREFIX, "asset_version": ASSET_VERSION, **context},
+        {"title": title, "api_prefix": API_PREFIX, "asset_version": ASSET_VERSION, "viewer": viewer,
+         "csrf_token": viewer["csrf_token"] if viewer else "", **context},
+        status_code=status_code,
+        headers={"Cache-Control": "no-store"} if viewer else None,
     )
+
+
+def _login_redirect(request: Request) -> RedirectResponse:
+    from urllib.parse import quote
+
+    return RedirectResponse(f"/login?next={quote(request.url.path)}", status_code=303)
 
 
 @router.get("/", response_class=HTMLResponse)
@@ -64,6 +93,39 @@ def upload_page(request: Request) -> HTMLResponse:
 @router.get("/my-submissions", response_class=HTMLResponse)
 def my_submissions_page(request: Request) -> HTMLResponse:
     return _page(request, "my_submissions.html", "My submissions", nav="mine")
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_page(request: Request) -> HTMLResponse:
+    return _page(request, "login.html", "Log in", nav="login")
+
+
+@router.get("/signup", response_class=HTMLResponse)
+def signup_page(request: Request) -> HTMLResponse:
+    settings = getattr(request.app.state, "settings", None)
+    return _page(request, "signup.html", "Sign up", nav="signup",
+                 signup_enabled=bool(getattr(settings, "signup_enabled", True)),
+                 needs_approval=bool(getattr(settings, "signup_requires_approval", True)))
+
+
+@router.get("/account", response_class=HTMLResponse, response_model=None)
+def account_page(request: Request) -> HTMLResponse | RedirectResponse:
+    """Profile, password and API tokens of the logged-in user (log in first)."""
+    viewer = session_viewer(request)
+    if viewer is None:
+        return _login_redirect(request)
+    return _page(request, "account.html", "Account", nav="account", viewer=viewer)
+
+
+@router.get("/admin", response_class=HTMLResponse, response_model=None)
+def admin_page(request: Request) -> HTMLResponse | RedirectResponse:
+    """The admin console (admins only: others get 403, anonymous visitors the login page)."""
+    viewer = session_viewer(request)
+    if viewer is None:
+        return _login_redirect(request)
+    if not viewer["is_admin"]:
+        return _page(request, "forbidden.html", "Forbidden", status_code=403, nav="", viewer=viewer)
+    return _page(request, "admin.html", "Admin console", nav="admin", viewer=viewer)
 
 
 @router.get("/submissions/{submission_id}", response_class=HTMLResponse)

@@ -21,6 +21,7 @@ from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_se
 from server.benchmarks import BenchmarkError, register_benchmark
 from server.models import AuditEntry, User
 from server.schemas import (
+    AccountOut,
     AdminUserPatch,
     AuditList,
     AuditOut,
@@ -30,7 +31,6 @@ from server.schemas import (
     PasswordResetIn,
     PasswordResetOut,
     UserList,
-    UserOut,
 )
 from server.security import end_sessions, get_session, require_admin
 from server.settings import Settings
@@ -69,11 +69,11 @@ def list_users(
     return UserList(items=[user_out(u) for u in users], total=len(users))
 
 
-@router.patch("/users/{user_id}", response_model=UserOut, responses=errors(401, 403, 404, 409, 422))
+@router.patch("/users/{user_id}", response_model=AccountOut, responses=errors(401, 403, 404, 409, 422))
 def patch_user(
     body: AdminUserPatch, user_id: int = UserId, admin: User = Depends(require_admin),
     session: Session = Depends(get_session),
-) -> UserOut:
+) -> AccountOut:
     """Approve (``is_approved``), disable / re-enable (``is_disabled``: ends its sessions, its tokens stop
     working), grant or withdraw admin rights (``is_admin``). Admins cannot disable or demote themselves."""
     user = _user_or_404(session, user_id)

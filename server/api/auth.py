@@ -15,7 +15,7 @@ from server import accounts
 from server.api.deps import errors, get_app_settings
 from server.models import User
 from server.ratelimit import RateLimiter
-from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, UserOut
+from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
     SESSION_COOKIE,
     Auth,
@@ -34,8 +34,8 @@ from server.settings import Settings
 router = APIRouter(prefix="/auth", tags=["auth"])
 
 
-def user_out(user: User) -> UserOut:
-    return UserOut(id=user.id, name=user.name, is_admin=user.is_admin, email=user.email,
+def user_out(user: User) -> AccountOut:
+    return AccountOut(id=user.id, name=user.name, is_admin=user.is_admin, email=user.email,
                    is_approved=user.is_approved, is_disabled=user.is_disabled,
                    has_password=user.password_hash is not None, created_at=user.created_at)
 

@@ -6,7 +6,6 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Respon
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.api.auth import user_out
 from server.api.deps import errors, get_app_settings
 from server.models import ApiToken, User
 from server.schemas import TokenCreated, TokenCreateIn, TokenOut, UserOut
@@ -24,7 +23,8 @@ def token_out(row: ApiToken) -> TokenOut:
 
 @router.get("/me", response_model=UserOut, responses=errors(401))
 def me(user: User = Depends(require_user)) -> UserOut:
-    return user_out(user)
+    """Who the token (or session) belongs to; account details are at ``GET /auth/session``."""
+    return UserOut(id=user.id, name=user.name, is_admin=user.is_admin)
 
 
 @router.get("/me/tokens", response_model=list[TokenOut], responses=errors(401))

@@ -13,6 +13,17 @@ const SB = (() => {
     showTokenState();
   }
   function authHeaders() { const t = token(); return t ? { Authorization: "Bearer " + t } : {}; }
+  /** The logged-in user's name ("" when anonymous) and the session's CSRF token (from the page). */
+  const user = () => document.body.dataset.user || "";
+  const isAdmin = () => document.body.dataset.admin === "true";
+  function csrf() { const m = document.querySelector('meta[name="csrf-token"]'); return (m && m.content) || ""; }
+  /** Headers proving the request's origin: X-CSRF-Token for cookie-authenticated unsafe requests. */
+  function csrfHeaders(method) {
+    const unsafe = !["GET", "HEAD", "OPTIONS"].includes(String(method || "GET").toUpperCase());
+    return unsafe && !token() && csrf() ? { "X-CSRF-Token": csrf() } : {};
+  }
+  /** May this browser act as a user (a stored token or a login)? */
+  const signedIn = () => !!(token() || user());
 
   class ApiError extends Error {
     constructor(status, message, body) { super(message); this.status = status; this.body = body; }
@@ -26,8 +37,9 @@ const SB = (() => {
     return fallback;
   }
   async function request(url, opts = {}) {
-    const headers = Object.assign({ Accept: "application/json" }, authHeaders(), opts.headers || {});
-    const resp = await fetch(url, Object.assign({}, opts, { headers }));
+    const headers = Object.assign({ Accept: "application/json" }, authHeaders(), csrfHeaders(opts.method), opts.headers || {});
+    if (opts.json !== undefined) { headers["Content-Type"] = "application/json"; opts = Object.assign({}, opts, { body: JSON.stringify(opts.json) }); }
+    const resp = await fetch(url, Object.assign({ credentials: "same-origin" }, opts, { headers }));
     const text = await resp.text();
     let body = null;
     try { body = text ? JSON.parse(text) : null; } catch (e) { body = null; }
@@ -85,8 +97,17 @@ const SB = (() => {
 
   function showTokenState() {
     const node = document.getElementById("token-state");
-    if (node) node.textContent = token() ? "token stored" : "no token";
+    if (node) node.textContent = token() ? "token stored" : user() ? "" : "no token";
   }
+  /** A pre-session CSRF token for login / sign-up (sets the sb_csrf cookie). */
+  async function presessionCsrf() { return (await api("/auth/csrf")).csrf_token; }
+  async function logout() {
+    try { await api("/auth/logout", { method: "POST" }); } finally { location.assign("/"); }
+  }
+  document.addEventListener("DOMContentLoaded", () => {
+    const b = document.getElementById("logout");
+    if (b) b.addEventListener("click", logout);
+  });
   function wireTokenForm(onChange) {
     const form = document.getElementById("token-form");
     if (!form) return;
@@ -101,6 +122,7 @@ const SB = (() => {
   }
   document.addEventListener("DOMContentLoaded", showTokenState);
 
-  return { API, PAPER_METRICS, THRESHOLDS, TERMINAL, ApiError, token, setToken, authHeaders, api, request, el,
+  return { API, PAPER_METRICS, THRESHOLDS, TERMINAL, ApiError, token, setToken, authHeaders, csrf, csrfHeaders,
+    user, isAdmin, signedIn, presessionCsrf, logout, api, request, el,
     listOf, isNum, pct, date, dateTime, safeUrl, param, benchmarks, fillBenchmarkSelect, wireTokenForm };
 })();

@@ -16,7 +16,7 @@
     badge.textContent = sub.status; badge.dataset.status = sub.status;
     $("sub-reason").textContent = sub.status_reason || "";
     // the API tells owners/admins apart only by answering; show the button to anyone holding a token
-    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.token();
+    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.signedIn();
     const pr = sub.progress || {};
     const done = isNum(pr.done) ? pr.done : 0, total = isNum(pr.total) && pr.total > 0 ? pr.total : 0;
     const bar = $("sub-progress");
@@ -148,7 +148,7 @@
     } catch (e) {
       $("sub-status").textContent = e.status === 404 ? "not found" : "error"; $("sub-status").dataset.status = "failed";
       $("sub-reason").textContent = e.status === 401 || e.status === 403 || e.status === 404
-        ? `${e.message} (private submissions need the owner's token: paste it on the Submit page)` : e.message;
+        ? `${e.message} (private submissions need the owner's login or token)` : e.message;
       if (e.status && e.status < 500 && e.status !== 429) { timer = null; return; }
     }
     timer = setTimeout(poll, POLL_MS);

@@ -33,7 +33,7 @@
     let d = body && (body.detail !== undefined ? body.detail : body.message);
     if (Array.isArray(d)) d = d.map((v) => (v && v.msg) || JSON.stringify(v)).join("; ");
     else if (d && typeof d === "object") d = d.message || JSON.stringify(d);
-    const prefix = { 401: "Not authorised (check your token)", 403: "Forbidden", 413: "Archive too large",
+    const prefix = { 401: "Not authorised (log in or check your token)", 403: "Forbidden", 413: "Archive too large",
       429: "Quota exceeded" }[x.status] || `Upload failed (${x.status || "network error"})`;
     return d ? `${prefix}: ${d}` : prefix;
   }
@@ -41,7 +41,7 @@
   $("upload-form").addEventListener("submit", (ev) => {
     ev.preventDefault();
     const form = ev.target;
-    if (!SB.token()) { result("Paste your API token first.", true); $("token-input").focus(); return; }
+    if (!SB.signedIn()) { result("Log in or paste your API token first.", true); $("token-input").focus(); return; }
     const file = $("up-file").files[0];
     if (!file) { result("Choose an archive file.", true); return; }
     const data = new FormData();
@@ -53,7 +53,7 @@
     data.append("file", file, file.name);
     xhr = new XMLHttpRequest();
     xhr.open("POST", `${SB.API}/submissions`);
-    xhr.setRequestHeader("Authorization", `Bearer ${SB.token()}`);
+    for (const [k, v] of Object.entries(Object.assign(SB.authHeaders(), SB.csrfHeaders("POST")))) xhr.setRequestHeader(k, v);
     xhr.setRequestHeader("Accept", "application/json");
     xhr.upload.onprogress = (e) => { if (e.lengthComputable) setProgress(e.loaded / e.total); };
     xhr.onload = () => {
