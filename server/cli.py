@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     tk = a_sub.add_parser("token", help="issue a new API token for an existing user (last line)")
     tk.add_argument("name")
     tk.set_defaults(func=_token)
+    sp = a_sub.add_parser("set-password", help="set a user's web password (read from stdin; ends its sessions)")
+    sp.add_argument("name")
+    sp.set_defaults(func=_set_password)
     ab = a_sub.add_parser("add-benchmark", help="register a dataset folder as a benchmark")
     ab.add_argument("--name", required=True)
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
@@ -102,6 +105,28 @@ def _token(args: argparse.Namespace) -> int:
         token = issue_token(s, user, settings)
     print(f"new API token for {args.name!r} (shown once):")
     print(token)
+    return 0
+
+
+def _set_password(args: argparse.Namespace) -> int:
+    """So the first admin (created here, token-only) can log in to the web console."""
+    import getpass
+
+    from server import accounts
+    from server.db import session_scope
+    from server.settings import get_settings
+
+    password = getpass.getpass("new password: ") if sys.stdin.isatty() else sys.stdin.readline().rstrip("\n")
+    settings = get_settings()
+    try:
+        with session_scope(settings) as s:
+            user = accounts.find_user(s, args.name)
+            if user is None:
+                return _err(f"no user {args.name!r}")
+            accounts.set_password(s, user, password, settings)
+    except accounts.AccountError as exc:
+        return _err(str(exc))
+    print(f"password of {args.name!r} set")
     return 0
 
 
