@@ -61,27 +61,27 @@ def sign_up(session: Session, name: str, email: str, password: str, settings: Se
     check_password(password, settings, name)
     if find_user(session, name) is not None:
         raise AccountError(f"username {name!r} is taken")
-    user = User(name=name, email=email, password_hash=hash_password(password), is_admin=False,
+    user = User(name=name, email=email, password_hash=hash_password(password, settings), is_admin=False,
                 is_approved=not settings.signup_requires_approval, is_disabled=False, password_changed_at=utcnow())
     session.add(user)
     session.flush()
     return user
 
 
-def check_login(session: Session, name: str, password: str) -> User | None:
+def check_login(session: Session, name: str, password: str, settings: Settings) -> User | None:
     """The user when ``name``/``password`` match, else None (same work for unknown names)."""
     user = find_user(session, name)
-    if not verify_password(user.password_hash if user is not None else None, password or ""):
+    if not verify_password(user.password_hash if user is not None else None, password or "", settings):
         return None
     assert user is not None and user.password_hash is not None
-    if needs_rehash(user.password_hash):
-        user.password_hash = hash_password(password)
+    if needs_rehash(user.password_hash, settings):
+        user.password_hash = hash_password(password, settings)
     return user
 
 
 def set_password(session: Session, user: User, password: str, settings: Settings) -> int:
     """Store a new password and end all of ``user``'s sessions; returns how many sessions ended."""
     check_password(password, settings, user.name)
-    user.password_hash = hash_password(password)
+    user.password_hash = hash_password(password, settings)
     user.password_changed_at = utcnow()
     return end_sessions(session, user)

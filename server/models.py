@@ -22,6 +22,8 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    false,
+    true,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
@@ -75,8 +77,8 @@ class User(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     email: Mapped[str | None] = mapped_column(String(254), nullable=True)  # contact only, never verified
     password_hash: Mapped[str | None] = mapped_column(String(255), nullable=True)  # argon2id; None: token-only
-    is_approved: Mapped[bool] = mapped_column(Boolean, default=True, nullable=False)
-    is_disabled: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    is_approved: Mapped[bool] = mapped_column(Boolean, default=True, server_default=true(), nullable=False)
+    is_disabled: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false(), nullable=False)
     password_changed_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
     tokens: Mapped[list[ApiToken]] = relationship(back_populates="user", cascade="all, delete-orphan")
@@ -98,7 +100,7 @@ class ApiToken(Base):
     expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     revoked: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
-    name: Mapped[str] = mapped_column(String(100), default="", nullable=False)  # owner's label
+    name: Mapped[str] = mapped_column(String(100), default="", server_default="", nullable=False)  # owner's label
 
     user: Mapped[User] = relationship(back_populates="tokens")
 

@@ -103,7 +103,7 @@ def login(
     window = settings.rate_limit_window_seconds
     _too_many(limiter, [(ip_key, settings.login_attempts_per_ip), (name_key, settings.login_attempts_per_account)], window)
     limiter.record(ip_key)
-    user = accounts.check_login(session, body.name, body.password)
+    user = accounts.check_login(session, body.name, body.password, settings)
     if user is None:
         limiter.record(name_key)
         raise HTTPException(401, detail=accounts.INVALID_LOGIN)
@@ -152,7 +152,7 @@ def change_password(
 ) -> SessionOut:
     """Change my password: every session of mine ends; a browser gets a fresh one."""
     user = require_user(auth.user if auth is not None else None)
-    if accounts.check_login(session, user.name, body.current_password) is None:
+    if accounts.check_login(session, user.name, body.current_password, settings) is None:
         raise HTTPException(403, detail="current password is wrong")
     try:
         accounts.set_password(session, user, body.new_password, settings)

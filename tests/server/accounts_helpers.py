@@ -24,6 +24,10 @@ from server.settings import Settings
 from tests.server.helpers import make_settings, seed
 
 PASSWORD = "correct horse battery"
+#: cheap argon2id parameters for tests (the defaults cost ~0.5 s per hash on a busy 2-core CI box)
+FAST_HASHING = {"password_hash_time_cost": 1, "password_hash_memory_kib": 1024, "password_hash_parallelism": 1,
+                # every TestClient request comes from one address: the rate-limit tests set their own
+                "login_attempts_per_ip": 10_000}
 API = "/api/v1"
 
 
@@ -95,12 +99,15 @@ class AccountsEnv:
 
 
 def build(database_url: str, tmp_path: Path, **overrides: Any) -> AccountsEnv:
+    for key, value in FAST_HASHING.items():
+        overrides.setdefault(key, value)
     settings = make_settings(database_url, tmp_path, **overrides)
     tokens = seed(settings)
+    hashed = hash_password(PASSWORD, settings)
     with session_scope(settings) as s:
         for u in s.query(User).all():
-            u.password_hash = hash_password(PASSWORD)
-        dave = User(name="dave", is_disabled=True, password_hash=hash_password(PASSWORD))
+            u.password_hash = hashed
+        dave = User(name="dave", is_disabled=True, password_hash=hashed)
         s.add(dave)
         s.flush()
         tokens["dave"] = issue_token(s, dave, settings)

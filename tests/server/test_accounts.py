@@ -259,8 +259,21 @@ def test_disabled_user_loses_sessions_and_tokens(sqlite_accounts_env: AccountsEn
     assert admin.request("PATCH", f"{API}/admin/users/{aid}", json={"is_disabled": True}).status_code == 409
 
 
-def test_admin_console_api_and_audit_log(accounts_env: AccountsEnv, tiny_dataset: Path) -> None:
+def _dataset_folder(tmp_path: Path) -> Path:
+    """The smallest folder ``register_benchmark`` accepts (a manifest with a GT hash)."""
+    import json
+
+    root = tmp_path / "ds"
+    root.mkdir()
+    (root / "benchmark.json").write_text(json.dumps({
+        "name": "synth", "version": "1", "cameras": ["realsense"], "views_per_scene": 2, "gt_sha256": "cd" * 32,
+        "splits": {"train": [0], "test_seen": [100], "test_novel": [160]}}))
+    return root
+
+
+def test_admin_console_api_and_audit_log(accounts_env: AccountsEnv, tmp_path: Path) -> None:
     env = accounts_env
+    tiny_dataset = _dataset_folder(tmp_path)
     admin = env.browser("admin")
     alice = env.browser("alice")
     r = alice.request("POST", f"{API}/submissions", data={"benchmark": "tiny", "camera": "realsense", "method_name": "M"},
@@ -331,3 +344,19 @@ def test_cli_created_users_and_tokens_keep_working(sqlite_accounts_env: Accounts
         s.add(u)
     assert env.browser().login("legacy", "").status_code in (401, 422)
     assert env.browser().login("legacy", "anything long enough").status_code == 401
+
+
+def test_default_hash_parameters_and_rehash_on_login(sqlite_accounts_env: AccountsEnv) -> None:
+    from server.passwords import hash_password, needs_rehash, verify_password
+    from server.settings import Settings
+
+    default = Settings(database_url="sqlite://", broker_url="memory://")
+    h = hash_password("a long password", default)
+    assert h.startswith("$argon2id$") and "m=65536,t=3,p=4" in h
+    assert verify_password(h, "a long password", default) and not verify_password(h, "another one!", default)
+    assert needs_rehash(h, sqlite_accounts_env.settings)  # test settings use cheaper parameters
+    with sqlite_accounts_env.session() as s:
+        s.query(User).filter_by(name="alice").one().password_hash = h
+    assert sqlite_accounts_env.browser().login("alice", "a long password").status_code == 200
+    with sqlite_accounts_env.session() as s:
+        assert "m=1024,t=1,p=1" in s.query(User).filter_by(name="alice").one().password_hash

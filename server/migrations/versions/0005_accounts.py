@@ -17,20 +17,14 @@ depends_on = None
 
 
 def upgrade() -> None:
-    with op.batch_alter_table("users") as batch:
-        batch.add_column(sa.Column("email", sa.String(length=254), nullable=True))
-        batch.add_column(sa.Column("password_hash", sa.String(length=255), nullable=True))
-        batch.add_column(sa.Column("is_approved", sa.Boolean(), nullable=False, server_default=sa.true()))
-        batch.add_column(sa.Column("is_disabled", sa.Boolean(), nullable=False, server_default=sa.false()))
-        batch.add_column(sa.Column("password_changed_at", sa.DateTime(timezone=True), nullable=True))
-    with op.batch_alter_table("api_tokens") as batch:
-        batch.add_column(sa.Column("name", sa.String(length=100), nullable=False, server_default=""))
-    # the server defaults only fill existing rows; the models set the values from now on
-    with op.batch_alter_table("users") as batch:
-        batch.alter_column("is_approved", server_default=None)
-        batch.alter_column("is_disabled", server_default=None)
-    with op.batch_alter_table("api_tokens") as batch:
-        batch.alter_column("name", server_default=None)
+    # plain ADD COLUMN (no batch copy): on SQLite, re-creating ``users`` would cascade-delete every
+    # API token through the foreign key. The server defaults fill the existing rows.
+    op.add_column("users", sa.Column("email", sa.String(length=254), nullable=True))
+    op.add_column("users", sa.Column("password_hash", sa.String(length=255), nullable=True))
+    op.add_column("users", sa.Column("is_approved", sa.Boolean(), nullable=False, server_default=sa.true()))
+    op.add_column("users", sa.Column("is_disabled", sa.Boolean(), nullable=False, server_default=sa.false()))
+    op.add_column("users", sa.Column("password_changed_at", sa.DateTime(timezone=True), nullable=True))
+    op.add_column("api_tokens", sa.Column("name", sa.String(length=100), nullable=False, server_default=""))
     op.create_table(
         "web_sessions",
         sa.Column("id", sa.String(length=64), nullable=False),
@@ -62,11 +56,7 @@ def downgrade() -> None:
     op.drop_table("audit_log")
     op.drop_index("ix_web_sessions_user_id", table_name="web_sessions")
     op.drop_table("web_sessions")
-    with op.batch_alter_table("api_tokens") as batch:
-        batch.drop_column("name")
-    with op.batch_alter_table("users") as batch:
-        batch.drop_column("password_changed_at")
-        batch.drop_column("is_disabled")
-        batch.drop_column("is_approved")
-        batch.drop_column("password_hash")
-        batch.drop_column("email")
+    # DROP COLUMN in place (SQLite >= 3.35), again to keep the tokens
+    for table, column in (("api_tokens", "name"), ("users", "password_changed_at"), ("users", "is_disabled"),
+                          ("users", "is_approved"), ("users", "password_hash"), ("users", "email")):
+        op.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
