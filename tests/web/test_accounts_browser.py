@@ -122,6 +122,10 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             assert page.locator("#sub-status").inner_text() == "finished", page.locator("#sub-reason").inner_text()
             ap = page.locator('#res-table tbody tr[data-split="all"] td').first.inner_text().split()[0]
             assert float(ap) > 0
+            page.click("#edit-card summary")  # PATCH with the session
+            page.fill("#ed-description", "edited in the browser")
+            page.click("#ed-save")
+            page.wait_for_function("document.getElementById('ed-result').textContent === 'Saved.'")
             page.goto(f"{server.url}/my-submissions")
             page.locator(f'#mine tbody tr[data-submission="{sid}"][data-status="finished"]').wait_for()
             page.goto(f"{server.url}/leaderboard/tiny")
@@ -131,7 +135,8 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             # 5. the token works with the CLI (and its last use is shown)
             capsys.readouterr()
             assert main(["status", str(sid), "--server", server.url, "--token", token, "--json"]) == 0
-            assert json.loads(capsys.readouterr().out)["owner"] == "carol"
+            shown = json.loads(capsys.readouterr().out)
+            assert shown["owner"] == "carol" and shown["description"] == "edited in the browser"
             page.goto(f"{server.url}/account")
             page.wait_for_function("document.querySelector('#tokens tbody tr .last-used')?.textContent.includes('UTC')")
             # 6. log out: the session is gone

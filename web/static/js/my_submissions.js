@@ -14,7 +14,7 @@
   async function load() {
     clearTimeout(timer);
     const body = document.querySelector("#mine tbody");
-    if (!SB.signedIn()) { body.replaceChildren(); status("Log in, or paste your API token above, to list your submissions."); return; }
+    if (!SB.signedIn()) { body.replaceChildren(); status("Paste your API token above, or log in, to list your submissions."); return; }
     try {
       const list = SB.listOf(await api("/submissions"), "submissions");
       body.replaceChildren(...list.map((sub) => {

@@ -139,11 +139,34 @@
     }, `scene ${s.scene_id}`)]));
   }
 
+  let editFilled = false;
+  function renderEdit(sub) {
+    // owners and admins (the API decides for a pasted token; it answers 403 / 404 otherwise)
+    const mayEdit = SB.token() || SB.isAdmin() || (SB.user() && SB.user() === sub.owner);
+    $("edit-card").hidden = !mayEdit;
+    if (!mayEdit || editFilled) return;
+    editFilled = true;
+    $("ed-method").value = sub.method_name || ""; $("ed-description").value = sub.description || "";
+    $("ed-paper").value = sub.paper_url || ""; $("ed-code").value = sub.code_url || ""; $("ed-public").checked = !!sub.is_public;
+  }
+  $("edit-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const node = $("ed-result");
+    try {
+      const sub = await api(`/submissions/${encodeURIComponent(id)}`, { method: "PATCH", json: {
+        method_name: $("ed-method").value.trim(), description: $("ed-description").value,
+        paper_url: $("ed-paper").value.trim() || null, code_url: $("ed-code").value.trim() || null,
+        is_public: $("ed-public").checked } });
+      last = sub; renderStatus(sub);
+      node.textContent = "Saved."; node.classList.remove("error");
+    } catch (e) { node.textContent = `Could not save: ${e.message}`; node.classList.add("error"); }
+  });
+
   async function poll() {
     try {
       const sub = await api(`/submissions/${encodeURIComponent(id)}`);
       last = sub;
-      renderStatus(sub); renderValidation(sub.validation_report); renderResults(sub);
+      renderStatus(sub); renderEdit(sub); renderValidation(sub.validation_report); renderResults(sub);
       if (TERMINAL.includes(sub.status)) { timer = null; return; }
     } catch (e) {
       $("sub-status").textContent = e.status === 404 ? "not found" : "error"; $("sub-status").dataset.status = "failed";
