@@ -149,10 +149,15 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
 def change_password(
     response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
     settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
+    limiter: RateLimiter = Depends(get_rate_limiter),
 ) -> SessionOut:
-    """Change my password: every session of mine ends; a browser gets a fresh one."""
+    """Change my password: every session of mine ends; a browser gets a fresh one. Wrong current
+    passwords count against the account's login limit."""
     user = require_user(auth.user if auth is not None else None)
+    name_key = f"login-name:{user.name.lower()}"
+    _too_many(limiter, [(name_key, settings.login_attempts_per_account)], settings.rate_limit_window_seconds)
     if accounts.check_login(session, user.name, body.current_password, settings) is None:
+        limiter.record(name_key)
         raise HTTPException(403, detail="current password is wrong")
     try:
         accounts.set_password(session, user, body.new_password, settings)

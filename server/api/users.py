@@ -6,6 +6,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Respon
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from server import access
 from server.api.deps import errors, get_app_settings
 from server.models import ApiToken, User
 from server.schemas import TokenCreated, TokenCreateIn, TokenOut, UserOut
@@ -55,7 +56,7 @@ def revoke_token(
 ) -> Response:
     """Revoke one of my tokens (404 for anybody else's)."""
     row = session.get(ApiToken, token_id)
-    if row is None or row.user_id != user.id:
+    if row is None or not access.can_manage_token(row, user):
         raise HTTPException(404, detail=f"token {token_id} not found")
     row.revoked = True
     session.commit()

@@ -360,3 +360,16 @@ def test_default_hash_parameters_and_rehash_on_login(sqlite_accounts_env: Accoun
     assert sqlite_accounts_env.browser().login("alice", "a long password").status_code == 200
     with sqlite_accounts_env.session() as s:
         assert "m=1024,t=1,p=1" in s.query(User).filter_by(name="alice").one().password_hash
+
+
+def test_password_change_guesses_are_rate_limited(tmp_path: Path) -> None:
+    from server import db
+
+    url = f"sqlite:///{tmp_path / 'a.db'}"
+    db.upgrade(url)
+    env = build(url, tmp_path, login_attempts_per_account=2)
+    b = env.browser("bob")
+    body = {"current_password": "a wrong guess", "new_password": "a new long password"}
+    assert [b.request("POST", f"{API}/auth/password", json=body).status_code for _ in range(3)] == [403, 403, 429]
+    r = b.request("POST", f"{API}/auth/password", json={**body, "current_password": PASSWORD})
+    assert r.status_code == 429 and "Retry-After" in r.headers

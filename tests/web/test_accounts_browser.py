@@ -200,6 +200,7 @@ def test_admin_console_flows_and_csrf(tmp_path: Path, browser) -> None:  # type:
             page.click(f"{row} button.reset")
             page.wait_for_selector("#reset-password")
             generated = page.locator("#reset-password").inner_text()
+            page.wait_for_selector('#audit tbody tr[data-action="user.reset_password"]')
             assert len(generated) >= 10
             actions = page.locator("#audit tbody tr").evaluate_all("rows => rows.map(r => r.dataset.action)")
             assert actions == ["user.reset_password", "user.disable", "user.remove_admin", "user.make_admin",

@@ -102,7 +102,9 @@ const SB = (() => {
   /** A pre-session CSRF token for login / sign-up (sets the sb_csrf cookie). */
   async function presessionCsrf() { return (await api("/auth/csrf")).csrf_token; }
   async function logout() {
-    try { await api("/auth/logout", { method: "POST" }); } finally { location.assign("/"); }
+    // as the session (a stored token would otherwise authenticate the call and the session live on)
+    try { await api("/auth/logout", { method: "POST", headers: { Authorization: "", "X-CSRF-Token": csrf() } }); }
+    finally { location.assign("/"); }
   }
   document.addEventListener("DOMContentLoaded", () => {
     const b = document.getElementById("logout");
