@@ -214,6 +214,17 @@ def test_admin_console_flows_and_csrf(tmp_path: Path, browser) -> None:  # type:
                 headers: {'Content-Type': 'application/json', 'X-CSRF-Token': SB.csrf()},
                 body: JSON.stringify({name: 'real'})})).status""")
             assert status == 201
+            # session expiry: the page falls back to the login
+            import datetime as dt
+
+            from server.models import WebSession
+
+            with db.session_scope(settings) as s:
+                for row in s.query(WebSession).all():
+                    row.expires_at = dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=1)
+            page.goto(f"{server.url}/admin")
+            assert page.url == f"{server.url}/login?next=/admin"
+            assert page.locator("#nav-login").count() == 1
         with db.session_scope(settings) as s:
             m = s.query(User).filter_by(name="mallory").one()
             assert m.is_disabled and not m.is_admin
