@@ -2,7 +2,8 @@
 
 A newcomer signs up, waits for approval, an admin approves in the console, the newcomer logs in,
 creates a token, uploads through the page with the session (no token pasted), sees the result and
-the leaderboard row, uses the token with the ``suctionboard`` CLI, and logs out. A second test runs
+the leaderboard row, edits it, submits again with ``suctionboard submit`` and the new token (another
+leaderboard row), and logs out. A second test runs
 the admin console (no worker needed): benchmarks, detail level, users, password reset, audit log,
 and shows the browser's own CSRF refusal."""
 
@@ -132,11 +133,19 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             lb_row = page.locator(f'#leaderboard tbody tr[data-submission="{sid}"]')
             lb_row.wait_for(timeout=15_000)
             assert "Carol's method" in lb_row.inner_text()
-            # 5. the token works with the CLI (and its last use is shown)
+            # 5. the token works with the CLI: status, then `suctionboard submit` onto the leaderboard
             capsys.readouterr()
             assert main(["status", str(sid), "--server", server.url, "--token", token, "--json"]) == 0
             shown = json.loads(capsys.readouterr().out)
             assert shown["owner"] == "carol" and shown["description"] == "edited in the browser"
+            rc = main(["submit", "--server", server.url, "--token", token, "--benchmark", "tiny", "--camera", "realsense",
+                       "--dump", str(tiny_submission), "--method", "Carol CLI", "--wait", "--json", "--timeout", "180"])
+            cli_sub = json.loads(capsys.readouterr().out)
+            assert rc == 0 and cli_sub["status"] == "finished" and cli_sub["owner"] == "carol"
+            page.goto(f"{server.url}/leaderboard/tiny")
+            cli_row = page.locator(f'#leaderboard tbody tr[data-submission="{cli_sub["id"]}"]')
+            cli_row.wait_for(timeout=15_000)
+            assert "Carol CLI" in cli_row.inner_text()
             page.goto(f"{server.url}/account")
             page.wait_for_function("document.querySelector('#tokens tbody tr .last-used')?.textContent.includes('UTC')")
             # 6. log out: the session is gone
