@@ -7,7 +7,6 @@ import datetime as dt
 import json
 import secrets
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -30,7 +29,6 @@ def _signed_in(ok: int) -> dict[str, int]:
 
 def _alice_token(env: AccountsEnv) -> int:
     """A fresh token of alice (the "user"); returns its id."""
-    from server.models import ApiToken
     from server.security import issue_token_row
 
     with env.session() as s:
