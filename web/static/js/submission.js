@@ -16,7 +16,7 @@
     badge.textContent = sub.status; badge.dataset.status = sub.status;
     $("sub-reason").textContent = sub.status_reason || "";
     // the API tells owners/admins apart only by answering; show the button to anyone holding a token
-    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.token();
+    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.signedIn();
     const pr = sub.progress || {};
     const done = isNum(pr.done) ? pr.done : 0, total = isNum(pr.total) && pr.total > 0 ? pr.total : 0;
     const bar = $("sub-progress");
@@ -139,16 +139,39 @@
     }, `scene ${s.scene_id}`)]));
   }
 
+  let editFilled = false;
+  function renderEdit(sub) {
+    // owners and admins (the API decides for a pasted token; it answers 403 / 404 otherwise)
+    const mayEdit = SB.token() || SB.isAdmin() || (SB.user() && SB.user() === sub.owner);
+    $("edit-card").hidden = !mayEdit;
+    if (!mayEdit || editFilled) return;
+    editFilled = true;
+    $("ed-method").value = sub.method_name || ""; $("ed-description").value = sub.description || "";
+    $("ed-paper").value = sub.paper_url || ""; $("ed-code").value = sub.code_url || ""; $("ed-public").checked = !!sub.is_public;
+  }
+  $("edit-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const node = $("ed-result");
+    try {
+      const sub = await api(`/submissions/${encodeURIComponent(id)}`, { method: "PATCH", json: {
+        method_name: $("ed-method").value.trim(), description: $("ed-description").value,
+        paper_url: $("ed-paper").value.trim() || null, code_url: $("ed-code").value.trim() || null,
+        is_public: $("ed-public").checked } });
+      last = sub; renderStatus(sub);
+      node.textContent = "Saved."; node.classList.remove("error");
+    } catch (e) { node.textContent = `Could not save: ${e.message}`; node.classList.add("error"); }
+  });
+
   async function poll() {
     try {
       const sub = await api(`/submissions/${encodeURIComponent(id)}`);
       last = sub;
-      renderStatus(sub); renderValidation(sub.validation_report); renderResults(sub);
+      renderStatus(sub); renderEdit(sub); renderValidation(sub.validation_report); renderResults(sub);
       if (TERMINAL.includes(sub.status)) { timer = null; return; }
     } catch (e) {
       $("sub-status").textContent = e.status === 404 ? "not found" : "error"; $("sub-status").dataset.status = "failed";
       $("sub-reason").textContent = e.status === 401 || e.status === 403 || e.status === 404
-        ? `${e.message} (private submissions need the owner's token: paste it on the Submit page)` : e.message;
+        ? `${e.message} (private submissions need the owner's login or token)` : e.message;
       if (e.status && e.status < 500 && e.status !== 429) { timer = null; return; }
     }
     timer = setTimeout(poll, POLL_MS);
