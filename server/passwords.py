@@ -1,12 +1,16 @@
 """Password hashing with argon2id (``argon2-cffi``'s ``PasswordHasher``).
 
-Cost parameters come from ``Settings.password_hash_*`` (defaults: argon2-cffi's own, RFC 9106's
-low-memory profile: 3 passes over 64 MiB, 4 lanes). Hashes record their parameters, so changing
-the settings re-hashes each password at its owner's next login.
+Cost parameters come from ``Settings.password_hash_*`` (defaults: OWASP's minimum argon2id
+profile, 2 passes over 19 MiB, 1 lane). Hashes record their parameters, so changing the settings
+re-hashes each password at its owner's next login. At most ``password_hash_concurrency`` hashes
+are computed at once in a process (the others wait), so the memory that log-in and sign-up
+requests can make the server allocate is bounded whatever their number.
 """
 
 from __future__ import annotations
 
+import threading
+from contextlib import contextmanager
 from functools import lru_cache
 
 from argon2 import PasswordHasher
@@ -20,24 +24,40 @@ def _hasher(time_cost: int, memory_kib: int, parallelism: int) -> PasswordHasher
     return PasswordHasher(time_cost=time_cost, memory_cost=memory_kib, parallelism=parallelism)
 
 
+_SLOTS: dict[int, threading.BoundedSemaphore] = {}
+_SLOTS_LOCK = threading.Lock()
+
+
+@contextmanager
+def _slot(settings: Settings):
+    """Hold one of the ``password_hash_concurrency`` hashing slots of this process."""
+    with _SLOTS_LOCK:
+        sem = _SLOTS.setdefault(settings.password_hash_concurrency,
+                                threading.BoundedSemaphore(settings.password_hash_concurrency))
+    with sem:
+        yield
+
+
 def hasher(settings: Settings) -> PasswordHasher:
     return _hasher(settings.password_hash_time_cost, settings.password_hash_memory_kib, settings.password_hash_parallelism)
 
 
 def hash_password(password: str, settings: Settings) -> str:
     """The argon2id PHC string of ``password`` (salted; what ``users.password_hash`` stores)."""
-    return hasher(settings).hash(password)
+    with _slot(settings):
+        return hasher(settings).hash(password)
 
 
 def verify_password(stored_hash: str | None, password: str, settings: Settings) -> bool:
     """True when ``password`` matches ``stored_hash``. Without a hash (token-only accounts, unknown
     names) a dummy hash is verified instead, so those answers take as long as a wrong password."""
-    target = stored_hash or _dummy_hash(settings.password_hash_time_cost, settings.password_hash_memory_kib,
-                                        settings.password_hash_parallelism)
-    try:
-        ok = hasher(settings).verify(target, password)
-    except (VerifyMismatchError, VerificationError, InvalidHashError):
-        return False
+    with _slot(settings):
+        target = stored_hash or _dummy_hash(settings.password_hash_time_cost, settings.password_hash_memory_kib,
+                                            settings.password_hash_parallelism)
+        try:
+            ok = hasher(settings).verify(target, password)
+        except (VerifyMismatchError, VerificationError, InvalidHashError):
+            return False
     return bool(ok) and stored_hash is not None
 
 

@@ -53,9 +53,13 @@ class Settings(BaseSettings):
     signup_enabled: bool = True  # the web / API sign-up form
     signup_requires_approval: bool = True  # new accounts wait for an admin (False: active at once)
     password_min_length: int = Field(10, ge=8, le=128)
-    password_hash_time_cost: int = Field(3, ge=1)  # argon2id passes
-    password_hash_memory_kib: int = Field(65536, ge=8)  # argon2id memory per hash (64 MiB)
-    password_hash_parallelism: int = Field(4, ge=1)  # argon2id lanes
+    # argon2id cost: OWASP's minimum profile (19 MiB, 2 passes, 1 lane); at most
+    # password_hash_concurrency hashes run at once, so a flood of log-ins costs the server at most
+    # concurrency x memory (38 MiB by default) and queues instead of allocating more
+    password_hash_time_cost: int = Field(2, ge=1)  # argon2id passes
+    password_hash_memory_kib: int = Field(19456, ge=8)  # argon2id memory per hash (19 MiB)
+    password_hash_parallelism: int = Field(1, ge=1)  # argon2id lanes
+    password_hash_concurrency: int = Field(2, ge=1)  # hashes computed at once (others wait)
     session_lifetime_seconds: int = Field(7 * 24 * 3600, gt=0)  # absolute lifetime of a login
     cookie_secure: bool = False  # set the Secure flag on cookies (True behind HTTPS)
     # attempts per rate_limit_window_seconds; over the limit -> 429 with Retry-After

@@ -352,7 +352,7 @@ def test_default_hash_parameters_and_rehash_on_login(sqlite_accounts_env: Accoun
 
     default = Settings(database_url="sqlite://", broker_url="memory://")
     h = hash_password("a long password", default)
-    assert h.startswith("$argon2id$") and "m=65536,t=3,p=4" in h
+    assert h.startswith("$argon2id$") and "m=19456,t=2,p=1" in h
     assert verify_password(h, "a long password", default) and not verify_password(h, "another one!", default)
     assert needs_rehash(h, sqlite_accounts_env.settings)  # test settings use cheaper parameters
     with sqlite_accounts_env.session() as s:
@@ -373,3 +373,33 @@ def test_password_change_guesses_are_rate_limited(tmp_path: Path) -> None:
     assert [b.request("POST", f"{API}/auth/password", json=body).status_code for _ in range(3)] == [403, 403, 429]
     r = b.request("POST", f"{API}/auth/password", json={**body, "current_password": PASSWORD})
     assert r.status_code == 429 and "Retry-After" in r.headers
+
+
+def test_password_hashing_is_bounded_in_concurrency(monkeypatch) -> None:
+    """A flood of log-ins queues for the hashing slots instead of allocating argon2 memory per request."""
+    import threading
+    import time
+
+    from server import passwords
+    from server.settings import Settings
+
+    settings = Settings(database_url="sqlite://", broker_url="memory://", password_hash_concurrency=2)
+    active, peak, lock = [0], [0], threading.Lock()
+
+    class Slow:
+        def hash(self, password: str) -> str:
+            with lock:
+                active[0] += 1
+                peak[0] = max(peak[0], active[0])
+            time.sleep(0.05)
+            with lock:
+                active[0] -= 1
+            return "$argon2id$fake"
+
+    monkeypatch.setattr(passwords, "hasher", lambda _s: Slow())
+    threads = [threading.Thread(target=passwords.hash_password, args=("pw", settings)) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert peak[0] == 2
