@@ -75,6 +75,18 @@ PAPER_METRICS: tuple[str, ...] = ("AP", "AP_0.8", "AP_0.4", "AP_top1", "AP_top1_
 # --- §6 validation policy ---------------------------------------------------------------
 DEFAULT_MAX_ROWS = 4096
 DIRECTION_NORM_TOL = 1e-3
+#: widest accepted view array (columns beyond the first 7 are ignored by the scorer)
+MAX_COLUMNS = 64
+#: accepted element types of a view array (numpy ``dtype.str`` without byte order)
+ARRAY_DTYPES: tuple[str, ...] = ("f2", "f4", "f8")
+#: longest accepted ``.npy`` header (magic + version + length + dict), bytes (numpy's own default cap)
+MAX_NPY_HEADER_BYTES = 10_000
+#: largest accepted expanded/compressed size ratio of one ``.npy`` inside an ``.npz``
+MAX_NPY_RATIO = 200.0
+#: an ``.npy`` smaller than this (bytes) is not judged by its compression ratio
+NPY_RATIO_MIN_BYTES = 1 << 20
+#: most entries accepted in one ``.npz`` (a view file holds one array)
+MAX_NPZ_ENTRIES = 16
 
 
 def split_of_scene(scene_id: int) -> str:

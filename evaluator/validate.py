@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from . import protocol as P
-from .submission import SubmissionError, SubmissionReader, open_submission, parse_member, view_member
+from .submission import (ArrayLimits, ArrayRefused, SubmissionError, SubmissionReader, open_submission, parse_member,
+                         view_member)
 
 MAX_LISTED_FILES = 20
+SUMMARY_FILES = 3  # files named per error kind in the one-line summary
 
 
 @dataclass
@@ -47,10 +49,11 @@ class ValidationReport:
         }
 
     def summary(self) -> str:
-        """One line naming every error kind and its count (for a submission's status reason)."""
+        """One line naming every error kind, its count and its first files (a submission's status reason)."""
         if self.ok:
             return "valid"
-        return "; ".join(f"{f.message}" for f in self.errors)
+        return "; ".join(f.message + (f" ({', '.join(f.files[:SUMMARY_FILES])}{', ...' if f.count > SUMMARY_FILES else ''})"
+                                      if f.files else "") for f in self.errors)
 
     def format_text(self) -> str:
         lines = [f"Submission {'VALID' if self.ok else 'INVALID'} for camera {self.camera}: "
@@ -91,7 +94,11 @@ _ERR = {
     "wrong_key": "{n} file(s) lack the array key 'arr_0'",
     "not_2d": "{n} file(s) hold an array that is not 2-D",
     "too_few_columns": "{n} file(s) have fewer than 7 columns (score, direction×3, point×3)",
-    "non_numeric": "{n} file(s) hold a non-numeric array",
+    "non_numeric": "{n} file(s) hold an array whose dtype is not float16, float32 or float64",
+    "too_many_columns": "{n} file(s) have more columns than the limit",
+    "bomb": "{n} file(s) expand far more than they compress (refused before reading)",
+    "bad_header": "{n} file(s) have an invalid or oversized .npy header",
+    "too_large": "{n} file(s) are larger than any valid view file",
     "non_finite": "{n} file(s) contain NaN or Inf in columns 0-6",
     "too_many_rows": "{n} file(s) have more rows than the limit",
     "zero_direction": "{n} file(s) contain zero-length directions",
@@ -159,14 +166,18 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
             errs.add("missing_views", _ERR["missing_views"], m)
 
         rows_total = 0
+        limits = ArrayLimits(max_rows=max_rows)
         for i, m in enumerate(to_check):
             if on_file is not None:
                 on_file(i + 1, len(to_check))
             try:
-                arr = reader.load(m)
-            except SubmissionError as exc:
-                code = "wrong_key" if "no array 'arr_0'" in str(exc) else "unreadable"
-                errs.add(code, _ERR[code], str(exc) if code == "wrong_key" else m)
+                arr = reader.load(m, limits)  # headers checked before any allocation
+            except ArrayRefused as exc:
+                code = exc.code if exc.code in _ERR else "unreadable"
+                errs.add(code, _ERR[code], m if code == "unreadable" else str(exc))
+                continue
+            except SubmissionError:
+                errs.add("unreadable", _ERR["unreadable"], m)
                 continue
             rows_total += _check_array(arr, m, max_rows, errs, warns)
         report.counts = {
