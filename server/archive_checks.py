@@ -277,7 +277,7 @@ def _check_zip(path: Path, col: _Collector) -> None:
     with open(path, "rb") as fh:
         entries, offset, cd_size = _zip_directory(fh, size)
         if entries > col.limits.max_members:
-            raise ArchiveRejected(413, f"archive has {entries} entries, more than the limit of {col.limits.max_members} files")
+            raise ArchiveRejected(413, f"archive has more than {col.limits.max_members} files ({entries} entries in its central directory)")
         col.add_header_bytes(cd_size)
         for name, usize, csize, mode, is_dir in _zip_entries(fh, entries, offset, cd_size):
             if not col.check_name(name):

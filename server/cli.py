@@ -126,10 +126,15 @@ def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server import db
+    from server.serving import sweep_incoming, uvicorn_options
     from server.settings import get_settings
 
+    settings = get_settings()
     if not args.no_upgrade:
-        db.upgrade(get_settings().database_url)
+        db.upgrade(settings.database_url)
+    swept = sweep_incoming(settings.incoming_dir)  # before any worker serves: no upload is in flight
+    if swept:
+        print(f"removed {swept} stale partial upload(s) from {settings.incoming_dir}", file=sys.stderr)
     uvicorn.run("server.main:app_factory", factory=True, host=args.host, port=args.port, workers=args.workers,
-                log_level="info", proxy_headers=False)
+                log_level="info", proxy_headers=False, **uvicorn_options(settings))
     return 0

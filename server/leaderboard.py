@@ -125,7 +125,18 @@ def render_json(query: Query, rows: list[dict[str, Any]]) -> bytes:
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
+#: a text cell starting with one of these is read as a formula by spreadsheets (CSV injection)
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_text(value: Any) -> str:
+    """A user-supplied text cell made inert for spreadsheets: formula-like cells get a leading ``'``."""
+    text = "" if value is None else str(value)
+    return "'" + text if text.startswith(FORMULA_STARTS) else text
+
+
 def render_csv(rows: list[dict[str, Any]]) -> bytes:
+    """The board as CSV; text cells from users (method, owner, URLs) are neutralised (:func:`csv_text`)."""
     buf = io.StringIO()
     header = ["rank", "submission_id", "method_name", "owner", "is_baseline", "paper_url", "code_url",
               "submitted_at", "evaluator_version"]
@@ -135,8 +146,9 @@ def render_csv(rows: list[dict[str, Any]]) -> bytes:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for row in rows:
-        line = [row["rank"], row["submission_id"], row["method_name"], row["owner"], int(row["is_baseline"]),
-                row["paper_url"] or "", row["code_url"] or "", row["submitted_at"], row["evaluator_version"] or ""]
+        line = [row["rank"], row["submission_id"], csv_text(row["method_name"]), csv_text(row["owner"]),
+                int(row["is_baseline"]), csv_text(row["paper_url"]), csv_text(row["code_url"]), row["submitted_at"],
+                csv_text(row["evaluator_version"])]
         for sp in RESULT_SPLITS:
             cells = row["splits"].get(sp, {})
             for name in COLUMNS:

@@ -8,6 +8,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError, TimeoutError as PoolTimeout
 from sqlalchemy.orm import sessionmaker
 
 from evaluator import __version__ as evaluator_version
@@ -62,6 +63,14 @@ def create_app(settings: Settings | None = None, *, include_web: bool = True) ->
     @app.exception_handler(RequestValidationError)
     async def _validation(_request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": _validation_message(exc), "errors": _jsonable(exc.errors())})
+
+    @app.exception_handler(OperationalError)
+    @app.exception_handler(PoolTimeout)
+    async def _database_unavailable(_request: Request, exc: Exception) -> JSONResponse:
+        # locked (busy timeout passed), read-only, or unreachable: the client may retry shortly
+        log.warning("database unavailable: %s", str(exc).splitlines()[0][:200])
+        return JSONResponse(status_code=503, headers={"Retry-After": str(settings.db_retry_after)},
+                            content={"detail": "the database is busy or unavailable; retry shortly"})
 
     @app.exception_handler(Exception)
     async def _unexpected(_request: Request, exc: Exception) -> JSONResponse:

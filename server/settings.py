@@ -51,6 +51,19 @@ class Settings(BaseSettings):
     # accounts
     token_expiry_days: int = Field(365, gt=0)
 
+    # hostile input (README "Limits and abuse")
+    db_busy_timeout: float = Field(5.0, gt=0)  # s a request waits for a locked database before 503 + Retry-After
+    db_retry_after: int = Field(5, ge=1)  # s, Retry-After of a 503 for a locked / read-only database
+    http_header_timeout: float = Field(10.0, gt=0)  # s from connect to the end of the request headers
+    http_keep_alive_timeout: int = Field(5, ge=1)  # s an idle keep-alive connection stays open
+    http_limit_concurrency: int = Field(256, ge=1)  # connections + tasks; beyond it new requests get 503
+    upload_idle_timeout: float = Field(30.0, gt=0)  # s without a byte of the request body -> 408, closed
+    upload_max_seconds: float = Field(3600.0, gt=0)  # s for a whole upload body -> 408, closed
+    upload_min_rate: int = Field(16 * 1024, ge=0)  # bytes/s averaged, checked after upload_rate_grace
+    upload_rate_grace: float = Field(30.0, ge=0)  # s before the minimum upload rate applies
+    view3d_anonymous_per_minute: int = Field(30, ge=1)  # 3-D view requests per client address (anonymous)
+    view3d_user_per_minute: int = Field(120, ge=1)  # 3-D view requests per signed-in user
+
     # leaderboard cache
     leaderboard_cache_seconds: float = Field(1.0, ge=0)  # max staleness for worker-written results
 

@@ -10,7 +10,7 @@ import datetime as dt
 import math
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
 from server import access
@@ -74,6 +74,17 @@ def check_quota(session: Session, user: User, benchmark: Benchmark, settings: Se
         )
 
 
+def lock_owner(session: Session, user_id: int) -> None:
+    """Serialise the quota's count-then-insert per user for the rest of the transaction.
+
+    Call as the FIRST statement of a transaction: a no-op UPDATE of the user's row takes a row lock
+    on PostgreSQL and the database write lock on SQLite (waiting up to the busy timeout), so two
+    uploads of one user can never both count before either inserts.
+    """
+    session.execute(update(User).where(User.id == user_id).values(id=User.id)
+                    .execution_options(synchronize_session=False))
+
+
 def find_duplicate_of_owner(session: Session, user: User, benchmark: Benchmark, camera: str, sha256: str) -> Submission | None:
     """The user's own live (not failed/cancelled) submission of the same archive, if any."""
     return session.scalar(
@@ -84,12 +95,15 @@ def find_duplicate_of_owner(session: Session, user: User, benchmark: Benchmark, 
     )
 
 
-def find_reusable(session: Session, benchmark: Benchmark, camera: str, sha256: str) -> Submission | None:
-    """A finished evaluation of the same archive on the same benchmark, camera and ground truth."""
+def find_reusable(session: Session, user: User, benchmark: Benchmark, camera: str, sha256: str) -> Submission | None:
+    """A finished evaluation of the same archive on the same benchmark, camera and ground truth that
+    ``user`` could see anyway: their own, or public; never an admin-hidden one (so reuse neither
+    reveals a private id nor brings a hidden result back under a new owner)."""
     return session.scalar(
         select(Submission).where(
             Submission.benchmark_id == benchmark.id, Submission.camera == camera, Submission.sha256 == sha256,
             Submission.status == "finished", Submission.gt_sha256 == benchmark.gt_sha256,
+            Submission.hidden.is_(False), or_(Submission.owner_id == user.id, Submission.is_public.is_(True)),
         ).order_by(Submission.finished_at.desc(), Submission.id.desc()).limit(1)
     )
 
@@ -132,14 +146,22 @@ def _progress(sub: Submission) -> dict[str, int]:
     return {"done": sub.progress_done, "total": sub.progress_total}
 
 
-def brief(sub: Submission) -> dict[str, Any]:
-    """List-view JSON of a submission."""
+def visible_reuse_source(sub: Submission, user: User | None) -> int | None:
+    """``sub.reused_from_id`` if ``user`` may see that submission now, else None (never leaked)."""
+    if sub.reused_from_id is None:
+        return None
+    source = sub.reused_from
+    return sub.reused_from_id if source is not None and access.can_view(source, user) else None
+
+
+def brief(sub: Submission, user: User | None = None) -> dict[str, Any]:
+    """List-view JSON of a submission as ``user`` may see it."""
     return {
         "id": sub.id, "status": sub.status, "status_reason": sub.status_reason, "progress": _progress(sub),
         "benchmark": sub.benchmark.name, "camera": sub.camera, "owner": sub.owner.name,
         "method_name": sub.method_name, "is_public": sub.is_public, "is_baseline": sub.is_baseline,
         "hidden": sub.hidden, "run": sub.run, "submitted_at": sub.submitted_at, "finished_at": sub.finished_at,
-        "reused_from": sub.reused_from_id, "summary": json_safe(sub.summary),
+        "reused_from": visible_reuse_source(sub, user), "summary": json_safe(sub.summary),
     }
 
 
@@ -172,7 +194,7 @@ def detail(session: Session, sub: Submission, user: User | None) -> dict[str, An
     events = session.scalars(
         select(SubmissionEvent).where(SubmissionEvent.submission_id == sub.id).order_by(SubmissionEvent.id)
     ).all()
-    out = brief(sub)
+    out = brief(sub, user)
     out.update({
         "splits": list(sub.splits), "description": sub.description, "paper_url": sub.paper_url,
         "code_url": sub.code_url, "sha256": sub.sha256, "size_bytes": sub.size_bytes,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import os
+import time
 import uuid
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -33,12 +34,50 @@ RAW_TYPES = frozenset({
 
 
 class UploadError(Exception):
-    """The upload itself is refused (``status_code``: 400, 411, 413, 415)."""
+    """The upload itself is refused (``status_code``: 400, 408, 411, 413, 415)."""
 
     def __init__(self, status_code: int, message: str) -> None:
         super().__init__(message)
         self.status_code = status_code
         self.message = message
+
+
+@dataclass(frozen=True)
+class BodyLimits:
+    """Time limits of a request body, seconds (``min_rate`` in bytes/s, averaged since the start and
+    enforced once ``rate_grace`` seconds have passed; 0 disables it)."""
+
+    idle_timeout: float = 30.0
+    max_seconds: float = 3600.0
+    min_rate: int = 16 * 1024
+    rate_grace: float = 30.0
+
+
+async def guarded_stream(stream: AsyncIterator[bytes], limits: BodyLimits) -> AsyncIterator[bytes]:
+    """``stream`` with :class:`BodyLimits` enforced: ``UploadError(408)`` when a chunk takes longer
+    than ``idle_timeout``, the body longer than ``max_seconds``, or the average rate falls below
+    ``min_rate`` after ``rate_grace``."""
+    it = stream.__aiter__()
+    start = time.monotonic()
+    received = 0
+    while True:
+        elapsed = time.monotonic() - start
+        left = limits.max_seconds - elapsed
+        if left <= 0:
+            raise UploadError(408, f"upload took longer than {limits.max_seconds:g} s")
+        try:
+            chunk = await asyncio.wait_for(it.__anext__(), timeout=min(limits.idle_timeout, left))
+        except StopAsyncIteration:
+            return
+        except asyncio.TimeoutError:
+            raise UploadError(408, f"no upload data for {min(limits.idle_timeout, left):g} s (or the upload took longer "
+                                   f"than {limits.max_seconds:g} s)") from None
+        received += len(chunk)
+        elapsed = time.monotonic() - start
+        if limits.min_rate and elapsed > limits.rate_grace and received < limits.min_rate * elapsed:
+            raise UploadError(408, f"upload slower than the minimum of {limits.min_rate} bytes/s "
+                                   f"({received} bytes in {elapsed:.0f} s)")
+        yield chunk
 
 
 @dataclass
@@ -159,11 +198,14 @@ class _MultipartState:
 async def receive_upload(
     stream: AsyncIterator[bytes], content_type: str | None, content_length: str | None, *,
     directory: Path, max_bytes: int, query_fields: dict[str, str] | None = None,
+    body_limits: BodyLimits | None = None,
 ) -> ReceivedUpload:
     """Stream the request body into ``directory`` and return the archive + form fields.
 
     ``query_fields`` are used as the metadata of a raw-body upload (multipart form fields win).
+    ``body_limits`` (default :class:`BodyLimits`) bound how slowly and how long the body may arrive.
     """
+    stream = guarded_stream(stream, body_limits or BodyLimits())
     if content_length is not None:
         try:
             declared = int(content_length)

@@ -10,14 +10,15 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import benchmark_or_404, errors
 from server.leaderboard import SORT_FIELDS, LeaderboardCache, Rendered
 from server.leaderboard import Query as BoardQuery
-from server.models import RESULT_SPLITS
+from server.models import RESULT_SPLITS, User
+from server.security import optional_user
 
 router = APIRouter(tags=["leaderboards"])
 
@@ -37,7 +38,7 @@ def _render_from_db(request: Request, benchmark: str, camera: str | None, split:
 
 
 @router.get(
-    "/leaderboards/{benchmark}", responses={**errors(404, 422), 200: {
+    "/leaderboards/{benchmark}", responses={**errors(401, 404, 422), 200: {
         "content": {"application/json": {}, "text/csv": {}},
         "description": "rows: rank, submission_id, method_name, owner, paper_url, code_url, is_baseline, "
                        "submitted_at, evaluator_version, splits{split: {metric: {value, ci}}}"}},
@@ -50,6 +51,7 @@ async def leaderboard(
     sort: str = Query("AP", description="AP, AP_0.8, AP_0.4, AP_top1, ... or submitted_at, method_name"),
     order: Literal["asc", "desc"] = "desc",
     format: Literal["json", "csv"] = "json",
+    _user: User | None = Depends(optional_user),  # no token: anonymous, no query; a bad token: 401 as elsewhere
 ) -> Response:
     """One row per method: its best public finished submission by ``sort`` on ``split``."""
     if split not in RESULT_SPLITS:

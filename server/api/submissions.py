@@ -30,13 +30,14 @@ from server.schemas import (
 from server.security import get_session, optional_user, require_admin, require_user
 from server.settings import Settings
 from server.states import InvalidTransition, record_created, start_rerun, transition
-from server.uploads import ReceivedUpload, UploadError, receive_upload
+from server.uploads import BodyLimits, ReceivedUpload, UploadError, receive_upload
 
 log = logging.getLogger(__name__)
 MAX_ID = 2**31 - 1
 SubmissionId = Annotated[int, PathParam(ge=1, le=MAX_ID, description="submission id")]
 router = APIRouter(tags=["submissions"])
 
+CLOSE = {"Connection": "close"}  # responses sent before the request body was read in full
 TRUE_WORDS = frozenset({"1", "true", "yes", "on"})
 FALSE_WORDS = frozenset({"0", "false", "no", "off", ""})
 
@@ -127,7 +128,7 @@ def _store(upload: ReceivedUpload, settings: Settings, sub_id: int, ext: str) ->
 
 @router.post(
     "/submissions", status_code=202, response_model=SubmissionCreated, openapi_extra=UPLOAD_BODY,
-    responses=errors(400, 401, 404, 409, 411, 413, 415, 422, 429, 503),
+    responses=errors(400, 401, 404, 408, 409, 411, 413, 415, 422, 429, 503),
 )
 async def create_submission(
     request: Request,
@@ -155,13 +156,16 @@ async def create_submission(
     if benchmark:  # refuse early (before reading the body) when the quota is already used
         bench = session.scalar(select(Benchmark).where(Benchmark.name == benchmark))
         if bench is not None:
-            _check_quota(session, user, bench, settings)
+            _check_quota(session, user, bench, settings, close=True)
+    body_limits = BodyLimits(settings.upload_idle_timeout, settings.upload_max_seconds, settings.upload_min_rate,
+                             settings.upload_rate_grace)
     try:
         upload = await receive_upload(
             request.stream(), request.headers.get("content-type"), request.headers.get("content-length"),
-            directory=settings.incoming_dir, max_bytes=settings.max_upload_bytes, query_fields=query_fields)
-    except UploadError as exc:
-        raise HTTPException(exc.status_code, detail=exc.message) from None
+            directory=settings.incoming_dir, max_bytes=settings.max_upload_bytes, query_fields=query_fields,
+            body_limits=body_limits)
+    except UploadError as exc:  # the rest of the body is not read: the connection is closed
+        raise HTTPException(exc.status_code, detail=exc.message, headers=CLOSE) from None
     try:  # checks and bookkeeping off the event loop (archive checks may read the whole file)
         sub, reusable, message = await run_in_threadpool(_register_upload, session, user, settings, upload)
     finally:
@@ -192,19 +196,23 @@ def _register_upload(session: Session, user: User, settings: Settings,
     try:
         meta = _metadata(session, upload.fields)
         bench = meta["benchmark"]
-        _check_quota(session, user, bench, settings)
+        _check_quota(session, user, bench, settings)  # cheap early refusal, before reading the archive
         limits = ArchiveLimits(settings.max_archive_members, settings.max_uncompressed_bytes,
                                settings.max_compression_ratio)
         try:
             info = check_archive(upload.path, limits)
         except ArchiveRejected as exc:
             raise HTTPException(exc.status_code, detail=exc.message) from None
+        # quota, duplicates and the insert are one transaction serialised per user (no race)
+        session.commit()  # end the read transaction: the lock must be the next one's first statement
+        subs_svc.lock_owner(session, user.id)
+        _check_quota(session, user, bench, settings)
         dup = subs_svc.find_duplicate_of_owner(session, user, bench, meta["camera"], upload.sha256)
         if dup is not None:
             raise HTTPException(409, detail=(
                 f"identical archive (sha256 {upload.sha256[:12]}…) already submitted as submission {dup.id} "
                 f"({dup.status}) on {bench.name}/{meta['camera']}"))
-        reusable = subs_svc.find_reusable(session, bench, meta["camera"], upload.sha256)
+        reusable = subs_svc.find_reusable(session, user, bench, meta["camera"], upload.sha256)
         if reusable is not None and sorted(reusable.splits) != sorted(meta["splits"]):
             reusable = None
         sub = Submission(
@@ -236,12 +244,13 @@ def _register_upload(session: Session, user: User, settings: Settings,
         raise
 
 
-def _check_quota(session: Session, user: User, bench: Benchmark, settings: Settings) -> None:
+def _check_quota(session: Session, user: User, bench: Benchmark, settings: Settings, close: bool = False) -> None:
+    """429 with Retry-After when the quota is used; ``close``: the body was not read, close the connection."""
     try:
         subs_svc.check_quota(session, user, bench, settings)
     except subs_svc.QuotaExceeded as exc:
-        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after else None
-        raise HTTPException(429, detail=exc.message, headers=headers) from None
+        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after else {}
+        raise HTTPException(429, detail=exc.message, headers={**headers, **(CLOSE if close else {})}) from None
 
 
 @router.get("/submissions", response_model=SubmissionList, responses=errors(401))
@@ -270,7 +279,7 @@ def list_submissions(
         q = q.where(Submission.status == status)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
     items = session.scalars(q.order_by(Submission.id.desc()).limit(limit).offset(offset)).all()
-    return {"items": [subs_svc.brief(s) for s in items], "total": total, "limit": limit, "offset": offset}
+    return {"items": [subs_svc.brief(s, user) for s in items], "total": total, "limit": limit, "offset": offset}
 
 
 @router.get("/submissions/{submission_id}", response_model=SubmissionOut, responses=errors(401, 404))

@@ -141,8 +141,10 @@ def test_bad_tokens_are_401(env: Env, problem: str) -> None:
     r = env.client.get("/api/v1/me", headers={"Authorization": f"Bearer {token}"})
     assert r.status_code == 401 and "invalid, expired or revoked" in r.json()["detail"]
     assert r.headers["www-authenticate"] == "Bearer"
-    # endpoints that never need a user do not look at the header
-    assert env.client.get(f"/api/v1/leaderboards/{BENCH}", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+    # a bad token is a 401 everywhere, the public leaderboard included (issue 12); no token is anonymous
+    r = env.client.get(f"/api/v1/leaderboards/{BENCH}", headers={"Authorization": f"Bearer {token}"})
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert env.client.get(f"/api/v1/leaderboards/{BENCH}").status_code == 200
 
 
 def test_token_last_used_is_recorded(env: Env) -> None:
