@@ -198,6 +198,14 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
     return report
 
 
+def check_rows(arr: np.ndarray, name: str, max_rows: int = P.DEFAULT_MAX_ROWS) -> list[Finding]:
+    """The validator's content checks of ONE view's array (shape, dtype, finite, unit directions):
+    the errors found, each naming ``name`` (empty: the rows are valid). For the 3-D view."""
+    errs, warns = _Collector(), _Collector()
+    _check_array(arr, name, max_rows, errs, warns)
+    return errs.findings()
+
+
 def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector, warns: _Collector) -> int:
     if arr.ndim != 2:
         errs.add("not_2d", _ERR["not_2d"], f"{name} (shape {arr.shape})")

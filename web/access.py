@@ -43,6 +43,8 @@ class SubmissionInfo:
     archive_path: str | None
     is_public: bool = True
     hidden: bool = False
+    status: str = "finished"  # the 3-D view shows finished (hence validated) submissions only
+    run: int = 1
 
 
 def split_of(benchmark: BenchmarkInfo, scene_id: int) -> str:

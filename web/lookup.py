@@ -15,6 +15,9 @@ from fastapi import HTTPException, Request
 from web.access import BenchmarkInfo, SubmissionInfo, Viewer
 
 
+MAX_ID = 2**31 - 1
+
+
 class InvalidToken(Exception):
     """A token was sent but is unknown, revoked or expired."""
 
@@ -84,6 +87,9 @@ class ServerLookup:
 
     def visible_submission(self, submission_id: int, viewer: Viewer | None) -> SubmissionInfo | None:
         from server.access import can_view
+
+        if not 1 <= submission_id <= MAX_ID:  # out of the database's integer range: no such submission
+            return None
         from server.models import Submission, User
 
         with self.sessionmaker() as s:
@@ -99,6 +105,8 @@ class ServerLookup:
                 archive_path=sub.archive_path,
                 is_public=bool(sub.is_public),
                 hidden=bool(sub.hidden),
+                status=str(sub.status),
+                run=int(sub.run),
             )
 
 

@@ -2,7 +2,9 @@
 
 Pages are thin Jinja2 shells; their data comes from the JSON API (``/api/v1``) through ``fetch()``
 in ``static/js``. The one endpoint the API lacks is the 3-D view data
-(``GET /web/api/view3d/{benchmark}/{scene_id}/{camera}/{view}``).
+(``GET /web/api/view3d/{benchmark}/{scene_id}/{camera}/{view}``): rate-limited, finished
+submissions only, rows through the evaluator's header and content checks, outcomes read from the
+worker's cache (``web.scene_view``), never computed in the request.
 """
 
 from __future__ import annotations
@@ -11,18 +13,32 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.templating import Jinja2Templates
 
+from evaluator.protocol import DEFAULT_MAX_ROWS
 from web.access import may_inspect_scene, split_of
 from web.lookup import WebLookup, get_lookup, request_viewer
-from web.scene_view import ViewDataMissing, ViewRequest, baseline_rows, build_view_payload
+from web.ratelimit import RateLimiter
+from web.scene_view import (
+    OutcomeKey,
+    ViewDataMissing,
+    ViewRequest,
+    build_view_payload,
+    claim_pending,
+    read_cached,
+    require_view_images,
+    scored_from_cache,
+)
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 STATIC_DIR = PACKAGE_DIR / "static"
 TEMPLATES_DIR = PACKAGE_DIR / "templates"
 API_PREFIX = "/api/v1"
+#: the worker's task computing a view's outcomes (``worker/view3d.py``), sent by NAME
+VIEW_TASK = "suctionboard.view_outcomes"
+VIEW_TASK_EXPIRES_S = 600
 
 
 def _asset_version() -> str:
@@ -76,69 +92,157 @@ def view3d_page(request: Request) -> HTMLResponse:
     return _page(request, "view3d.html", "3-D view", nav="view3d")
 
 
-def load_view_rows(archive_path: str, scene_id: int, camera: str, view: int, split: str | None = None) -> np.ndarray | None:
-    """The submission's (N, >=7) rows for one view (camera frame, metres), or ``None`` if absent."""
+def load_view_rows(archive_path: str, scene_id: int, camera: str, view: int, split: str | None = None,
+                   max_rows: int = DEFAULT_MAX_ROWS) -> np.ndarray | None:
+    """The submission's (N, >=7) rows for one view (camera frame, metres), or ``None`` if absent.
+
+    Read through the evaluator's header check (``read_npy_header`` limits, before any allocation)
+    and the validator's content checks; a refused file raises ``ValueError`` naming the member.
+    """
     from evaluator.submission import open_submission, view_member
+    from evaluator.validate import check_rows
 
     member = view_member(scene_id, camera, view, split)
-    with open_submission(archive_path) as reader:
+    with open_submission(archive_path, max_rows=max_rows) as reader:
         if member not in set(reader.members()):
             return None
-        return np.asarray(reader.load(member), dtype=np.float64)
+        rows = reader.load(member)
+    problems = check_rows(rows, member, max_rows)
+    if problems:
+        raise ValueError("; ".join(f"{f.message} ({', '.join(f.files[:1])})" for f in problems))
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _setting(request: Request, name: str, default: Any) -> Any:
+    settings = getattr(request.app.state, "settings", None)
+    return getattr(settings, name, default) if settings is not None else default
+
+
+def view_cache_dir(request: Request) -> Path | None:
+    """Where the worker stores 3-D view outcomes (``<data_dir>/view3d``; tests may set ``app.state.view_cache_dir``)."""
+    explicit = getattr(request.app.state, "view_cache_dir", None)
+    if explicit is not None:
+        return Path(explicit)
+    settings = getattr(request.app.state, "settings", None)
+    return Path(settings.data_dir) / "view3d" if settings is not None else None
+
+
+def _send_to_worker(request: Request, key: OutcomeKey) -> None:
+    enqueue = getattr(request.app.state, "view_enqueuer", None)
+    if enqueue is not None:
+        enqueue(key)
+        return
+    settings = getattr(request.app.state, "settings", None)
+    if settings is None:
+        raise RuntimeError("no worker queue configured")
+    from server.queue import celery_client
+
+    celery_client(settings).send_task(VIEW_TASK, kwargs={"key": key.to_dict()}, expires=VIEW_TASK_EXPIRES_S)
+
+
+PENDING_NOTE = "outcomes are being computed by the worker; reload in a few seconds"
+
+
+def cached_outcomes(request: Request, key: OutcomeKey) -> tuple[dict[str, Any] | None, str | None]:
+    """``(cached entry, note)``: the worker's entry for ``key``; when missing it is requested (once
+    per :data:`web.scene_view.PENDING_RETRY_S`) and ``note`` is :data:`PENDING_NOTE`."""
+    cache_dir = view_cache_dir(request)
+    if cache_dir is None:
+        return None, "outcomes unavailable: no worker cache configured"
+    entry = read_cached(cache_dir, key)
+    if entry is not None:
+        return entry, entry.get("note")
+    if claim_pending(cache_dir, key):
+        try:
+            _send_to_worker(request, key)
+        except Exception:  # noqa: BLE001 - broker down: say so, try again on a later request
+            (cache_dir / (key.file_name() + ".pending")).unlink(missing_ok=True)
+            return None, "outcomes unavailable: the worker queue is unreachable"
+    return None, PENDING_NOTE
+
+
+def _rate_limit(request: Request, viewer: Any) -> None:
+    """429 + Retry-After beyond the per-minute budget (per user when signed in, per address otherwise)."""
+    if viewer is not None:
+        key, limit = f"user:{viewer.user_id}", int(_setting(request, "view3d_user_per_minute", 120))
+    else:
+        host = request.client.host if request.client is not None else "unknown"
+        key, limit = f"ip:{host}", int(_setting(request, "view3d_anonymous_per_minute", 30))
+    limiter = getattr(request.app.state, "view3d_limiter", None)
+    if limiter is None:
+        limiter = request.app.state.view3d_limiter = RateLimiter()
+    allowed, retry_after = limiter.allow(key, limit)
+    if not allowed:
+        raise HTTPException(429, f"too many 3-D view requests (limit {limit} per minute); retry in {retry_after} s",
+                            headers={"Retry-After": str(retry_after)})
 
 
 @router.get("/web/api/view3d/{benchmark}/{scene_id}/{camera}/{view}")
 def view3d_data(
     request: Request,
     benchmark: str,
-    scene_id: int,
-    camera: str,
-    view: int,
-    submission: int | None = Query(None, description="submission whose suctions to show (default: Normal-STD baseline)"),
-    max_points: int = Query(20_000, ge=100, le=200_000),
+    scene_id: int = PathParam(ge=0, le=9999),
+    camera: str = PathParam(max_length=64),
+    view: int = PathParam(ge=0, le=9999),
+    submission: int | None = Query(None, ge=1, le=2**31 - 1,
+                                   description="submission whose suctions to show (default: Normal-STD baseline)"),
+    max_points: int = Query(20_000, ge=100, le=50_000),
     top: int = Query(50, ge=1, le=500),
     lookup: WebLookup = Depends(get_lookup),
 ) -> JSONResponse:
-    """Point cloud (camera frame, metres) of one view + the top suctions, with outcomes if allowed."""
+    """Point cloud (camera frame, metres) of one view + the top suctions, with the outcomes the
+    worker computed (never computed in this request). Only finished submissions are shown."""
+    viewer = request_viewer(request, lookup)
+    _rate_limit(request, viewer)
     bench = lookup.benchmark(benchmark)
     if bench is None:
         raise HTTPException(404, f"unknown benchmark {benchmark!r}")
     if bench.cameras and camera not in bench.cameras:
         raise HTTPException(404, f"benchmark {benchmark!r} has no camera {camera!r}")
-    viewer = request_viewer(request, lookup)
     if not may_inspect_scene(bench, scene_id, viewer):
         raise HTTPException(
             403,
             f"scene {scene_id} is a hidden test scene and benchmark {benchmark!r} does not allow the 3-D view "
             f"(detail level {bench.detail_level!r})",
         )
+    req = ViewRequest(Path(bench.root), scene_id, camera, view, max_points=max_points, top=top)
+    try:
+        require_view_images(req)  # before anything is asked of the worker
+    except ViewDataMissing as exc:
+        raise HTTPException(404, str(exc)) from exc
     rows = None
     source = None
+    entry: dict[str, Any] | None = None
+    note: str | None = None
     if submission is not None:
         sub = lookup.visible_submission(submission, viewer)
         if sub is None:
             raise HTTPException(404, f"submission {submission} not found")
         if sub.benchmark != bench.name or sub.camera != camera:
             raise HTTPException(400, f"submission {submission} is for {sub.benchmark}/{sub.camera}")
+        if sub.status != "finished":
+            raise HTTPException(409, f"submission {submission} is {sub.status}: only finished submissions "
+                                     "(which passed validation) can be viewed")
         if not sub.archive_path:
             raise HTTPException(404, f"submission {submission} has no stored archive")
+        max_rows = int(_setting(request, "max_rows_per_view", DEFAULT_MAX_ROWS))
         try:
-            rows = load_view_rows(sub.archive_path, scene_id, camera, view, split_of(bench, scene_id))
+            rows = load_view_rows(sub.archive_path, scene_id, camera, view, split_of(bench, scene_id), max_rows)
         except (OSError, ValueError) as exc:
-            raise HTTPException(422, f"submission {submission}: cannot read scene {scene_id} view {view}: {exc}") from exc
+            raise HTTPException(422, f"submission {submission}: cannot show scene {scene_id} view {view}: {exc}") from exc
         if rows is None:
             raise HTTPException(404, f"submission {submission} has no file for scene {scene_id} view {view}")
         source = f"submission {submission}"
-    req = ViewRequest(Path(bench.root), scene_id, camera, view, max_points=max_points, top=top)
-    if rows is None:
-        try:
-            rows = baseline_rows(req.root, scene_id, camera, view)
-            source = "the Normal-STD baseline"
-        except (OSError, ValueError, LookupError, RuntimeError):
-            rows = None  # no images (load_cloud below reports it) or a view the baseline cannot handle
+        if len(rows):
+            entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view, sub.id, sub.run))
+    if submission is None:
+        entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view))
+        source = "the Normal-STD baseline"
+        if entry is not None:
+            rows = np.asarray(entry.get("rows") or [], dtype=np.float64).reshape(-1, 7)
     try:
-        payload = build_view_payload(req, rows, with_outcomes=True)
+        payload = build_view_payload(req, rows, scored=scored_from_cache(entry) if entry else None, note=note)
     except ViewDataMissing as exc:
         raise HTTPException(404, str(exc)) from exc
-    payload.update(benchmark=bench.name, split=split_of(bench, scene_id), source=source)
+    payload.update(benchmark=bench.name, split=split_of(bench, scene_id), source=source, pending=note == PENDING_NOTE)
     return JSONResponse(payload)

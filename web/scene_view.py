@@ -1,14 +1,22 @@
 """The 3-D view data of one view: a down-sampled back-projected point cloud and top suctions.
 
 All coordinates are in the camera frame of the view, metres. The images are read with the
-evaluator's own readers (``evaluator.baselines.views``), suction outcomes are computed with the
-scoring core (``evaluator.scene.score_view``) when the scene's ground truth is on disk, and
-scenes without a submission file get the Normal-STD baseline's suctions.
+evaluator's own readers (``evaluator.baselines.views``). Suction outcomes are computed with the
+scoring core (``evaluator.scene.score_view``) BY THE WORKER, never inside a web request: the
+worker's ``suctionboard.view_outcomes`` task (``worker/view3d.py``) runs :func:`compute_outcomes`
+and stores the result with :func:`write_cached` under ``<data_dir>/view3d``; the request only
+reads that cache (:func:`read_cached`) and asks for it when it is missing. Views without a
+submission show the Normal-STD baseline's suctions, computed the same way.
 """
 
 from __future__ import annotations
 
 import functools
+import json
+import math
+import os
+import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +27,10 @@ import numpy as np
 from evaluator.protocol import COL_DIR, COL_POINT, COL_SCORE, THRESHOLDS, view_name
 from web.pointcloud import sample_point_map
 
+#: bump when the cached JSON changes shape
+CACHE_VERSION = 1
+#: seconds before a missing cache entry may be requested from the worker again
+PENDING_RETRY_S = 60.0
 #: outcome names, as in ``evaluator.scene.SceneResult.failures``
 OUTCOMES: tuple[str, ...] = ("success", "below_threshold", "wrench_failed", "seal_failed", "collided")
 DATASET_CACHE_BYTES = 512 << 20
@@ -38,16 +50,24 @@ class ViewRequest:
     top: int = 50
 
 
+def require_view_images(req: ViewRequest) -> Path:
+    """The view's camera folder; ``ViewDataMissing`` when its depth image or intrinsics are absent."""
+    from evaluator.baselines.views import camera_folder
+
+    folder = camera_folder(req.root, req.scene_id, req.camera)
+    if not (folder / "depth" / f"{view_name(req.view)}.png").is_file() or not (folder / "camK.npy").is_file():
+        raise ViewDataMissing(f"no depth image for scene {req.scene_id} {req.camera} view {req.view}")
+    return folder
+
+
 def load_cloud(req: ViewRequest) -> tuple[np.ndarray, np.ndarray]:
     """``(points (N,3) float64 camera frame m, colors (N,3) uint8)`` with N <= ``req.max_points``."""
     from evaluator.baselines.depth_geometry import backproject
     from evaluator.baselines.png import read_png
     from evaluator.baselines.views import camera_folder, load_view_images
 
-    folder = camera_folder(req.root, req.scene_id, req.camera)
+    folder = require_view_images(req)
     stem = view_name(req.view)
-    if not (folder / "depth" / f"{stem}.png").is_file() or not (folder / "camK.npy").is_file():
-        raise ViewDataMissing(f"no depth image for scene {req.scene_id} {req.camera} view {req.view}")
     images = load_view_images(req.root, req.scene_id, req.camera, req.view)
     points, pixels = sample_point_map(backproject(images.depth, images.intrinsics), images.depth > 0, req.max_points)
     rgb_path = folder / "rgb" / f"{stem}.png"
@@ -145,22 +165,16 @@ def suction_entries(rows: np.ndarray, top: int, scored: dict[str, np.ndarray] | 
 Scorer = Callable[[Path, int, str, int, np.ndarray], dict[str, np.ndarray]]
 
 
-def build_view_payload(req: ViewRequest, rows: np.ndarray | None, *, with_outcomes: bool, scorer: Scorer = score_rows) -> dict[str, Any]:
+def build_view_payload(req: ViewRequest, rows: np.ndarray | None, *, scored: dict[str, np.ndarray] | None = None,
+                       note: str | None = None) -> dict[str, Any]:
     """JSON-able 3-D view: ``points``/``colors`` flat lists, ``suctions`` list, ``outcomes`` flag.
 
     ``rows``: the (N, >=7) suction rows of the view (camera frame, metres), or ``None`` for a bare
-    point cloud. Outcomes are computed only when ``with_outcomes`` (the caller checked access) and
-    the ground truth is readable; otherwise ``note`` says why not.
+    point cloud. ``scored``: outcomes the WORKER computed (:func:`scored_from_cache`), never
+    computed here; ``note`` says why they are absent. Non-finite numbers become null.
     """
     points, colors = load_cloud(req)
-    scored = None
-    note = None
-    if rows is not None and with_outcomes and len(rows):
-        try:
-            scored = scorer(req.root, req.scene_id, req.camera, req.view, rows)
-        except (OSError, LookupError, RuntimeError, ValueError) as exc:
-            note = f"outcomes unavailable: {exc}"
-    return {
+    return json_safe({
         "scene_id": req.scene_id,
         "camera": req.camera,
         "view": req.view,
@@ -170,4 +184,112 @@ def build_view_payload(req: ViewRequest, rows: np.ndarray | None, *, with_outcom
         "suctions": suction_entries(rows, req.top, scored) if rows is not None else [],
         "outcomes": scored is not None,
         "note": note,
+    })
+
+
+@dataclass(frozen=True)
+class OutcomeKey:
+    """Identifies one cached outcome computation: a submission run's view, or the baseline's (``submission_id=None``)."""
+
+    benchmark: str
+    scene_id: int
+    camera: str
+    view: int
+    submission_id: int | None = None
+    run: int = 0
+
+    def file_name(self) -> str:
+        who = "baseline" if self.submission_id is None else f"s{self.submission_id}-r{self.run}"
+        safe_bench = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.benchmark)[:64]
+        return f"v{CACHE_VERSION}-{safe_bench}-{who}-{self.scene_id}-{self.camera}-{self.view}.json"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"benchmark": self.benchmark, "scene_id": self.scene_id, "camera": self.camera, "view": self.view,
+                "submission_id": self.submission_id, "run": self.run}
+
+
+def compute_outcomes(root: Path, scene_id: int, camera: str, view: int, rows: np.ndarray | None,
+                     scorer: Scorer = score_rows) -> dict[str, Any]:
+    """What the worker caches for a view: the kept suctions with seal/wrench/collision, or the reason
+    outcomes are unavailable. ``rows`` None: the Normal-STD baseline's rows (computed here)."""
+    if rows is None:
+        rows = baseline_rows(root, scene_id, camera, view)
+    rows = np.asarray(rows, dtype=np.float64)
+    out: dict[str, Any] = {"version": CACHE_VERSION, "n_rows": int(len(rows)), "scored": None, "note": None}
+    if len(rows) == 0:
+        out["rows"] = []
+        return out
+    out["rows"] = json_safe(rows[:, :7].tolist())
+    try:
+        scored = scorer(root, scene_id, camera, view, rows)
+    except (OSError, LookupError, RuntimeError, ValueError) as exc:
+        out["note"] = f"outcomes unavailable: {exc}"[:500]
+        return out
+    out["scored"] = {"rows": json_safe(scored["rows"][:, :7].tolist()), "seal": json_safe(scored["seal"].tolist()),
+                     "wrench": json_safe(scored["wrench"].tolist()),
+                     "collision": [bool(x) for x in scored["collision"]]}
+    return out
+
+
+def scored_from_cache(entry: dict[str, Any]) -> dict[str, np.ndarray] | None:
+    """The ``scorer`` result stored by :func:`compute_outcomes` (None when outcomes were unavailable)."""
+    sc = entry.get("scored")
+    if not sc:
+        return None
+    nan = float("nan")
+    return {
+        "rows": np.asarray(sc["rows"], dtype=np.float64).reshape(-1, 7),
+        "seal": np.asarray([nan if v is None else v for v in sc["seal"]], dtype=np.float64),
+        "wrench": np.asarray([nan if v is None else v for v in sc["wrench"]], dtype=np.float64),
+        "collision": np.asarray(sc["collision"], dtype=bool),
     }
+
+
+def write_cached(cache_dir: Path, key: OutcomeKey, entry: dict[str, Any]) -> Path:
+    """Store ``entry`` atomically (temp file + rename) and clear the pending marker."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    final = cache_dir / key.file_name()
+    tmp = cache_dir / f".{uuid.uuid4().hex}.tmp"
+    tmp.write_text(json.dumps(entry, allow_nan=False))
+    os.replace(tmp, final)
+    (cache_dir / (key.file_name() + ".pending")).unlink(missing_ok=True)
+    return final
+
+
+def read_cached(cache_dir: Path, key: OutcomeKey) -> dict[str, Any] | None:
+    """The cached entry of ``key``, or None (missing, unreadable or of another version)."""
+    try:
+        entry = json.loads((cache_dir / key.file_name()).read_text())
+    except (OSError, ValueError):
+        return None
+    return entry if isinstance(entry, dict) and entry.get("version") == CACHE_VERSION else None
+
+
+def claim_pending(cache_dir: Path, key: OutcomeKey, now: float | None = None) -> bool:
+    """True if the caller should ask the worker for ``key`` (no request in the last :data:`PENDING_RETRY_S`)."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    marker = cache_dir / (key.file_name() + ".pending")
+    now = time.time() if now is None else now
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        os.close(fd)
+        return True
+    except FileExistsError:
+        try:
+            if now - marker.stat().st_mtime > PENDING_RETRY_S:
+                os.utime(marker, (now, now))
+                return True
+        except OSError:
+            return True
+        return False
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by None (responses are always valid JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value

@@ -80,7 +80,7 @@ def make_celery(settings: Settings | None = None) -> Celery:
     settings = settings or get_settings()
     celery_app = Celery("suctionboard")
     celery_app.conf.update(celery_config(settings))
-    celery_app.conf.include = ["worker.tasks"]
+    celery_app.conf.include = ["worker.tasks", "worker.view3d"]
     return celery_app
 
 

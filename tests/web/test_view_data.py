@@ -16,7 +16,7 @@ from evaluator.protocol import TOP_K
 from tests.web.fake_api import FakeApi, StaticLookup, build_app
 from web.access import BenchmarkInfo, SubmissionInfo, Viewer, may_inspect_scene, split_of
 from web.pointcloud import sample_point_map, stride_for_budget
-from web.scene_view import baseline_rows, classify_outcomes, score_rows
+from web.scene_view import baseline_rows, classify_outcomes, compute_outcomes, score_rows, write_cached
 
 SPLITS = {"test_seen": [100], "test_similar": [130], "test_novel": [160]}
 ALICE, BOB, ADMIN = Viewer(1, "alice"), Viewer(2, "bob"), Viewer(3, "root", is_admin=True)
@@ -66,7 +66,7 @@ def test_outcome_classes_match_the_evaluator_failure_counts(tiny_dataset: Path) 
 
 
 @pytest.fixture(scope="module")
-def client(tiny_dataset: Path, tiny_submission: Path):  # type: ignore[no-untyped-def]
+def client(tiny_dataset: Path, tiny_submission: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
     lookup = StaticLookup(
         benchmarks={
             "tiny": BenchmarkInfo("tiny", str(tiny_dataset), "per_scene", ("realsense", "kinect"), SPLITS),
@@ -75,17 +75,43 @@ def client(tiny_dataset: Path, tiny_submission: Path):  # type: ignore[no-untype
         submissions={
             10: SubmissionInfo(10, ALICE.user_id, "tiny-full", "realsense", str(tiny_submission), is_public=False),
             11: SubmissionInfo(11, BOB.user_id, "tiny-full", "realsense", str(tiny_submission), is_public=True),
+            12: SubmissionInfo(12, BOB.user_id, "tiny-full", "realsense", str(tiny_submission), is_public=True,
+                               status="failed"),
         },
         tokens={"alice-token": ALICE, "bob-token": BOB},
     )
-    with TestClient(build_app(FakeApi(), lookup)) as c:
+    app = build_app(FakeApi(), lookup)
+    app.state.view_cache_dir = tmp_path_factory.mktemp("view3d")
+    app.state.root = str(tiny_dataset)
+    app.state.view_requests = []  # what was sent to "the worker"
+    app.state.view_enqueuer = app.state.view_requests.append
+    with TestClient(app) as c:
         yield c
 
 
+def _worker_computes(client: TestClient, rows_of=None) -> int:  # type: ignore[no-untyped-def]
+    """Play the worker's role: compute and cache every requested view (as worker/view3d.py does)."""
+    state = client.app.state  # type: ignore[attr-defined]
+    keys = list(state.view_requests)
+    state.view_requests.clear()
+    for key in keys:
+        rows = None if key.submission_id is None else rows_of(key)
+        write_cached(state.view_cache_dir, key, compute_outcomes(Path(state.root), key.scene_id, key.camera, key.view, rows))
+    return len(keys)
+
+
 def test_train_scene_point_cloud_with_baseline_outcomes(client: TestClient, tiny_dataset: Path) -> None:
+    # nothing is scored in the request: the first answer is the point cloud, the worker is asked once
     r = client.get("/web/api/view3d/tiny/0/realsense/0", params={"max_points": 5000, "top": 20})
     assert r.status_code == 200, r.text
     d = r.json()
+    assert d["outcomes"] is False and d["pending"] is True and d["suctions"] == [] and d["n_points"] > 1000
+    assert client.get("/web/api/view3d/tiny/0/realsense/0", params={"max_points": 5000}).json()["pending"] is True
+    assert _worker_computes(client) == 1  # asked once, not per request
+    r = client.get("/web/api/view3d/tiny/0/realsense/0", params={"max_points": 5000, "top": 20})
+    assert r.status_code == 200, r.text
+    d = r.json()
+    assert d["pending"] is False
     assert d["split"] == "train" and d["outcomes"] is True and d["source"] == "the Normal-STD baseline"
     pts = np.array(d["points"]).reshape(-1, 3)
     assert 1000 < len(pts) <= 5000 and len(d["colors"]) == 3 * len(pts)
@@ -111,12 +137,17 @@ def test_submission_suctions_scored_like_the_evaluator(client: TestClient, tiny_
     from evaluator.submission import open_submission, view_member
 
     alice = {"Authorization": "Bearer alice-token"}
+    with open_submission(tiny_submission) as reader:
+        rows = reader.load(view_member(100, "realsense", 2))
+    r = client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 10, "top": 500}, headers=alice)
+    assert r.status_code == 200, r.text
+    d = r.json()  # the raw (validated) rows at once, outcomes once the worker computed them
+    assert d["outcomes"] is False and d["pending"] is True and len(d["suctions"]) == min(500, len(rows))
+    assert _worker_computes(client, lambda key: np.asarray(rows, dtype=np.float64)) == 1
     r = client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 10, "top": 500}, headers=alice)
     assert r.status_code == 200, r.text
     d = r.json()
     assert d["source"] == "submission 10" and d["split"] == "test_seen" and d["outcomes"]
-    with open_submission(tiny_submission) as reader:
-        rows = reader.load(view_member(100, "realsense", 2))
     scored = score_rows(tiny_dataset, 100, "realsense", 2, np.asarray(rows, dtype=np.float64))
     order = np.argsort(-scored["rows"][:, 0], kind="stable")
     assert [s["score"] for s in d["suctions"]] == pytest.approx(scored["rows"][order, 0].tolist())
@@ -128,6 +159,12 @@ def test_submission_suctions_scored_like_the_evaluator(client: TestClient, tiny_
     assert client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 10}, headers=bob).status_code == 404
     assert client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 10}).status_code == 404
     assert client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 11}).status_code == 200
+    # only finished (validated) submissions are shown; ids out of range are 4xx, never 500
+    r = client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 12})
+    assert r.status_code == 409 and "only finished" in r.json()["detail"]
+    for bad in ({"submission": 2**40}, {"submission": 0}, {"submission": "x"}):
+        assert client.get("/web/api/view3d/tiny-full/100/realsense/2", params=bad).status_code == 422
+    assert client.get("/web/api/view3d/tiny-full/100/realsense/-1").status_code == 422
     # wrong camera / benchmark for that submission
     assert client.get("/web/api/view3d/tiny-full/100/kinect/2", params={"submission": 10}, headers=alice).status_code == 400
     assert client.get("/web/api/view3d/tiny/100/realsense/2", params={"submission": 10}, headers=alice).status_code == 403

@@ -119,7 +119,11 @@
   }
   function reset() { view.yaw = 0; view.pitch = 0; view.zoom = 1; draw(); }
 
-  async function load() {
+  // outcomes come from the worker's cache: while it computes them ("pending"), ask again shortly
+  let pendingTimer = null, pendingTries = 0;
+  async function load(auto) {
+    clearTimeout(pendingTimer);
+    if (auto !== true) pendingTries = 0;
     const bm = $("v3-benchmark").value, scene = $("v3-scene").value, cam = $("v3-camera").value, v = $("v3-view").value;
     const sub = $("v3-submission").value.trim();
     const params = new URLSearchParams({ benchmark: bm, scene, camera: cam, view: v, color: $("v3-color").value });
@@ -134,6 +138,7 @@
       status(`Scene ${data.scene_id} (${data.split}) · ${data.camera} · view ${data.view} · ${data.n_points} points · ` +
         `${data.suctions.length} suctions${data.source && data.suctions.length ? " from " + data.source : ""}` +
         (data.suctions.length && !data.outcomes ? " (outcomes not available)" : "") + (data.note ? ` · ${data.note}` : ""));
+      if (data.pending && pendingTries < 40) { pendingTries++; pendingTimer = setTimeout(() => load(true), 1500); }
     } catch (e) {
       view.data = null; draw(); legend(); table();
       status(`Could not load the view: ${e.message}`, true);
