@@ -22,60 +22,71 @@ from server.settings import Settings
 MAX_HEADER_BYTES = 64 * 1024
 
 
-def guarded_protocol(header_timeout: float, max_header_bytes: int = MAX_HEADER_BYTES) -> type:
-    """A uvicorn httptools protocol class with a header deadline and a header size cap."""
-    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol  # noqa: E402
 
-    class GuardedHttpToolsProtocol(HttpToolsProtocol):  # type: ignore[misc]
-        _header_timer: asyncio.TimerHandle | None = None
-        _header_bytes = 0
-        _awaiting_headers = True
 
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._arm()
+class GuardedHttpToolsProtocol(HttpToolsProtocol):  # type: ignore[misc]
+    """uvicorn's httptools protocol plus a header deadline (``settings.http_header_timeout``, read
+    from the environment of the serving process) and a header size cap (:data:`MAX_HEADER_BYTES`).
+    Module-level so ``--workers N`` can import it by name in each process."""
 
-        def _arm(self) -> None:
-            self._awaiting_headers, self._header_bytes = True, 0
-            if self._header_timer is None:
-                self._header_timer = self.loop.call_later(header_timeout, self._header_deadline)
+    header_timeout: float | None = None  # seconds; None -> settings
+    max_header_bytes = MAX_HEADER_BYTES
+    _header_timer: asyncio.TimerHandle | None = None
+    _header_bytes = 0
+    _awaiting_headers = True
 
-        def _disarm(self) -> None:
-            self._awaiting_headers = False
-            if self._header_timer is not None:
-                self._header_timer.cancel()
-                self._header_timer = None
+    @classmethod
+    def _timeout(cls) -> float:
+        if cls.header_timeout is None:
+            from server.settings import get_settings
 
-        def _header_deadline(self) -> None:
+            cls.header_timeout = float(get_settings().http_header_timeout)
+        return cls.header_timeout
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm()
+
+    def _arm(self) -> None:
+        self._awaiting_headers, self._header_bytes = True, 0
+        if self._header_timer is None:
+            self._header_timer = self.loop.call_later(self._timeout(), self._header_deadline)
+
+    def _disarm(self) -> None:
+        self._awaiting_headers = False
+        if self._header_timer is not None:
+            self._header_timer.cancel()
             self._header_timer = None
-            if self._awaiting_headers and not self.transport.is_closing():
+
+    def _header_deadline(self) -> None:
+        self._header_timer = None
+        if self._awaiting_headers and not self.transport.is_closing():
+            self.transport.close()
+
+    def data_received(self, data: bytes) -> None:
+        if self._awaiting_headers:  # bytes up to the blank line ending the head (the body is not counted)
+            end = data.find(b"\r\n\r\n")
+            self._header_bytes += len(data) if end < 0 else end
+            if self._header_bytes > self.max_header_bytes:
+                self.transport.write(b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n"
+                                     b"connection: close\r\n\r\n")
+                self._disarm()
                 self.transport.close()
+                return
+        super().data_received(data)
 
-        def data_received(self, data: bytes) -> None:
-            if self._awaiting_headers:  # bytes up to the blank line ending the head (the body is not counted)
-                end = data.find(b"\r\n\r\n")
-                self._header_bytes += len(data) if end < 0 else end
-                if self._header_bytes > max_header_bytes:
-                    self.transport.write(b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\n"
-                                         b"connection: close\r\n\r\n")
-                    self._disarm()
-                    self.transport.close()
-                    return
-            super().data_received(data)
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        self._arm()
 
-        def on_message_begin(self) -> None:
-            super().on_message_begin()
-            self._arm()
+    def on_headers_complete(self) -> None:
+        self._disarm()
+        super().on_headers_complete()
 
-        def on_headers_complete(self) -> None:
-            self._disarm()
-            super().on_headers_complete()
-
-        def connection_lost(self, exc: Exception | None) -> None:
-            self._disarm()
-            super().connection_lost(exc)
-
-    return GuardedHttpToolsProtocol
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
 
 
 def uvicorn_options(settings: Settings) -> dict[str, Any]:
@@ -83,7 +94,7 @@ def uvicorn_options(settings: Settings) -> dict[str, Any]:
     return {
         "timeout_keep_alive": int(settings.http_keep_alive_timeout),
         "limit_concurrency": int(settings.http_limit_concurrency),
-        "http": guarded_protocol(float(settings.http_header_timeout)),
+        "http": "server.serving:GuardedHttpToolsProtocol",
         "h11_max_incomplete_event_size": MAX_HEADER_BYTES,
     }
 

@@ -305,7 +305,7 @@ def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarra
 
     watchdog = _Watchdog(settings, job.submission_id, job.run)
     try:
-        with open_submission(job.archive) as reader:
+        with open_submission(job.archive, max_rows=settings.max_rows_per_view) as reader:
             def suctions(view: int) -> np.ndarray:
                 watchdog.check()
                 return reader.load(view_member(scene_id, job.camera, view, job.scenes[scene_id]))
