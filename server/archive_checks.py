@@ -209,8 +209,6 @@ def _zip_directory(fh: BinaryIO, file_size: int) -> tuple[int, int, int]:
         entries, cd_size, cd_offset = fields[7], fields[8], fields[9]
         eocd_at = eocd64_at
     concat = eocd_at - cd_size - cd_offset  # bytes prepended to the zip (self-extracting archives)
-    if concat < 0 or cd_size > file_size:
-        raise ArchiveRejected(400, "corrupt zip archive: central directory outside the file")
     return int(entries), int(cd_offset + concat), int(cd_size)
 
 
@@ -278,6 +276,8 @@ def _check_zip(path: Path, col: _Collector) -> None:
         entries, offset, cd_size = _zip_directory(fh, size)
         if entries > col.limits.max_members:
             raise ArchiveRejected(413, f"archive has more than {col.limits.max_members} files ({entries} entries in its central directory)")
+        if offset < 0 or cd_size > size or offset + cd_size > size:
+            raise ArchiveRejected(400, "corrupt zip archive: central directory outside the file")
         col.add_header_bytes(cd_size)
         for name, usize, csize, mode, is_dir in _zip_entries(fh, entries, offset, cd_size):
             if not col.check_name(name):

@@ -205,3 +205,42 @@ def test_tar_reader_itself_reads_an_uncompressed_tar(dump, tmp_path):
     finally:
         r.close()
     assert zipfile.is_zipfile(arch)  # why open_submission picks the zip reader
+
+
+def test_header_check_refuses_before_allocating():
+    """A 1 KB npz declaring 20M×7 float64 is refused from its header: nothing near 1 GB is allocated."""
+    import struct
+    import tracemalloc
+    import zipfile
+
+    from evaluator.submission import ArrayLimits, ArrayRefused, read_npy_header
+
+    def npz(shape, descr="<f8", data=b""):
+        text = "{'descr': %r, 'fortran_order': False, 'shape': %r, }" % (descr, shape)
+        body = text.encode() + b" " * ((64 - (11 + len(text)) % 64) % 64) + b"\n"
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as zf:
+            zf.writestr("arr_0.npy", b"\x93NUMPY\x01\x00" + struct.pack("<H", len(body)) + body + data)
+        return buf.getvalue()
+
+    tracemalloc.start()
+    try:
+        for loader in (read_npy_header, load_npz_array):
+            with pytest.raises(ArrayRefused) as exc:
+                loader(npz((20_000_000, 7)), "big.npz", ArrayLimits())
+            assert exc.value.code == "too_many_rows" and str(exc.value).startswith("big.npz:")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20
+    cases = {
+        "not_2d": npz((7,)), "too_few_columns": npz((3, 6)), "too_many_columns": npz((3, 65)),
+        "non_numeric": npz((3, 7), "<i8"), "bad_header": npz((-1, 7)),
+    }
+    for code, data in cases.items():
+        with pytest.raises(ArrayRefused) as exc:
+            read_npy_header(data, "m.npz")
+        assert exc.value.code == code, (code, str(exc.value))
+    head = read_npy_header(npz((3, 7), "<f4", bytes(84)), "ok.npz")
+    assert (head.shape, head.dtype, head.data_bytes) == ((3, 7), "<f4", 84)
+    assert load_npz_array(npz((3, 7), "<f4", bytes(84)), "ok.npz", ArrayLimits()).shape == (3, 7)

@@ -59,12 +59,13 @@ def case(request: pytest.FixtureRequest, stack: Stack, figures: Figures) -> Iter
         worker = stack.worker
         groups["worker"] = lambda: [worker.pid, *worker.children()]
     meter = Meter(groups)
-    stack.statuses = []
+    stack.statuses, stack.expected_5xx = [], []
     meter.start()
     yield stack
     growth = meter.stop()
-    figures.add(request.node.nodeid.split("::", 1)[-1], growth, list(stack.statuses))
-    assert not [s for s in stack.statuses if s >= 500], f"5xx responses: {stack.statuses}"
+    figures.add(request.node.nodeid.split("::", 1)[-1], growth, list(stack.statuses), list(stack.expected_5xx))
+    unexpected = figures.cases[-1]["unexpected_5xx"]
+    assert not unexpected, f"5xx responses: {stack.statuses}"
     assert growth["server"] <= SERVER_BOUND_MIB, f"server grew {growth['server']} MiB"
     assert growth.get("worker", 0) <= WORKER_BOUND_MIB, f"worker grew {growth['worker']} MiB"
     assert stack.leftovers() == []

@@ -78,15 +78,22 @@ class Meter:
 class Figures:
     cases: list[dict[str, Any]] = field(default_factory=list)
 
-    def add(self, name: str, growth: dict[str, float], statuses: list[int]) -> None:
-        self.cases.append({"case": name, **growth, "statuses": statuses})
+    def add(self, name: str, growth: dict[str, float], statuses: list[int], expected_5xx: list[int] | None = None) -> None:
+        unexpected = list(statuses)
+        for code in expected_5xx or []:
+            if code in unexpected:
+                unexpected.remove(code)
+        self.cases.append({"case": name, **growth, "statuses": statuses,
+                           "unexpected_5xx": [c for c in unexpected if c >= 500]})
 
     def summary(self) -> dict[str, Any]:
         return {
             "cases": len(self.cases),
             "max_server_growth_mib": max((c.get("server", 0) for c in self.cases), default=0),
             "max_worker_growth_mib": max((c.get("worker", 0) for c in self.cases), default=0),
-            "responses_5xx": sum(1 for c in self.cases for s in c["statuses"] if s >= 500),
+            "responses_5xx": sum(len(c.get("unexpected_5xx", [])) for c in self.cases),
+            "requested_503": sum(1 for c in self.cases for s in c["statuses"] if s >= 500) - sum(
+                len(c.get("unexpected_5xx", [])) for c in self.cases),
         }
 
     def write(self) -> None:
@@ -165,6 +172,7 @@ class Stack:
     tokens: dict[str, str]
     tmp: Path
     statuses: list[int] = field(default_factory=list)
+    expected_5xx: list[int] = field(default_factory=list)  # a case that asks for a 503 (locked database) says so
 
     @property
     def url(self) -> str:

@@ -35,7 +35,7 @@ def _unit_rows(n: int, cols: int = 7, dtype: str = "<f4") -> np.ndarray:
     a = np.zeros((n, cols), dtype=dtype)
     a[:, 0] = np.linspace(0.9, 0.1, n)
     a[:, 3] = 1.0
-    a[:, 6] = 0.5
+    a[:, min(6, cols - 1)] = 0.5
     return a
 
 
@@ -147,11 +147,11 @@ def test_not_an_archive(case: Stack) -> None:
 
 
 def test_twenty_thousand_entries_within_limits_stay_bounded(case: Stack) -> None:
-    members = {f"junk/{i:05d}.txt": b"" for i in range(20_000)}
+    members = {f"junk{i:05d}.txt": b"" for i in range(20_000)}
     r = case.upload(H.zip_of(members), who="carol")
     assert r.status_code == 202, r.text
     status, reason = case.wait_status(r.json()["id"], {"failed", "finished"})
-    assert status == "failed" and "junk/00000.txt" in reason, reason
+    assert status == "failed" and "junk00000.txt" in reason, reason
 
 
 # --------------------------------------------------------------------------------- slow / oversized
@@ -259,6 +259,7 @@ def test_locked_database_gives_503_with_retry_after_quickly(case: Stack) -> None
     finally:
         holder.execute("ROLLBACK")
         holder.close()
+    case.expected_5xx.append(503)  # the one 5xx this suite asks for
     assert r.status_code == 503 and int(r.headers["retry-after"]) >= 1, r.text
     assert took < case.settings.db_busy_timeout + 5
 
@@ -269,14 +270,18 @@ def test_stale_partial_uploads_are_swept_at_start(case: Stack) -> None:
 
 
 # ------------------------------------------------------------------------ reuse, CSV, the 3-D view
+ARCHIVES: dict[str, bytes] = {}  # the exact bytes of the finished evaluations (zip entries carry timestamps)
+
+
 @pytest.fixture(scope="module")
 def finished(stack: Stack, good_members: dict[str, bytes]) -> dict[str, int]:
-    """Three finished evaluations of the same bytes' family: alice private, carol public (CSV
-    formula method name), dave public then hidden by the admin."""
+    """Three finished evaluations: alice private, carol public (CSV formula method name), dave
+    public then hidden by the admin; their archives' bytes are kept in :data:`ARCHIVES`."""
     ids = {}
     for who, public, method, extra in (("alice", False, "private one", b""), ("carol", True, "=HYPERLINK(\"x\")", b"c"),
                                        ("dave", True, "hidden one", b"d")):
-        data = H.zip_of({**good_members, "README.txt": b"readme " + extra}) if extra else H.zip_of(good_members)
+        data = H.zip_of({**good_members, "test_seen/.note": b"note " + extra}) if extra else H.zip_of(good_members)
+        ARCHIVES[who] = data
         r = stack.upload(data, who=who, method_name=method, is_public=str(public).lower())
         assert r.status_code == 202, r.text
         ids[who] = r.json()["id"]
@@ -289,18 +294,17 @@ def finished(stack: Stack, good_members: dict[str, bytes]) -> dict[str, int]:
 
 
 def test_private_evaluation_is_not_reused_nor_revealed(case: Stack, finished: dict[str, int], good_members) -> None:  # type: ignore[no-untyped-def]
-    r = case.upload(H.zip_of(good_members), who="bob", method_name="copycat")
-    assert r.status_code == 202 and r.json()["reused_from"] is None, r.text
+    r = case.upload(ARCHIVES["alice"], who="bob", method_name="copycat")
+    assert r.status_code == 202 and r.json()["reused_from"] is None and "reused" not in r.json()["message"], r.text
     sid = r.json()["id"]
     anon = case.request("GET", f"/api/v1/submissions/{sid}").json()
-    assert anon["reused_from"] is None and str(finished["alice"]) not in str(anon.get("events"))
+    assert anon["reused_from"] is None and not any("reused" in (e["reason"] or "") for e in anon["events"])
     case.request("POST", f"/api/v1/submissions/{sid}/cancel", "bob")
     case.wait_status(sid, {"cancelled", "failed", "finished"})
 
 
 def test_hidden_evaluation_does_not_come_back_under_a_new_owner(case: Stack, finished: dict[str, int], good_members) -> None:  # type: ignore[no-untyped-def]
-    data = H.zip_of({**good_members, "README.txt": b"readme d"})
-    r = case.upload(data, who="bob", method_name="resurrected")
+    r = case.upload(ARCHIVES["dave"], who="bob", method_name="resurrected")
     assert r.status_code == 202 and r.json()["reused_from"] is None, r.text
     case.request("POST", f"/api/v1/submissions/{r.json()['id']}/cancel", "bob")
     board = case.request("GET", "/api/v1/leaderboards/tiny").json()
@@ -308,8 +312,7 @@ def test_hidden_evaluation_does_not_come_back_under_a_new_owner(case: Stack, fin
 
 
 def test_public_evaluation_is_reused(case: Stack, finished: dict[str, int], good_members) -> None:  # type: ignore[no-untyped-def]
-    data = H.zip_of({**good_members, "README.txt": b"readme c"})
-    r = case.upload(data, who="bob", method_name="same bytes as carol", is_public="false")
+    r = case.upload(ARCHIVES["carol"], who="bob", method_name="same bytes as carol", is_public="false")
     assert r.status_code == 202 and r.json()["reused_from"] == finished["carol"], r.text
 
 
