@@ -225,6 +225,7 @@ def test_trickling_upload_below_the_minimum_rate_is_cut_off(case: Stack) -> None
         try:
             out += s.recv(65536)
             if out:
+                out += _read_all(s, 10)[0]  # the rest of the response, then the server closes
                 break
         except (TimeoutError, socket.timeout):
             pass
