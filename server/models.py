@@ -217,11 +217,20 @@ class SplitResult(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
 
 
+#: ``SceneAttempt.scene_id`` of the validation step and of the aggregation step of a run
+VALIDATION_STEP = -1
+AGGREGATION_STEP = -2
+
+
 class SceneAttempt(Base):
-    """Scoring attempts of one scene of a run that started and never ended: a worker process that
-    dies while scoring (SIGKILL, out of memory, a crash) leaves its attempt here. Every ending the
+    """Attempts at one step of a run that started and never ended: a worker process that dies
+    while working (SIGKILL, out of memory, a crash) leaves its attempt here. Every ending the
     worker sees (success, failure, cancellation, retry) takes it back, so a scene that kills its
-    worker every time is caught after ``Settings.max_scene_crashes`` re-deliveries."""
+    worker every time is caught after ``Settings.max_scene_crashes`` re-deliveries.
+
+    ``scene_id`` is a scene, or :data:`VALIDATION_STEP` / :data:`AGGREGATION_STEP`. While an
+    attempt runs, ``lease_until`` (UTC) is pushed forward every ``Settings.lease_renew_seconds``;
+    the periodic sweep re-queues a step whose lease ran out (its worker is gone) and clears it."""
 
     __tablename__ = "scene_attempts"
 
@@ -230,10 +239,12 @@ class SceneAttempt(Base):
     scene_id: Mapped[int] = mapped_column(Integer, primary_key=True)
     unfinished: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+    lease_until: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    holder: Mapped[str | None] = mapped_column(String(200), nullable=True)  # host:pid of the last attempt
 
 
 __all__ = [
     "ACTIVE_STATUSES", "ApiToken", "Base", "Benchmark", "DETAIL_LEVELS", "RESULT_SPLITS",
-    "STATUSES", "SceneAttempt", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
+    "AGGREGATION_STEP", "STATUSES", "SceneAttempt", "VALIDATION_STEP", "SceneResult", "SplitResult", "Submission", "SubmissionEvent", "TERMINAL_STATUSES",
     "UTCDateTime", "User", "utcnow",
 ]

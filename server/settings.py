@@ -46,7 +46,21 @@ class Settings(BaseSettings):
     stuck_after_seconds: int = Field(1800, gt=0)
     # a scene whose scoring killed the worker this many times fails its submission (poison task)
     max_scene_crashes: int = Field(3, ge=1)
-    reaper_interval: int = Field(60, gt=0)
+    # the same for validation (a submission whose validation keeps getting OOM-killed fails)
+    max_validation_crashes: int = Field(3, ge=1)
+    # the periodic sweep (expired leases, broker data loss, the stuck-submission reaper), seconds
+    reaper_interval: int = Field(10, gt=0)
+    # every running attempt (validation, scene, aggregation) holds a lease renewed every
+    # lease_renew_seconds; the sweep re-queues attempts whose lease ran out (worker gone).
+    # Detection after a worker death <= lease_seconds + reaper_interval (25 s by default).
+    lease_seconds: float = Field(15.0, gt=0)
+    lease_renew_seconds: float = Field(5.0, gt=0)
+    # transient database errors (locked, read-only, restarting) are retried in place with
+    # backoff for up to this long before the task itself is retried
+    db_retry_seconds: float = Field(60.0, ge=0)
+    # task-level retries of transient errors: backoff 1 s doubling up to this cap, this many times
+    transient_retry_max_backoff: float = Field(30.0, gt=0)
+    transient_max_retries: int = Field(40, ge=0)
 
     # accounts
     token_expiry_days: int = Field(365, gt=0)
@@ -60,6 +74,8 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{(Path(self.data_dir) / 'suctionboard.db').as_posix()}"
         if self.storage_dir is None:
             self.storage_dir = Path(self.data_dir) / "archives"
+        if self.lease_renew_seconds >= self.lease_seconds:
+            raise ValueError("lease_renew_seconds must be shorter than lease_seconds")
         return self
 
     @property

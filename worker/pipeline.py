@@ -15,29 +15,127 @@ scene to finish triggers aggregation without a chord callback that a dead worker
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import logging
 import math
+import os
+import random
+import socket
+import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from server.db import session_scope
-from server.models import TERMINAL_STATUSES, Benchmark, SceneResult, Submission
+from server.models import AGGREGATION_STEP, TERMINAL_STATUSES, VALIDATION_STEP, Benchmark, SceneResult, Submission, utcnow
 from server.settings import Settings
 from server.states import transition
 from worker import results
 from worker.cache import process_cache
-from worker.errors import TRANSIENT_ERRORS, PermanentFailure, Stop
+from worker.errors import TRANSIENT_ERRORS, PermanentFailure, Stop, SubmissionFailed, TransientStepError, is_transient
 
-__all__ = ["Job", "Plan", "PermanentFailure", "Stop", "fail", "finish", "prepare", "score"]
+__all__ = ["Job", "Plan", "PermanentFailure", "Stop", "SubmissionFailed", "fail", "finish", "prepare", "score"]
 
 log = logging.getLogger(__name__)
 
 #: seconds between heartbeat / cancellation checks while a scene is being scored
 HEARTBEAT_EVERY_S = 5.0
+
+T = TypeVar("T")
+
+
+def with_db_retry(settings: Settings, fn: Callable[[], T], what: str) -> T:
+    """``fn()`` (one database transaction), retried in place on transient errors (locked,
+    read-only, restarting) with backoff 0.5 s … 5 s for up to ``settings.db_retry_seconds``;
+    the last transient error is raised after that, any other error at once."""
+    deadline = time.monotonic() + settings.db_retry_seconds
+    delay = 0.5
+    while True:
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - re-raised unless transient
+            if not is_transient(exc) or time.monotonic() + delay > deadline:
+                raise
+            log.warning("%s: transient database error, retrying in %.1f s: %s", what, delay,
+                        str(exc).splitlines()[0][:200])
+            time.sleep(delay * random.uniform(0.8, 1.0))
+            delay = min(delay * 2, 5.0)
+
+
+def holder_name() -> str:
+    """``host:pid`` of this process (recorded on the attempts it holds)."""
+    return f"{socket.gethostname()}:{os.getpid()}"[:200]
+
+
+def lease_deadline(settings: Settings) -> dt.datetime:
+    """End of a lease taken or renewed now (UTC)."""
+    return utcnow() + dt.timedelta(seconds=settings.lease_seconds)
+
+
+class Attempt:
+    """One attempt at a step (scene id, ``VALIDATION_STEP`` or ``AGGREGATION_STEP``) of a run.
+
+    Begin it inside the caller's locked transaction (:meth:`begin`); while the work runs
+    (:meth:`running`) a thread renews its lease every ``lease_renew_seconds``, so the sweep sees
+    a live attempt and re-queues the step only once its worker is gone. Release it in the
+    caller's final transaction (:meth:`release_in`, then set ``released``); any other ending
+    releases it in a transaction of its own, and if the database is away then, raises
+    :class:`TransientStepError` so the task's retry takes it back (never counted as a crash).
+    """
+
+    def __init__(self, settings: Settings, submission_id: int, run: int, step: int) -> None:
+        self.settings, self.submission_id, self.run, self.step = settings, submission_id, run, step
+        self.released = False
+        self._stop = threading.Event()
+
+    def begin(self, session: Any) -> None:
+        results.begin_attempt(session, self.submission_id, self.run, self.step,
+                              lease_until=lease_deadline(self.settings), holder=holder_name())
+
+    def release_in(self, session: Any) -> None:
+        results.end_attempt(session, self.submission_id, self.run, self.step)
+
+    def _renew_loop(self) -> None:
+        while not self._stop.wait(self.settings.lease_renew_seconds):
+            try:
+                with session_scope(self.settings) as s:
+                    results.renew_lease(s, self.submission_id, self.run, self.step, lease_deadline(self.settings))
+            except Exception as exc:  # noqa: BLE001 - a hiccup: the next renewal tries again
+                log.warning("submission %s run %s: lease of step %s not renewed: %s", self.submission_id,
+                            self.run, self.step, str(exc).splitlines()[0][:200])
+
+    @contextmanager
+    def running(self) -> Iterator["Attempt"]:
+        renewer = threading.Thread(target=self._renew_loop, name=f"lease-{self.submission_id}-{self.step}",
+                                   daemon=True)
+        renewer.start()
+        try:
+            yield self
+        except BaseException as exc:
+            self._stop.set()
+            renewer.join()
+            if not self.released:
+                self._release_alone(exc)
+            raise
+        else:
+            self._stop.set()
+            renewer.join()
+            if not self.released:
+                self._release_alone(None)
+
+    def _release_alone(self, cause: BaseException | None) -> None:
+        try:
+            _end_scene_attempt(self.settings, self.submission_id, self.run, self.step)
+        except Exception as exc:  # noqa: BLE001
+            if is_transient(exc):
+                raise TransientStepError(self.step, exc) from (cause or exc)
+            raise
+        self.released = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,39 +243,73 @@ def _validation_reason(report: Any) -> str:
     return f"validation failed ({total} problem(s) in {len(errors)} kind(s)): {line}"[:2000]
 
 
-def prepare(settings: Settings, submission_id: int, run: int) -> Plan:
-    """Validate the stored archive (uploaded/validating) or plan the missing scenes (queued/running)."""
-    with session_scope(settings) as s:
-        sub = _current(s, submission_id, run, {"uploaded", "validating", "queued", "running"})
-        if sub is None:
-            return Plan([])
-        if sub.status in ("queued", "running"):  # re-delivery or re-queue: only what is missing
-            job = _job(settings, s, sub)
-            done = results.scene_ids_done(s, submission_id, run)
-            missing = [sid for sid in job.scene_ids if sid not in done]
-            return Plan(missing, aggregate=not missing and sub.status == "running")
-        if sub.status == "uploaded":
-            transition(s, sub, "validating")
-        try:
-            job = _job(settings, s, sub)
-        except PermanentFailure as exc:
-            transition(s, sub, "failed", str(exc))
-            return Plan([])
+def prepare(settings: Settings, submission_id: int, run: int, release: int | None = None) -> Plan:
+    """Validate the stored archive (uploaded/validating) or plan the missing scenes (queued/running).
 
-    report = _run_validator(settings, job)
+    Validation is an attempt like a scene's (lease, counted, taken back however it ends in
+    Python): after ``settings.max_validation_crashes`` validations that killed their process the
+    submission fails (:class:`SubmissionFailed`). ``release``: see :func:`score`.
+    """
+    attempt = Attempt(settings, submission_id, run, VALIDATION_STEP)
 
-    with session_scope(settings) as s:
-        sub = _current(s, submission_id, run, {"validating"})
-        if sub is None:
-            return Plan([])
-        sub.validation_report = jsonable(report.to_dict())
-        if not report.ok:
-            transition(s, sub, "failed", _validation_reason(report))
-            return Plan([])
-        sub.progress_total = len(job.scenes)
-        sub.progress_done = results.count_scene_results(s, submission_id, run)
-        transition(s, sub, "queued")
-        return Plan(job.scene_ids)
+    def begin() -> Plan | Job | str:
+        with session_scope(settings) as s:
+            sub = _current(s, submission_id, run, {"uploaded", "validating", "queued", "running"})
+            if release is not None:
+                results.end_attempt(s, submission_id, run, release)
+            if sub is None:
+                return Plan([])
+            if sub.status in ("queued", "running"):  # re-delivery or re-queue: only what is missing
+                job = _job(settings, s, sub)
+                done = results.scene_ids_done(s, submission_id, run)
+                missing = [sid for sid in job.scene_ids if sid not in done]
+                return Plan(missing, aggregate=not missing and sub.status == "running")
+            crashes = results.attempts_unfinished(s, submission_id, run, VALIDATION_STEP)
+            if crashes >= settings.max_validation_crashes:
+                reason = _interrupted("validation was", crashes)
+                transition(s, sub, "failed", reason)
+                return reason
+            if sub.status == "uploaded":
+                transition(s, sub, "validating")
+            try:
+                job = _job(settings, s, sub)
+            except PermanentFailure as exc:
+                transition(s, sub, "failed", str(exc))
+                return str(exc)
+            attempt.begin(s)
+            return job
+
+    started = with_db_retry(settings, begin, f"submission {submission_id} run {run}: validation start")
+    if isinstance(started, Plan):
+        return started
+    if isinstance(started, str):
+        raise SubmissionFailed(started)
+    job = started
+
+    with attempt.running():
+        report = _run_validator(settings, job)
+
+        def write() -> Plan | str:
+            with session_scope(settings) as s:
+                sub = _current(s, submission_id, run, {"validating"})
+                attempt.release_in(s)
+                if sub is None:
+                    return Plan([])
+                sub.validation_report = jsonable(report.to_dict())
+                if not report.ok:
+                    reason = _validation_reason(report)
+                    transition(s, sub, "failed", reason)
+                    return reason
+                sub.progress_total = len(job.scenes)
+                sub.progress_done = results.count_scene_results(s, submission_id, run)
+                transition(s, sub, "queued")
+                return Plan(job.scene_ids)
+
+        outcome = with_db_retry(settings, write, f"submission {submission_id} run {run}: validation result")
+        attempt.released = True
+    if isinstance(outcome, str):
+        raise SubmissionFailed(outcome)
+    return outcome
 
 
 def _run_validator(settings: Settings, job: Job) -> Any:
@@ -202,64 +334,87 @@ def _run_validator(settings: Settings, job: Job) -> Any:
 # score: one scene
 # --------------------------------------------------------------------------------------------
 
-def score(settings: Settings, submission_id: int, run: int, scene_id: int) -> bool:
+def _interrupted(what: str, crashes: int) -> str:
+    return (f"{what} interrupted {crashes} times without finishing (the worker process was killed, "
+            "ran out of memory or crashed); not retried")
+
+
+def score(settings: Settings, submission_id: int, run: int, scene_id: int, release: int | None = None) -> bool:
     """Score one scene and upsert its row. Returns True when every scene of the run has a row.
 
-    The attempt is recorded (committed) before the scoring starts and taken back however the
-    scoring ends in Python; attempts left behind are worker deaths. At
-    ``settings.max_scene_crashes`` of them the scene is not tried again: the submission fails
-    with that reason instead of being re-delivered forever.
+    The attempt is recorded (committed, with a lease) before the scoring starts and taken back
+    however the scoring ends in Python (in the same transaction as the result row on success);
+    attempts left behind are worker deaths. At ``settings.max_scene_crashes`` of them the scene
+    is not tried again: the submission fails with that reason (:class:`SubmissionFailed`).
+    ``release`` is a step whose previous attempt ended but could not be recorded (a retry after
+    a database hiccup): it is taken back first.
     """
-    with session_scope(settings) as s:
-        sub = _current(s, submission_id, run, {"queued", "running"})
-        if sub is None:
-            return False
-        job = _job(settings, s, sub)
-        if scene_id not in job.scenes:
-            return False
-        already = scene_id in results.scene_ids_done(s, submission_id, run)
-        if not already:
-            crashes = results.scene_attempts_unfinished(s, submission_id, run, scene_id)
-            if crashes >= settings.max_scene_crashes:
-                transition(s, sub, "failed",
-                           f"scene {scene_id}: scoring was interrupted {crashes} times without finishing "
-                           "(the worker process was killed, ran out of memory or crashed); not retried")
-                log.error("submission %s run %s: scene %s interrupted %s times, failing it",
-                          submission_id, run, scene_id, crashes)
-                return False
-            results.begin_scene_attempt(s, submission_id, run, scene_id)
-        if sub.status == "queued":
-            transition(s, sub, "running")
+    attempt = Attempt(settings, submission_id, run, scene_id)
+
+    def begin() -> tuple[Job, bool, str | None] | None:
+        with session_scope(settings) as s:
+            sub = _current(s, submission_id, run, {"queued", "running"})
+            if release is not None:
+                results.end_attempt(s, submission_id, run, release)
+            if sub is None:
+                return None
+            job = _job(settings, s, sub)
+            if scene_id not in job.scenes:
+                return None
+            already = scene_id in results.scene_ids_done(s, submission_id, run)
+            if not already:
+                crashes = results.attempts_unfinished(s, submission_id, run, scene_id)
+                if crashes >= settings.max_scene_crashes:
+                    reason = _interrupted(f"scene {scene_id}: scoring was", crashes)
+                    transition(s, sub, "failed", reason)
+                    log.error("submission %s run %s: %s", submission_id, run, reason)
+                    return job, already, reason
+                attempt.begin(s)
+            if sub.status == "queued":
+                transition(s, sub, "running")
+            return job, already, None
+
+    started = with_db_retry(settings, begin, f"submission {submission_id} run {run}: scene {scene_id} start")
+    if started is None:
+        return False
+    job, already, failed = started
+    if failed is not None:
+        raise SubmissionFailed(failed)
 
     if not already:
-        try:
+        with attempt.running():
             res, metrics, breakdown = _score_scene(settings, job, scene_id)
-        finally:  # any ending Python sees (including errors and retries) is not a crash
-            _end_scene_attempt(settings, submission_id, run, scene_id)
-        with session_scope(settings) as s:
-            sub = _current(s, submission_id, run, {"running"})
-            if sub is None:
-                return False
-            results.upsert_scene_result(
-                s, submission_id=submission_id, run=run, scene_id=scene_id, split=job.scenes[scene_id],
-                evaluator_version=_evaluator_version(), res=res, metrics=metrics, breakdown=breakdown,
-            )
-            s.flush()
-            done = results.count_scene_results(s, submission_id, run)
-            sub.progress_done = done
-            return done >= len(job.scenes)
+
+            def write() -> bool:
+                with session_scope(settings) as s:
+                    sub = _current(s, submission_id, run, {"running"})
+                    attempt.release_in(s)
+                    if sub is None:
+                        return False
+                    results.upsert_scene_result(
+                        s, submission_id=submission_id, run=run, scene_id=scene_id, split=job.scenes[scene_id],
+                        evaluator_version=_evaluator_version(), res=res, metrics=metrics, breakdown=breakdown,
+                    )
+                    s.flush()
+                    done = results.count_scene_results(s, submission_id, run)
+                    sub.progress_done = done
+                    return done >= len(job.scenes)
+
+            complete = with_db_retry(settings, write, f"submission {submission_id} run {run}: scene {scene_id} result")
+            attempt.released = True
+            return complete
 
     with session_scope(settings) as s:
         return results.count_scene_results(s, submission_id, run) >= len(job.scenes)
 
 
-def _end_scene_attempt(settings: Settings, submission_id: int, run: int, scene_id: int) -> None:
-    try:
+def _end_scene_attempt(settings: Settings, submission_id: int, run: int, step: int) -> None:
+    """Record the end of an attempt in its own transaction (retried in place on hiccups)."""
+    def end() -> None:
         with session_scope(settings) as s:
-            results.end_scene_attempt(s, submission_id, run, scene_id)
-    except TRANSIENT_ERRORS:  # the database is away: the attempt stays counted (logged, not raised)
-        log.warning("submission %s run %s: could not record the end of scene %s's attempt",
-                    submission_id, run, scene_id)
+            results.end_attempt(s, submission_id, run, step)
+
+    with_db_retry(settings, end, f"submission {submission_id} run {run}: end of step {step}")
 
 
 def _evaluator_version() -> str:
@@ -281,9 +436,17 @@ class _Watchdog:
         if time.monotonic() - self.last < self.every:
             return
         self.last = time.monotonic()
-        with session_scope(self.settings) as s:
-            if _current(s, self.submission_id, self.run, self.statuses) is None:
-                raise Stop()
+        try:
+            with session_scope(self.settings) as s:
+                current = _current(s, self.submission_id, self.run, self.statuses)
+        except Exception as exc:  # noqa: BLE001 - a database hiccup must not abort the work
+            if not is_transient(exc):
+                raise
+            log.warning("submission %s run %s: status check skipped: %s", self.submission_id, self.run,
+                        str(exc).splitlines()[0][:200])
+            return
+        if current is None:
+            raise Stop()
 
 
 def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarray, dict[str, float], dict[str, Any]]:
@@ -330,21 +493,52 @@ def _sum_failures(rows: list[SceneResult]) -> dict[str, int]:
     return total
 
 
-def finish(settings: Settings, submission_id: int, run: int) -> bool:
-    """Aggregate a run whose scene rows are all present and mark it finished (idempotent)."""
+def finish(settings: Settings, submission_id: int, run: int, release: int | None = None) -> bool:
+    """Aggregate a run whose scene rows are all present and mark it finished (idempotent).
+
+    Aggregation is an attempt (``AGGREGATION_STEP``) with a lease like a scene's, so a worker
+    that dies while aggregating is noticed by the sweep; after ``max_scene_crashes`` deaths the
+    submission fails (:class:`SubmissionFailed`). ``release``: see :func:`score`.
+    """
+    attempt = Attempt(settings, submission_id, run, AGGREGATION_STEP)
+
+    def begin() -> tuple[Job, list[SceneResult]] | str | None:
+        with session_scope(settings) as s:
+            sub = _current(s, submission_id, run, {"running"})
+            if release is not None:
+                results.end_attempt(s, submission_id, run, release)
+            if sub is None:
+                return None
+            job = _job(settings, s, sub)
+            rows = results.scene_results(s, submission_id, run)
+            if {r.scene_id for r in rows} != set(job.scenes):
+                return None
+            crashes = results.attempts_unfinished(s, submission_id, run, AGGREGATION_STEP)
+            if crashes >= settings.max_scene_crashes:
+                reason = _interrupted("aggregation was", crashes)
+                transition(s, sub, "failed", reason)
+                return reason
+            attempt.begin(s)
+            s.flush()
+            s.expunge_all()
+            return job, rows
+
+    started = with_db_retry(settings, begin, f"submission {submission_id} run {run}: aggregation start")
+    if started is None:
+        return False
+    if isinstance(started, str):
+        raise SubmissionFailed(started)
+    job, rows = started
+    with attempt.running():
+        return _aggregate(settings, attempt, job, rows)
+
+
+def _aggregate(settings: Settings, attempt: Attempt, job: Job, rows: list[SceneResult]) -> bool:
     from evaluator.aggregate import bootstrap_ci, summarize
     from evaluator.dataset import Manifest
     from evaluator.protocol import PROTOCOL_ID
 
-    with session_scope(settings) as s:
-        sub = s.get(Submission, submission_id)
-        if sub is None or sub.run != run or sub.status != "running":
-            return False
-        job = _job(settings, s, sub)
-        rows = results.scene_results(s, submission_id, run)
-        if {r.scene_id for r in rows} != set(job.scenes):
-            return False
-        s.expunge_all()
+    submission_id, run = job.submission_id, job.run
 
     scene_ids = [r.scene_id for r in rows]
     res = np.stack([results.decode_res(r.res) for r in rows])  # (S, V, 50, 4)
@@ -367,17 +561,24 @@ def finish(settings: Settings, submission_id: int, run: int) -> bool:
         }
 
     version = _evaluator_version()
-    with session_scope(settings) as s:
-        sub = _current(s, submission_id, run, {"running"})
-        if sub is None:
-            return False
-        for split, values in per_split.items():
-            results.upsert_split_result(s, submission_id=submission_id, run=run, split=split,
-                                        evaluator_version=version, **values)
-        sub.summary = {"overall": summary["overall"], "per_split": summary["per_split"]}
-        sub.evaluator_version = version
-        sub.protocol_id = PROTOCOL_ID
-        sub.gt_sha256 = job.gt_sha256
-        sub.progress_done = len(rows)
-        transition(s, sub, "finished")
-        return True
+
+    def write() -> bool:
+        with session_scope(settings) as s:
+            sub = _current(s, submission_id, run, {"running"})
+            attempt.release_in(s)
+            if sub is None:
+                return False
+            for split, values in per_split.items():
+                results.upsert_split_result(s, submission_id=submission_id, run=run, split=split,
+                                            evaluator_version=version, **values)
+            sub.summary = {"overall": summary["overall"], "per_split": summary["per_split"]}
+            sub.evaluator_version = version
+            sub.protocol_id = PROTOCOL_ID
+            sub.gt_sha256 = job.gt_sha256
+            sub.progress_done = len(rows)
+            transition(s, sub, "finished")
+            return True
+
+    done = with_db_retry(settings, write, f"submission {submission_id} run {run}: aggregation result")
+    attempt.released = True
+    return done

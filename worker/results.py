@@ -8,6 +8,7 @@ are never touched: a rerun writes rows with the new run number and the old ones 
 
 from __future__ import annotations
 
+import datetime as dt
 import io
 from collections.abc import Mapping
 from typing import Any
@@ -51,30 +52,84 @@ def lock_submission(session: Session, submission_id: int) -> Submission | None:
     ).scalar_one()
 
 
-def scene_attempts_unfinished(session: Session, submission_id: int, run: int, scene_id: int) -> int:
-    """Attempts at scoring this scene that started and never ended (worker deaths)."""
-    row = session.get(SceneAttempt, (submission_id, run, scene_id))
+def attempts_unfinished(session: Session, submission_id: int, run: int, step: int) -> int:
+    """Attempts at this step (scene id, or ``VALIDATION_STEP`` / ``AGGREGATION_STEP``) that started
+    and never ended (worker deaths)."""
+    row = session.get(SceneAttempt, (submission_id, run, step))
     return int(row.unfinished) if row is not None else 0
 
 
-def begin_scene_attempt(session: Session, submission_id: int, run: int, scene_id: int) -> None:
-    """Count an attempt as started. Call with the submission locked (:func:`lock_submission`):
-    the lock serialises the get-or-create."""
-    row = session.get(SceneAttempt, (submission_id, run, scene_id))
+def begin_attempt(session: Session, submission_id: int, run: int, step: int,
+                  lease_until: dt.datetime | None = None, holder: str | None = None) -> None:
+    """Count an attempt as started and give it a lease until ``lease_until`` (UTC). Call with the
+    submission locked (:func:`lock_submission`): the lock serialises the get-or-create."""
+    row = session.get(SceneAttempt, (submission_id, run, step))
     if row is None:
-        session.add(SceneAttempt(submission_id=submission_id, run=run, scene_id=scene_id, unfinished=1))
+        session.add(SceneAttempt(submission_id=submission_id, run=run, scene_id=step, unfinished=1,
+                                 lease_until=lease_until, holder=holder))
     else:
         row.unfinished = int(row.unfinished) + 1
+        row.lease_until, row.holder = lease_until, holder
 
 
-def end_scene_attempt(session: Session, submission_id: int, run: int, scene_id: int) -> None:
-    """Take back an attempt that ended in a way the worker saw (never below zero)."""
+def end_attempt(session: Session, submission_id: int, run: int, step: int) -> None:
+    """Take back an attempt that ended in a way the worker saw (never below zero); drops the lease."""
     session.execute(
         update(SceneAttempt)
         .where(SceneAttempt.submission_id == submission_id, SceneAttempt.run == run,
-               SceneAttempt.scene_id == scene_id, SceneAttempt.unfinished > 0)
-        .values(unfinished=SceneAttempt.unfinished - 1, updated_at=utcnow())
+               SceneAttempt.scene_id == step, SceneAttempt.unfinished > 0)
+        .values(unfinished=SceneAttempt.unfinished - 1, lease_until=None, updated_at=utcnow())
     )
+
+
+def renew_lease(session: Session, submission_id: int, run: int, step: int, lease_until: dt.datetime) -> bool:
+    """Push a running attempt's lease to ``lease_until``; False if no attempt is open any more."""
+    result = session.execute(
+        update(SceneAttempt)
+        .where(SceneAttempt.submission_id == submission_id, SceneAttempt.run == run,
+               SceneAttempt.scene_id == step, SceneAttempt.unfinished > 0)
+        .values(lease_until=lease_until)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(result.rowcount)
+
+
+def expired_leases(session: Session, now: dt.datetime) -> list[tuple[int, int, int]]:
+    """(submission, run, step) of open attempts whose lease ran out before ``now``."""
+    rows = session.execute(
+        select(SceneAttempt.submission_id, SceneAttempt.run, SceneAttempt.scene_id)
+        .where(SceneAttempt.unfinished > 0, SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until < now)
+        .order_by(SceneAttempt.submission_id, SceneAttempt.run, SceneAttempt.scene_id)
+    ).all()
+    return [(int(a), int(b), int(c)) for a, b, c in rows]
+
+
+def live_leases(session: Session, submission_id: int, run: int, now: dt.datetime) -> set[int]:
+    """Steps of this run whose attempt holds a lease that has not run out."""
+    return {int(step) for step in session.execute(
+        select(SceneAttempt.scene_id).where(
+            SceneAttempt.submission_id == submission_id, SceneAttempt.run == run, SceneAttempt.unfinished > 0,
+            SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until >= now)
+    ).scalars()}
+
+
+def claim_expired_lease(session: Session, submission_id: int, run: int, step: int, now: dt.datetime) -> bool:
+    """Clear an expired lease; True for exactly one caller (two sweepers never both re-queue it)."""
+    result = session.execute(
+        update(SceneAttempt)
+        .where(SceneAttempt.submission_id == submission_id, SceneAttempt.run == run,
+               SceneAttempt.scene_id == step, SceneAttempt.unfinished > 0,
+               SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until < now)
+        .values(lease_until=None)
+        .execution_options(synchronize_session=False)
+    )
+    return result.rowcount == 1
+
+
+# the names of the scene-only API (a scene's step is its id)
+scene_attempts_unfinished = attempts_unfinished
+begin_scene_attempt = begin_attempt
+end_scene_attempt = end_attempt
 
 
 def scene_ids_done(session: Session, submission_id: int, run: int) -> set[int]:

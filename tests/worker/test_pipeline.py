@@ -123,7 +123,8 @@ def test_interrupted_scene_attempts_fail_the_submission_at_the_limit(svc, tiny_z
     assert helpers.state(svc.settings, sid)["status"] == "running"
     calls = []
     monkeypatch.setattr(pipeline, "_score_scene", lambda *a: calls.append(a))
-    assert pipeline.score(svc.settings, sid, 1, scene) is False
+    with pytest.raises(pipeline.SubmissionFailed):  # the task reports a FAILURE to Celery
+        pipeline.score(svc.settings, sid, 1, scene)
     assert calls == []  # not tried again
     st = helpers.state(svc.settings, sid)
     assert st["status"] == "failed"
