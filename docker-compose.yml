@@ -1,5 +1,6 @@
-# Production-like deployment: PostgreSQL + Redis + the HTTP server + a scalable worker service.
-#   docker compose up -d --scale worker=4
+# Production-like deployment: PostgreSQL + Redis + the HTTP server + a scalable worker service
+# + ONE beat service (the periodic sweep: expired attempt leases, lost broker messages, the reaper).
+#   docker compose up -d --scale worker=4        (never scale `beat`; a second one would be harmless, but useless)
 # Datasets (the hidden test sets) live in the `datasets` volume, mounted read-only at /datasets;
 # register one with:
 #   docker compose run --rm server suctionboard admin add-benchmark --name NAME --root /datasets/NAME
@@ -52,6 +53,7 @@ services:
     build: .
     environment: *sb-env
     command: ["suctionboard", "worker", "--concurrency", "2"]
+    restart: unless-stopped
     volumes:
       - archives:/data
       - datasets:/datasets:ro
@@ -59,6 +61,19 @@ services:
       postgres: { condition: service_healthy }
       redis: { condition: service_healthy }
       server: { condition: service_started }
+
+  beat:
+    build: .
+    environment: *sb-env
+    # exactly one per deployment: sends `suctionboard.reap` every SUCTIONBOARD_REAPER_INTERVAL s
+    # (default 10); the workers run it. The workers are started WITHOUT --beat.
+    command: ["celery", "-A", "worker.app", "beat", "--loglevel", "INFO",
+              "--schedule", "/data/celerybeat-schedule"]
+    restart: unless-stopped
+    volumes:
+      - archives:/data
+    depends_on:
+      redis: { condition: service_healthy }
 
 volumes:
   pgdata:

@@ -2,10 +2,13 @@
 
 ``enqueue_submission(id, run)`` sends ``suctionboard.process_submission`` with args ``[id, run]``
 to the broker in the settings; the task id is ``submission-<id>-run-<run>`` so it can be revoked.
+Every route that enqueues goes through :func:`enqueue_or_fail`: broker down -> the submission is
+``failed`` with the reason and the route answers 503.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -15,6 +18,8 @@ from server.settings import Settings, get_settings
 PROCESS_TASK = "suctionboard.process_submission"
 
 Enqueuer = Callable[[int, int], None]
+
+log = logging.getLogger(__name__)
 
 _clients: dict[tuple[str, str | None], Any] = {}
 _lock = threading.Lock()
@@ -62,3 +67,29 @@ def revoke_submission(submission_id: int, run: int, settings: Settings | None = 
 def make_enqueuer(settings: Settings) -> Enqueuer:
     """The default enqueuer bound to ``settings`` (the API's dependency; tests may replace it)."""
     return lambda submission_id, run: enqueue_submission(submission_id, run, settings)
+
+
+def enqueue_or_fail(session: Any, submissions: list[Any], enqueue: Enqueuer) -> str | None:
+    """THE enqueue guard of upload, rerun and bulk rerun: hand each submission's current run to
+    the queue (their state already committed). If the broker refuses, that submission and every
+    one not yet sent are moved to ``failed`` with the reason (committed; an admin can rerun them)
+    and the reason is returned, for a 503; None when every one was sent."""
+    from server.states import transition
+
+    for i, sub in enumerate(submissions):
+        try:
+            enqueue(sub.id, sub.run)
+        except Exception as exc:  # noqa: BLE001 - any broker error: fail visibly instead of waiting forever
+            reason = f"could not hand the submission to the worker queue (broker unavailable): {type(exc).__name__}: {exc}"
+            log.error("enqueue of submission %s run %s failed: %s", sub.id, sub.run, exc)
+            for left in submissions[i:]:
+                transition(session, left, "failed", reason[:2000])
+            session.commit()
+            return reason
+    return None
+
+
+def unavailable_detail(submission_ids: list[int], reason: str) -> str:
+    """The 503 message naming the failed submissions."""
+    ids = ", ".join(str(i) for i in submission_ids)
+    return f"submission(s) {ids} stored but the evaluation queue is unavailable; marked failed (an admin can rerun them): {reason}"

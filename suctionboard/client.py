@@ -32,6 +32,41 @@ def _client(server: str, token: str | None):
     return httpx.Client(base_url=server.rstrip("/"), headers=headers, timeout=httpx.Timeout(60.0, read=600.0))
 
 
+#: HTTP answers worth asking again (a proxy or the server restarting); never used for the upload
+#: POST, whose 503 means "stored but failed" and is final
+RETRY_STATUSES = (502, 503, 504)
+RETRY_FIRST_S = 0.5
+RETRY_MAX_S = 10.0
+
+
+def _transport_error(exc: BaseException) -> bool:
+    import httpx
+
+    return isinstance(exc, httpx.TransportError)
+
+
+def with_retries(call, retry_for: float, *, what: str, retry_statuses: tuple[int, ...] = RETRY_STATUSES,
+                 sleep=time.sleep):
+    """``call()`` -> response, asked again on network errors (and ``retry_statuses``) with
+    backoff 0.5 s doubling to 10 s, for up to ``retry_for`` seconds; then the last error is raised
+    (or the last response returned)."""
+    deadline = time.monotonic() + retry_for
+    delay = RETRY_FIRST_S
+    while True:
+        try:
+            resp = call()
+        except Exception as exc:  # noqa: BLE001 - only network errors are retried
+            if not _transport_error(exc) or time.monotonic() + delay > deadline:
+                raise
+            print(f"warning: {what}: {type(exc).__name__}: {exc}; retrying in {delay:.1f} s", file=sys.stderr)
+        else:
+            if resp.status_code not in retry_statuses or time.monotonic() + delay > deadline:
+                return resp
+            print(f"warning: {what}: HTTP {resp.status_code}; retrying in {delay:.1f} s", file=sys.stderr)
+        sleep(delay)
+        delay = min(delay * 2, RETRY_MAX_S)
+
+
 def _check(resp) -> dict:
     if resp.status_code >= 400:
         try:
@@ -57,6 +92,12 @@ class _ProgressFile:
 
     def close(self) -> None:
         self._fh.close()
+
+    def __enter__(self) -> "_ProgressFile":
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
 
 
 def _archive_of(dump: Path, camera: str) -> tuple[Path, bool]:
@@ -115,20 +156,27 @@ def cmd_submit(args: argparse.Namespace) -> int:
                 from tqdm import tqdm
 
                 bar = tqdm(total=size, unit="B", unit_scale=True, desc="uploading")
-            fh = _ProgressFile(archive, bar)
             data = {"benchmark": args.benchmark, "camera": args.camera, "method_name": args.method,
                     "description": args.description or "", "is_public": "false" if args.private else "true"}
             if args.paper:
                 data["paper_url"] = args.paper
             if args.code:
                 data["code_url"] = args.code
+            tries = []
+
+            def post():  # a fresh stream per try (the server may have died mid-upload)
+                if bar is not None:
+                    bar.reset()
+                tries.append(1)
+                with _ProgressFile(archive, bar) as fh:
+                    return c.post(f"{API}/submissions", data=data, files={"file": (archive.name, fh, "application/zip")})
+
             try:
-                created = _check(c.post(f"{API}/submissions", data=data,
-                                        files={"file": (archive.name, fh, "application/zip")}))
+                resp = with_retries(post, args.retry_for, what="upload", retry_statuses=())
             finally:
-                fh.close()
                 if bar is not None:
                     bar.close()
+            created = _created_or_earlier_try(resp, retried=len(tries) > 1)
         finally:
             if temporary:
                 archive.unlink(missing_ok=True)
@@ -138,7 +186,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
         if not args.wait:
             print(json.dumps(created) if args.json else f"status: {args.server.rstrip('/')}{API}/submissions/{sid}")
             return 0
-        sub = _wait(c, sid, quiet=quiet, timeout=args.timeout)
+        sub = _wait(c, sid, quiet=quiet, timeout=args.timeout, retry_for=args.retry_for)
     if args.json:
         print(json.dumps(sub, indent=1))
     else:
@@ -147,12 +195,34 @@ def cmd_submit(args: argparse.Namespace) -> int:
     return 0 if sub["status"] == "finished" else 1
 
 
-def _wait(c, sid: int, *, quiet: bool, timeout: float) -> dict:
+def _created_or_earlier_try(resp, *, retried: bool) -> dict:
+    """The upload's answer. After a retry, a 409 naming the identical archive means an earlier try
+    reached the server before the connection broke: that submission is the one to follow."""
+    import re
+
+    if retried and resp.status_code == 409:
+        try:
+            detail = str(resp.json().get("detail", ""))
+        except ValueError:
+            detail = ""
+        found = re.search(r"already submitted as submission (\d+)", detail)
+        if found:
+            return {"id": int(found.group(1)), "status": "uploaded",
+                    "message": f"an earlier try of this upload was stored as submission {found.group(1)}"}
+    return _check(resp)
+
+
+def _get(c, url: str, retry_for: float) -> dict:
+    """GET ``url`` as JSON, riding out network blips and restarts for up to ``retry_for`` s."""
+    return _check(with_retries(lambda: c.get(url), retry_for, what=f"GET {url}"))
+
+
+def _wait(c, sid: int, *, quiet: bool, timeout: float, retry_for: float = 120.0) -> dict:
     bar = None
     deadline = time.monotonic() + timeout
     try:
         while True:
-            sub = _check(c.get(f"{API}/submissions/{sid}"))
+            sub = _get(c, f"{API}/submissions/{sid}", retry_for)
             prog = sub.get("progress") or {}
             if not quiet:
                 if bar is None and prog.get("total"):
@@ -175,7 +245,7 @@ def _wait(c, sid: int, *, quiet: bool, timeout: float) -> dict:
 
 def cmd_status(args: argparse.Namespace) -> int:
     with _client(args.server, args.token) as c:
-        sub = _check(c.get(f"{API}/submissions/{args.id}"))
+        sub = _get(c, f"{API}/submissions/{args.id}", args.retry_for)
     if args.json:
         print(json.dumps(sub, indent=1))
         return 0
@@ -248,6 +318,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--server", default=os.environ.get("SUCTIONBOARD_SERVER", "http://127.0.0.1:8000"))
         p.add_argument("--token", default=os.environ.get("SUCTIONBOARD_TOKEN"), required=False)
         p.add_argument("--json", action="store_true", help="machine-readable output")
+        p.add_argument("--retry-for", type=float, default=120.0, metavar="SECONDS",
+                       help="keep retrying network errors (and 502/503/504 on reads) with backoff this long")
 
     p = sub.add_parser("submit", help="validate locally, upload a submission, optionally wait for its scores")
     server_args(p)

@@ -178,7 +178,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         port = free_port(args.port)
         logs = data_dir / "logs"
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "suctionboard.cli", "worker", "--concurrency", str(args.concurrency)],
+            # --beat: this one worker also runs the periodic sweep (expired leases, lost messages)
+            [sys.executable, "-m", "suctionboard.cli", "worker", "--concurrency", str(args.concurrency), "--beat"],
             env=env, stdout=open(logs / "worker.log", "ab"), stderr=subprocess.STDOUT))
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "suctionboard.cli", "serve", "--host", args.host, "--port", str(port)],

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import JSONResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_enqueuer
 from server.models import Benchmark, Submission, User
-from server.queue import Enqueuer
+from server.queue import Enqueuer, enqueue_or_fail, unavailable_detail
 from server.schemas import BenchmarkOut, RerunOut
 from server.security import get_session, require_admin
 from server.states import start_rerun
@@ -37,7 +38,7 @@ def get_benchmark(name: str, session: Session = Depends(get_session)) -> Benchma
     return benchmark_out(benchmark_or_404(session, name))
 
 
-@router.post("/benchmarks/{name}/rerun", response_model=RerunOut, responses=errors(401, 403, 404))
+@router.post("/benchmarks/{name}/rerun", response_model=RerunOut, responses=errors(401, 403, 404, 503))
 def rerun_benchmark(
     request: Request,
     name: str,
@@ -54,12 +55,12 @@ def rerun_benchmark(
     statuses = ["finished", "failed"] if include_failed else ["finished"]
     subs = session.scalars(select(Submission).where(
         Submission.benchmark_id == bench.id, Submission.status.in_(statuses)).order_by(Submission.id)).all()
-    runs = []
     for sub in subs:
         start_rerun(session, sub, f"bulk re-evaluation of {bench.name} by {admin.name}")
-        runs.append((sub.id, sub.run))
     session.commit()
     boards_changed(request)
-    for sid, run in runs:
-        enqueue(sid, run)
-    return RerunOut(benchmark=bench.name, count=len(runs), submission_ids=[sid for sid, _ in runs])
+    ids = [sub.id for sub in subs]
+    refused = enqueue_or_fail(session, list(subs), enqueue)
+    if refused is not None:
+        return JSONResponse(status_code=503, content={"detail": unavailable_detail(ids, refused)})  # type: ignore[return-value]
+    return RerunOut(benchmark=bench.name, count=len(ids), submission_ids=ids)

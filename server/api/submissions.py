@@ -17,7 +17,7 @@ from server import access, submissions as subs_svc
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_settings, get_enqueuer
 from server.archive_checks import ArchiveLimits, ArchiveRejected, check_archive
 from server.models import TERMINAL_STATUSES, Benchmark, Submission, User, utcnow
-from server.queue import Enqueuer, revoke_submission
+from server.queue import Enqueuer, enqueue_or_fail, revoke_submission, unavailable_detail
 from server.schemas import (
     Status,
     SubmissionCreated,
@@ -168,15 +168,10 @@ async def create_submission(
         upload.discard()  # no-op once renamed
     if reusable is not None:
         boards_changed(request)
-    if reusable is None:
-        try:
-            await run_in_threadpool(enqueue, sub.id, sub.run)
-        except Exception as exc:  # noqa: BLE001 - broker down: fail visibly, keep the archive for a rerun
-            log.exception("enqueue of submission %s failed", sub.id)
-            transition(session, sub, "failed", f"could not hand the submission to the worker queue: {type(exc).__name__}")
-            session.commit()
-            return JSONResponse(status_code=503, content={
-                "detail": f"submission {sub.id} stored but the evaluation queue is unavailable; an admin can rerun it"})
+    if reusable is None:  # broker down: failed with the reason, archive kept for a rerun
+        refused = await run_in_threadpool(enqueue_or_fail, session, [sub], enqueue)
+        if refused is not None:
+            return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], refused)})
     return SubmissionCreated(id=sub.id, status=sub.status, reused_from=sub.reused_from_id,  # type: ignore[arg-type]
                              message=message, url=f"/api/v1/submissions/{sub.id}")
 
@@ -332,7 +327,7 @@ def cancel_submission(
     return subs_svc.detail(session, sub, user)
 
 
-@router.post("/submissions/{submission_id}/rerun", response_model=SubmissionOut, responses=errors(401, 403, 404, 409))
+@router.post("/submissions/{submission_id}/rerun", response_model=SubmissionOut, responses=errors(401, 403, 404, 409, 503))
 def rerun_submission(
     request: Request, submission_id: SubmissionId, admin: User = Depends(require_admin), session: Session = Depends(get_session),
     enqueue: Enqueuer = Depends(get_enqueuer),
@@ -347,5 +342,7 @@ def rerun_submission(
         raise HTTPException(409, detail=str(exc)) from None
     session.commit()
     boards_changed(request)
-    enqueue(sub.id, sub.run)
+    refused = enqueue_or_fail(session, [sub], enqueue)
+    if refused is not None:
+        return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], refused)})
     return subs_svc.detail(session, sub, admin)
