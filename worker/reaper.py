@@ -164,6 +164,26 @@ def sweep_leases(settings: Settings, enqueue_step: Callable[[int, int, int], obj
     return actions
 
 
+def aggregate_complete_runs(settings: Settings, enqueue_step: Callable[[int, int, int], object],
+                            now: dt.datetime | None = None) -> list[ReapAction]:
+    """A ``running`` run with every scene row, no live lease and no activity for a lease length
+    lost its aggregate message (its sender died right after the last row): send it again."""
+    now = now or utcnow()
+    quiet_since = now - dt.timedelta(seconds=settings.lease_seconds)
+    actions: list[ReapAction] = []
+    with session_scope(settings) as s:
+        running = s.execute(select(Submission).where(Submission.status == "running",
+                                                     Submission.progress_total > 0)).scalars().all()
+        todo = [(sub.id, sub.run) for sub in running
+                if _last_activity(sub) < quiet_since
+                and results.count_scene_results(s, sub.id, sub.run) >= sub.progress_total
+                and not results.live_leases(s, sub.id, sub.run, now)]
+    for submission_id, run in todo:
+        enqueue_step(submission_id, run, AGGREGATION_STEP)
+        actions.append(ReapAction(submission_id, run, "running", "requeued", "every scene row present: aggregate re-sent"))
+    return actions
+
+
 def requeue_after_broker_loss(settings: Settings, marker: Callable[[str], bool | None],
                               enqueue: Callable[[int, int], object],
                               now: dt.datetime | None = None) -> list[ReapAction]:
@@ -198,6 +218,7 @@ def sweep(settings: Settings, enqueue: Callable[[int, int], object],
           broker_marker: Callable[[str], bool | None] | None = None) -> list[ReapAction]:
     """One pass of the periodic sweep: expired leases, broker data loss, then the stuck reaper."""
     actions = sweep_leases(settings, enqueue_step)
+    actions += aggregate_complete_runs(settings, enqueue_step)
     if broker_marker is not None:
         try:
             actions += requeue_after_broker_loss(settings, broker_marker, enqueue)

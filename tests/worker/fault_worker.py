@@ -10,6 +10,8 @@ all worker processes and restarts (a marker file in ``SB_FAULT_DIR`` records tha
 - ``hang:score:SECONDS`` — the first scene scoring sleeps after the ground truth is loaded;
 - ``crash:score:SCENE`` — EVERY scoring of scene ``SCENE`` kills its process (``os._exit``, as a
   segfault or the OOM killer would): a poison task.
+- ``crash:validate:WORD`` — EVERY validation of an archive whose file name contains ``WORD`` kills
+  its process (the validation OOM loop).
 
 The patches are applied before Celery forks its pool, so every pool process inherits them.
 """
@@ -56,7 +58,8 @@ def _install(spec: str) -> None:
         return
     if kind == "hang":
         seconds = float(rest[0]) if rest else 60.0
-        attr = {"finish": "finish", "validate": "_run_validator", "score": "_score_scene"}[target]
+        # each hangs INSIDE its step's attempt (after the lease is taken)
+        attr = {"finish": "_aggregate", "validate": "_run_validator", "score": "_score_scene"}[target]
         original = getattr(pipeline, attr)
 
         def hanging(*args, **kwargs):  # type: ignore[no-untyped-def]
@@ -78,6 +81,18 @@ def _install(spec: str) -> None:
             return original(settings, job, scene_id)
 
         pipeline._score_scene = crashing
+        return
+    if kind == "crash" and target == "validate":
+        word = rest[0]
+        original_validator = pipeline._run_validator
+
+        def crashing_validator(settings, job):  # type: ignore[no-untyped-def]
+            if word in job.archive.name:
+                Path(os.environ["SB_FAULT_DIR"], f"{name}.{time.time_ns()}.crashed").write_text(str(os.getpid()))
+                os._exit(137)
+            return original_validator(settings, job)
+
+        pipeline._run_validator = crashing_validator
         return
     raise SystemExit(f"unknown fault {spec!r}")
 

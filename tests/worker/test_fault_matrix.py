@@ -1,0 +1,439 @@
+"""The fault matrix: every fault of issue 13 at several kill points, on SQLite and PostgreSQL,
+with real redis-server, real worker processes (and a real server process for the upload fault).
+
+Every run checks: nothing lost (the submission ends ``finished`` with one row per scene),
+nothing double-counted (exactly one scene row per scene, no crash attempt left behind by a
+fault that is not a death), the AP and every metric identical to the offline evaluator on the
+same files (an undisturbed run), and the recovery time fault -> finished (or failed, for the
+validation OOM loop) within a generous ``RECOVERY_BOUND_S``. Runs marked ``defaults`` use the
+DEFAULT lease/sweep settings (lease 15 s, renewal 5 s, sweep every 10 s) to prove the bound as
+shipped; the others use short leases (correctness, not timing). The stuck-submission reaper is
+kept out of the way (``stuck_after_seconds`` = 1800 everywhere): recovery comes from leases,
+the sweep and Celery's re-delivery of a lost pool process's task, never from the broker's
+visibility timeout (960 s by default).
+
+Each run prints ``RECOVERY <json>`` and, with ``SB_RECOVERY_LOG=<file>``, appends the same JSON
+line there (``bench/recovery.py`` runs this file and prints the table).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import func, select
+
+from tests.fixtures.postgres import _fresh
+from tests.fixtures.services import REPO_ROOT, RedisServer, free_port, wait_for
+from tests.worker import helpers
+from tests.worker.checks import assert_finished_like_reference
+from tests.worker.conftest import FAULT_WORKER
+
+pytestmark = pytest.mark.e2e
+
+RECOVERY_BOUND_S = 60.0
+SPLITS = ["test_seen", "test_novel"]  # four scenes: a kill point leaves work queued behind it
+DB_FAULT_S = 30.0
+#: short leases for the runs about correctness (the ``defaults`` runs use Settings' defaults)
+SHORT = {"lease_seconds": 3.0, "lease_renew_seconds": 1.0, "reaper_interval": 1}
+DEFAULTS = {"lease_seconds": 15.0, "lease_renew_seconds": 5.0, "reaper_interval": 10}
+COMMON = {"stuck_after_seconds": 1800, "db_retry_seconds": 60.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    fault: str  # child-kill | main-kill | host-kill | server-kill | redis-restart | redis-wipe | db-locked | db-readonly | validation-oom
+    point: str  # validate | score | finish | upload | mid-run
+    db: str  # sqlite | postgres
+    defaults: bool = False
+
+    @property
+    def id(self) -> str:
+        return f"{self.fault}-{self.point}-{self.db}" + ("-defaults" if self.defaults else "")
+
+
+RUNS = [
+    Run("child-kill", "validate", "sqlite", True),
+    Run("child-kill", "score", "sqlite", True),
+    Run("child-kill", "finish", "sqlite", True),
+    Run("child-kill", "score", "postgres", True),
+    Run("main-kill", "validate", "sqlite"),
+    Run("main-kill", "score", "sqlite", True),
+    Run("main-kill", "finish", "postgres"),
+    Run("host-kill", "validate", "sqlite"),
+    Run("host-kill", "score", "sqlite", True),
+    Run("host-kill", "finish", "sqlite"),
+    Run("host-kill", "score", "postgres"),
+    Run("host-kill", "validate", "postgres", True),
+    Run("server-kill", "upload", "sqlite", True),
+    Run("server-kill", "upload", "postgres", True),
+    Run("redis-restart", "mid-run", "sqlite", True),
+    Run("redis-restart", "mid-run", "postgres"),
+    Run("redis-wipe", "mid-run", "sqlite", True),
+    Run("redis-wipe", "mid-run", "postgres", True),
+    Run("db-locked", "mid-run", "sqlite", True),
+    Run("db-readonly", "mid-run", "postgres", True),
+    Run("validation-oom", "validate", "sqlite", True),
+    Run("validation-oom", "validate", "postgres", True),
+]
+
+
+# ------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def matrix_redis(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """A redis-server of this module's own: its restarts and wipes disturb no other test."""
+    import shutil
+
+    if not shutil.which("redis-server"):
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("redis-server not found (required when CI=true)")
+        pytest.skip("redis-server not found")
+    server = RedisServer(tmp_path_factory.mktemp("matrix-redis"), free_port())
+    server.start()
+    yield server
+    server.stop()
+
+
+def _wipe_restart(server: RedisServer) -> None:
+    """A Redis restart WITHOUT persistence: killed, its files gone, started empty."""
+    server.stop(signal.SIGKILL)
+    for path in server.base.iterdir():
+        if path.name != server.log.name:
+            if path.is_dir():
+                import shutil
+
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+    server.start()
+
+
+@pytest.fixture
+def run_env(request: pytest.FixtureRequest, tmp_path: Path, matrix_redis: RedisServer, service_factory) -> Any:  # type: ignore[no-untyped-def]
+    run: Run = request.param
+    url = _fresh(run.db, request, tmp_path, migrated=True)
+    n = request.node.name.__hash__() % 60 + 2
+    if not matrix_redis.ping():
+        matrix_redis.start()
+    matrix_redis.client(n).flushdb()
+    svc = service_factory(url, matrix_redis.url(n), **COMMON, **(DEFAULTS if run.defaults else SHORT))
+    yield run, svc, url
+    from server import db
+
+    db.dispose_engines()
+
+
+# ------------------------------------------------------------------------------------ helpers
+def _finished_at(settings: Any, sid: int) -> float | None:
+    from server.models import Submission
+    from server.db import session_scope
+
+    with session_scope(settings) as s:
+        sub = s.get(Submission, sid)
+        stamp = sub.finished_at if sub.status in ("finished", "failed") else None
+        return stamp.timestamp() if stamp else None
+
+
+def _terminal(settings: Any, sid: int, timeout: float = 150) -> dict[str, Any]:
+    return wait_for(lambda: (st := helpers.state(settings, sid))["status"] in ("finished", "failed", "cancelled") and st,
+                    timeout, 0.25, f"submission {sid} to end")
+
+
+def _open_attempts(settings: Any, sid: int) -> int:
+    from server.db import session_scope
+    from server.models import SceneAttempt
+
+    with session_scope(settings) as s:
+        return int(s.execute(select(func.coalesce(func.sum(SceneAttempt.unfinished), 0))
+                             .where(SceneAttempt.submission_id == sid)).scalar_one())
+
+
+def _hanging_pid(tmp: Path, name: str, timeout: float = 90) -> int:
+    marker = tmp / f"{name}.hanging"
+    wait_for(marker.exists, timeout, 0.05, f"fault {name} to fire")
+    return int(wait_for(lambda: marker.read_text().strip(), 5, 0.05, "pid"))
+
+
+def _record(run: Run, recovery_s: float, extra: dict[str, Any]) -> None:
+    line = json.dumps({"run": run.id, "fault": run.fault, "point": run.point, "db": run.db,
+                       "defaults": run.defaults, "recovery_s": round(recovery_s, 2), **extra})
+    print(f"RECOVERY {line}")
+    target = os.environ.get("SB_RECOVERY_LOG")
+    if target:
+        with open(target, "a", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+
+
+def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: float, *, death: bool) -> float:
+    st = _terminal(svc.settings, sid)
+    assert st["status"] == "finished", (run.id, st)
+    assert_finished_like_reference(svc.settings, sid, reference)  # 0 lost, 0 double-counted, same AP
+    attempts = _open_attempts(svc.settings, sid)
+    assert attempts <= (1 if death else 0), f"{run.id}: {attempts} attempts left counted as crashes"
+    done = _finished_at(svc.settings, sid)
+    assert done is not None
+    recovery = done - t_fault
+    _record(run, recovery, {"crash_attempts": attempts})
+    assert recovery <= RECOVERY_BOUND_S, f"{run.id}: recovered in {recovery:.1f} s"
+    return recovery
+
+
+# ------------------------------------------------------------------------------------ the matrix
+@pytest.mark.parametrize("run_env", [pytest.param(r, id=r.id, marks=[pytest.mark.postgres] if r.db == "postgres" else [])
+                                     for r in RUNS], indirect=True)
+def test_fault_recovers(run_env, worker_factory, tiny_zip_of, reference_of, matrix_redis, tmp_path,  # type: ignore[no-untyped-def]
+                        tiny_submission) -> None:
+    run, svc, url = run_env
+    reference = reference_of(SPLITS)
+    archive = tiny_zip_of(SPLITS)
+    kind = run.fault
+    if kind in ("child-kill", "main-kill", "host-kill"):
+        _kill_run(run, svc, worker_factory, archive, reference)
+    elif kind == "server-kill":
+        _server_kill_run(run, svc, worker_factory, reference_of(), tiny_submission, tmp_path)
+    elif kind in ("redis-restart", "redis-wipe"):
+        _redis_run(run, svc, worker_factory, archive, reference, matrix_redis)
+    elif kind in ("db-locked", "db-readonly"):
+        _db_run(run, svc, worker_factory, archive, reference, url)
+    elif kind == "validation-oom":
+        _oom_run(run, svc, worker_factory, archive, reference, tmp_path)
+    else:  # pragma: no cover - a typo in RUNS
+        raise AssertionError(kind)
+
+
+def _kill_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
+    """SIGKILL at a kill point: the scoring (pool) child, the worker's main process, or the whole
+    worker (main + pool + beat, like a lost machine; a fresh worker is started right after, as a
+    supervisor's restart policy does)."""
+    hang = {"child-kill": 60, "main-kill": 6, "host-kill": 60}[run.fault]  # an orphaned child goes on
+    env = {**svc.env, "SB_FAULTS": f"hang:{run.point}:{hang}"}
+    worker = worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    sid = svc.submit(archive, splits=SPLITS)
+    child = _hanging_pid(svc.tmp, f"hang-{run.point}")
+    t_fault = time.time()
+    if run.fault == "child-kill":
+        assert child in worker.children()
+        os.kill(child, signal.SIGKILL)
+    elif run.fault == "main-kill":
+        os.kill(worker.pid, signal.SIGKILL)
+        worker.proc.wait(timeout=30)
+        worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    else:
+        worker.kill()
+        worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    _check(run, svc, sid, reference, t_fault, death=True)  # the killed attempt may stay counted (1)
+    if run.fault == "host-kill":
+        reasons = [e[2] or "" for e in helpers.events(svc.settings, sid)]
+        assert any(r.startswith("sweep: lease expired") for r in reasons), reasons  # not the reaper, not Redis
+
+
+def _redis_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
+               redis: RedisServer) -> None:
+    """Redis restarted while a scene is being scored and three wait in the queue: with its
+    append-only file (messages kept) or wiped (every queued message lost)."""
+    env = {**svc.env, "SB_FAULTS": "hang:score:4"}
+    worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    sid = svc.submit(archive, splits=SPLITS)
+    _hanging_pid(svc.tmp, "hang-score")
+    t_fault = time.time()
+    if run.fault == "redis-restart":
+        redis.restart(down_seconds=1.0)
+    else:
+        _wipe_restart(redis)
+    _check(run, svc, sid, reference, t_fault, death=False)
+    if run.fault == "redis-wipe":
+        reasons = [e[2] or "" for e in helpers.events(svc.settings, sid)]
+        assert any(r.startswith("sweep: broker lost its queue") for r in reasons), reasons
+
+
+@contextlib.contextmanager
+def _sqlite_locked(url: str, seconds: float):  # type: ignore[no-untyped-def]
+    """Another process's exclusive lock on the SQLite database for ``seconds``."""
+    path = url.removeprefix("sqlite:///")
+    code = ("import sqlite3, sys, time\n"
+            "c = sqlite3.connect(sys.argv[1], timeout=60, isolation_level=None)\n"
+            "c.execute('BEGIN EXCLUSIVE'); print('locked', flush=True)\n"
+            "time.sleep(float(sys.argv[2])); c.execute('COMMIT')\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, path, str(seconds)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
+    try:
+        yield proc
+    finally:
+        proc.wait(timeout=seconds + 30)
+
+
+def _pg_admin(url: str, sql: str) -> None:
+    import psycopg2
+    from sqlalchemy.engine import make_url
+
+    u = make_url(url)
+    conn = psycopg2.connect(host=u.host, port=u.port, user=u.username, dbname="postgres")
+    try:
+        conn.autocommit = True
+        with conn.cursor() as cur:
+            cur.execute(sql)
+    finally:
+        conn.close()
+
+
+def _pg_read_only(url: str, on: bool) -> None:
+    """Every session of the database read-only (or back to normal): set, then drop the sessions."""
+    from sqlalchemy.engine import make_url
+
+    name = make_url(url).database
+    setting = "SET default_transaction_read_only = on" if on else "RESET default_transaction_read_only"
+    _pg_admin(url, f'ALTER DATABASE "{name}" {setting}')
+    _pg_admin(url, f"SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{name}' "
+                   "AND pid <> pg_backend_pid()")
+
+
+def _db_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any], url: str) -> None:  # type: ignore[no-untyped-def]
+    """The database locked (SQLite: another process holds an exclusive lock) or read-only
+    (PostgreSQL: every session read-only, connections dropped) for 30 s mid-run. Writes wait and
+    retry; lease renewals fail for a while; nothing counts as a crash."""
+    env = {**svc.env, "SB_FAULTS": "hang:score:2"}
+    worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    sid = svc.submit(archive, splits=SPLITS)
+    _hanging_pid(svc.tmp, "hang-score")
+    t_fault = time.time()
+    if run.fault == "db-locked":
+        with _sqlite_locked(url, DB_FAULT_S):
+            pass
+    else:
+        _pg_read_only(url, True)
+        try:
+            time.sleep(DB_FAULT_S)
+        finally:
+            _pg_read_only(url, False)
+    t_back = time.time()
+    recovery = _check(run, svc, sid, reference, t_fault, death=False)
+    assert recovery >= DB_FAULT_S - 1 or helpers.state(svc.settings, sid)["status"] == "finished"
+    print(f"{run.id}: finished {recovery - (t_back - t_fault):.1f} s after the database came back")
+
+
+def _oom_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any], tmp: Path) -> None:  # type: ignore[no-untyped-def]
+    """A validation that kills its process every time (OOM loop) ends ``failed`` with the reason
+    after ``max_validation_crashes`` tries; the worker then evaluates a healthy submission."""
+    import shutil
+
+    poison = tmp / "oom-archive.zip"
+    shutil.copyfile(archive, poison)
+    env = {**svc.env, "SB_FAULTS": "crash:validate:oom"}
+    worker = worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    t_fault = time.time()
+    bad = svc.submit(poison, splits=SPLITS, method="oom")
+    st = _terminal(svc.settings, bad)
+    assert st["status"] == "failed", st
+    limit = svc.settings.max_validation_crashes
+    assert f"validation was interrupted {limit} times" in st["reason"], st
+    assert len(list(svc.tmp.glob("crash-validate.*.crashed"))) == limit  # tried exactly `limit` times
+    recovery = _finished_at(svc.settings, bad) - t_fault  # type: ignore[operator]
+    _record(run, recovery, {"outcome": "failed after the limit"})
+    assert recovery <= RECOVERY_BOUND_S
+    assert worker.alive()
+    good = svc.submit(archive, splits=SPLITS, method="healthy", user="bob")
+    st = _terminal(svc.settings, good)
+    assert_finished_like_reference(svc.settings, good, reference)
+    assert _open_attempts(svc.settings, good) == 0
+
+
+# ------------------------------------------------------------------------------------ server kill
+def _start_server(env: dict[str, str], port: int, log: Path) -> subprocess.Popen[bytes]:
+    out = open(log, "ab")  # noqa: SIM115 - owned by the child
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "suctionboard.cli", "serve", "--host", "127.0.0.1",
+                                 "--port", str(port), "--no-upgrade"],
+                                env=env, cwd=str(REPO_ROOT), stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    finally:
+        out.close()
+
+    def up() -> bool:
+        import httpx
+
+        if proc.poll() is not None:
+            raise AssertionError(f"server exited: {log.read_text()[-3000:]}")
+        return httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=2).status_code == 200
+
+    wait_for(up, 60, 0.2, "the server to answer")
+    return proc
+
+
+def _server_kill_run(run: Run, svc: Any, worker_factory, reference: dict[str, Any], dump: Path,  # type: ignore[no-untyped-def]
+                     tmp: Path) -> None:
+    """``suctionboard submit --wait`` while the server is SIGKILLed mid-upload and restarted: the
+    client retries the upload and the polling; exactly one submission, one stored archive."""
+    from suctionboard import client as sb_client
+    from suctionboard.cli import main
+
+    worker_factory(svc.env, concurrency=1, beat=True)
+    token = helpers.api_token(svc.settings)
+    port = free_port()
+    server = _start_server(svc.env, port, tmp / "server-1.log")
+    streaming = threading.Event()
+    original_read = sb_client._ProgressFile.read
+    tries: list[int] = []
+
+    def slow_read(self, n: int = -1) -> bytes:  # type: ignore[no-untyped-def]
+        if not tries or tries[-1] != id(self):
+            tries.append(id(self))
+        if len(tries) == 1:  # only the first try crawls (a window to kill the server in)
+            streaming.set()
+            time.sleep(0.05)
+            return original_read(self, 16 * 1024)
+        return original_read(self, n)
+
+    out = io.StringIO()
+    result: dict[str, Any] = {}
+
+    def client() -> None:
+        with contextlib.redirect_stdout(out):
+            result["rc"] = main(["submit", "--server", f"http://127.0.0.1:{port}", "--token", token,
+                                 "--benchmark", "tiny", "--camera", "realsense", "--dump", str(dump),
+                                 "--method", "retrying client", "--wait", "--json", "--quiet",
+                                 "--timeout", "150", "--retry-for", "60"])
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sb_client._ProgressFile, "read", slow_read)
+        thread = threading.Thread(target=client, daemon=True)
+        thread.start()
+        assert streaming.wait(60), "the upload never started"
+        time.sleep(0.3)
+        t_fault = time.time()
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait(timeout=30)
+        assert helpers_submissions(svc.settings) == 0  # nothing half-registered
+        time.sleep(1.0)
+        server = _start_server(svc.env, port, tmp / "server-2.log")
+        try:
+            thread.join(180)
+            assert not thread.is_alive(), "the client did not finish"
+        finally:
+            os.killpg(server.pid, signal.SIGKILL)
+            server.wait(timeout=30)
+    assert result.get("rc") == 0, out.getvalue()
+    assert len(tries) >= 2  # the upload was retried
+    sub = json.loads(out.getvalue())
+    assert helpers_submissions(svc.settings) == 1
+    stored = [p for p in svc.settings.archives_dir.iterdir() if p.is_file()]
+    assert len(stored) == 1, stored  # one archive, nothing half-written next to it
+    _check(run, svc, int(sub["id"]), reference, t_fault, death=False)
+
+
+def helpers_submissions(settings: Any) -> int:
+    from server.db import session_scope
+    from server.models import Submission
+
+    with session_scope(settings) as s:
+        return int(s.execute(select(func.count(Submission.id))).scalar_one())
