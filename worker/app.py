@@ -2,7 +2,8 @@
 
 ``celery -A worker.app worker`` and ``suctionboard worker`` both use the module-level ``app``.
 Reliability settings: late acks, re-delivery when a worker process dies, prefetch of one task,
-soft/hard time limits per task, endless broker reconnection, and a beat schedule for the reaper.
+soft/hard time limits per task, endless broker reconnection, and a beat schedule for the reaper;
+the process running beat also runs the sweep in a thread of its own (``worker/sweeper.py``).
 No result backend is needed: the database holds every state and result.
 """
 
@@ -11,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from celery import Celery
-from celery.signals import worker_process_init
+from celery.signals import beat_init, worker_process_init
 
 from server.settings import Settings, get_settings
 
@@ -93,3 +94,11 @@ def _reset_db_after_fork(**_: Any) -> None:
 
 
 app: Celery = make_celery()
+
+
+@beat_init.connect
+def _start_sweeper(**kwargs: Any) -> None:
+    """The process running beat also sweeps by itself (``worker/sweeper.py``)."""
+    from worker import sweeper
+
+    sweeper.on_beat_init(**kwargs)

@@ -129,6 +129,7 @@ def run_env(request: pytest.FixtureRequest, tmp_path: Path, matrix_redis: RedisS
         matrix_redis.start()
     matrix_redis.client(n).flushdb()
     svc = service_factory(url, matrix_redis.url(n), **COMMON, **(DEFAULTS if run.defaults else SHORT))
+    svc.redis_db = n  # type: ignore[attr-defined]
     yield run, svc, url
     from server import db
 
@@ -200,7 +201,7 @@ def test_fault_recovers(run_env, worker_factory, tiny_zip_of, reference_of, matr
     archive = tiny_zip_of(SPLITS)
     kind = run.fault
     if kind in ("child-kill", "main-kill", "host-kill"):
-        _kill_run(run, svc, worker_factory, archive, reference)
+        _kill_run(run, svc, worker_factory, archive, reference, matrix_redis)
     elif kind == "server-kill":
         _server_kill_run(run, svc, worker_factory, reference_of(), tiny_submission, tmp_path)
     elif kind in ("redis-restart", "redis-wipe"):
@@ -213,13 +214,22 @@ def test_fault_recovers(run_env, worker_factory, tiny_zip_of, reference_of, matr
         raise AssertionError(kind)
 
 
-def _kill_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
+def _sweeping(svc: Any, redis: RedisServer) -> None:
+    """Wait for the sweeper's first pass (it marks the broker), so a later sweep reads the mark."""
+    from worker.reaper import BROKER_MARKER_KEY
+
+    wait_for(lambda: redis.client(svc.redis_db).exists(BROKER_MARKER_KEY), 30, 0.1, "the sweeper's first pass")
+
+
+def _kill_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
+              redis: RedisServer) -> None:
     """SIGKILL at a kill point: the scoring (pool) child, the worker's main process, or the whole
     worker (main + pool + beat, like a lost machine; a fresh worker is started right after, as a
     supervisor's restart policy does)."""
     hang = {"child-kill": 60, "main-kill": 6, "host-kill": 60}[run.fault]  # an orphaned child goes on
     env = {**svc.env, "SB_FAULTS": f"hang:{run.point}:{hang}"}
     worker = worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    _sweeping(svc, redis)
     sid = svc.submit(archive, splits=SPLITS)
     child = _hanging_pid(svc.tmp, f"hang-{run.point}")
     t_fault = time.time()
@@ -245,6 +255,7 @@ def _redis_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dic
     append-only file (messages kept) or wiped (every queued message lost)."""
     env = {**svc.env, "SB_FAULTS": "hang:score:4"}
     worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    _sweeping(svc, redis)
     sid = svc.submit(archive, splits=SPLITS)
     _hanging_pid(svc.tmp, "hang-score")
     t_fault = time.time()
