@@ -76,7 +76,7 @@ RUNS = [
     Run("host-kill", "score", "sqlite", True),
     Run("host-kill", "finish", "sqlite"),
     Run("host-kill", "score", "postgres"),
-    Run("host-kill", "validate", "postgres", True),
+    Run("host-kill", "validate", "postgres"),
     Run("server-kill", "upload", "sqlite", True),
     Run("server-kill", "upload", "postgres", True),
     Run("redis-restart", "mid-run", "sqlite", True),
@@ -177,7 +177,8 @@ def _record(run: Run, recovery_s: float, extra: dict[str, Any]) -> None:
             fh.write(line + "\n")
 
 
-def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: float, *, death: bool) -> float:
+def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: float, *, death: bool,
+           extra: dict[str, Any] | None = None) -> float:
     st = _terminal(svc.settings, sid)
     assert st["status"] == "finished", (run.id, st)
     assert_finished_like_reference(svc.settings, sid, reference)  # 0 lost, 0 double-counted, same AP
@@ -186,7 +187,7 @@ def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: flo
     done = _finished_at(svc.settings, sid)
     assert done is not None
     recovery = done - t_fault
-    _record(run, recovery, {"crash_attempts": attempts})
+    _record(run, recovery, {"crash_attempts": attempts, **(extra or {})})
     assert recovery <= RECOVERY_BOUND_S, f"{run.id}: recovered in {recovery:.1f} s"
     return recovery
 
@@ -401,8 +402,8 @@ def _server_kill_run(run: Run, svc: Any, worker_factory, reference: dict[str, An
             tries.append(id(self))
         if len(tries) == 1:  # only the first try crawls (a window to kill the server in)
             streaming.set()
-            time.sleep(0.05)
-            return original_read(self, 16 * 1024)
+            time.sleep(0.1)
+            return original_read(self, 4 * 1024)
         return original_read(self, n)
 
     out = io.StringIO()
@@ -420,7 +421,9 @@ def _server_kill_run(run: Run, svc: Any, worker_factory, reference: dict[str, An
         thread = threading.Thread(target=client, daemon=True)
         thread.start()
         assert streaming.wait(60), "the upload never started"
-        time.sleep(0.3)
+        incoming = svc.settings.incoming_dir
+        wait_for(lambda: any(p.stat().st_size > 0 for p in incoming.glob("*.part")), 30, 0.05,
+                 "the server to be receiving the upload")  # mid-upload: bytes on the server's disk
         t_fault = time.time()
         os.killpg(server.pid, signal.SIGKILL)
         server.wait(timeout=30)
@@ -439,7 +442,9 @@ def _server_kill_run(run: Run, svc: Any, worker_factory, reference: dict[str, An
     assert helpers_submissions(svc.settings) == 1
     stored = [p for p in svc.settings.archives_dir.iterdir() if p.is_file()]
     assert len(stored) == 1, stored  # one archive, nothing half-written next to it
-    _check(run, svc, int(sub["id"]), reference, t_fault, death=False)
+    # the killed server's temporary file stays in .incoming until a server start sweeps it (issue 12)
+    parts = len(list(svc.settings.incoming_dir.glob("*.part")))
+    _check(run, svc, int(sub["id"]), reference, t_fault, death=False, extra={"stale_part_files": parts})
 
 
 def helpers_submissions(settings: Any) -> int:
