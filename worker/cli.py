@@ -17,7 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--concurrency", "-c", type=int, default=None,
                    help="worker processes (default: number of CPU cores)")
     p.add_argument("--beat", action="store_true",
-                   help="also run the periodic reaper (celery beat) in this worker; run it on ONE host")
+                   help="also run beat and the periodic sweep (expired leases, lost messages, the reaper) "
+                        "in this worker; exactly ONE per deployment")
     p.add_argument("--loglevel", "-l", default="INFO", help="log level (default INFO)")
     p.add_argument("--hostname", "-n", default=None, help="node name (default worker-<pid>@<host>)")
     p.add_argument("--pool", default="prefork", choices=("prefork", "solo", "threads"),

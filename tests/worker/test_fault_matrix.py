@@ -355,6 +355,7 @@ def _oom_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[
     _record(run, recovery, {"outcome": "failed after the limit"})
     assert recovery <= RECOVERY_BOUND_S
     assert worker.alive()
+    assert "SubmissionFailed" in worker.log_text()  # Celery recorded the task as a failure
     good = svc.submit(archive, splits=SPLITS, method="healthy", user="bob")
     st = _terminal(svc.settings, good)
     assert_finished_like_reference(svc.settings, good, reference)

@@ -141,7 +141,8 @@ def test_database_write_failing_once_is_retried(sqlite_url: str, redis_url: str,
     assert (svc.tmp / "fail-upsert_scene_result.fired").exists()
     assert st["status"] == "finished", st
     assert_finished_like_reference(svc.settings, sid, reference)
-    assert "Retry in" in worker.log_text()
+    assert "transient database error, retrying" in worker.log_text()  # retried in place, result kept
+    assert helpers_open_attempts(svc.settings, sid) == 0  # the hiccup is not a crash
 
 
 def _dataset_missing_a_file(src: Path, dest: Path, scene_id: int) -> tuple[Path, Path]:
@@ -180,3 +181,14 @@ def test_corrupt_archive_and_missing_dataset_file_fail_clearly(sqlite_url: str, 
     assert st["status"] == "failed", st
     assert "dataset" in st["reason"] and victim.name in st["reason"], st["reason"]
     assert zipfile.is_zipfile(tiny_zip)
+
+
+def helpers_open_attempts(settings, sid: int) -> int:  # type: ignore[no-untyped-def]
+    from sqlalchemy import func, select
+
+    from server.db import session_scope
+    from server.models import SceneAttempt
+
+    with session_scope(settings) as s:
+        return int(s.execute(select(func.coalesce(func.sum(SceneAttempt.unfinished), 0))
+                             .where(SceneAttempt.submission_id == sid)).scalar_one())
