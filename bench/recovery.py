@@ -6,8 +6,8 @@ the validation OOM loop) and prints the table, the worst case per fault and over
 marked ``defaults`` use the DEFAULT lease/sweep settings (lease 15 s, renewal 5 s, sweep every
 10 s); the others use 3 s leases and a 1 s sweep.
 
-    python bench/recovery.py                    # the whole matrix (about 22 runs, a few minutes)
-    python bench/recovery.py --defaults-only    # only the runs at default settings
+    python bench/recovery.py                    # the whole matrix (22 runs in 11 groups, a few minutes)
+    python bench/recovery.py -k redis           # only some groups (pytest -k)
     python bench/recovery.py --from FILE.jsonl  # print the table of an earlier run's records
 """
 
@@ -26,11 +26,11 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 MATRIX = "tests/worker/test_fault_matrix.py"
 
 
-def run_matrix(log: Path, defaults_only: bool) -> int:
+def run_matrix(log: Path, select: str | None) -> int:
     """Run the matrix; every run appends its JSON record to ``log``. Returns pytest's exit code."""
     cmd = [sys.executable, "-m", "pytest", MATRIX, "-q", "-p", "no:cacheprovider"]
-    if defaults_only:
-        cmd += ["-k", "defaults"]
+    if select:
+        cmd += ["-k", select]
     env = {**os.environ, "SB_RECOVERY_LOG": str(log)}
     return subprocess.call(cmd, cwd=REPO_ROOT, env=env)
 
@@ -59,7 +59,7 @@ def table(records: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--defaults-only", action="store_true", help="only the runs at default lease/sweep settings")
+    p.add_argument("-k", dest="select", default=None, help="only the groups matching this pytest -k expression")
     p.add_argument("--from", dest="source", type=Path, default=None, help="print the table of these records")
     args = p.parse_args(argv)
     if args.source is not None:
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     with tempfile.TemporaryDirectory(prefix="suctionboard-recovery-") as tmp:
         log = Path(tmp) / "recovery.jsonl"
-        code = run_matrix(log, args.defaults_only)
+        code = run_matrix(log, args.select)
         records = load(log)
     print(table(records))
     return code

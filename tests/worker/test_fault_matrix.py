@@ -7,7 +7,9 @@ fault that is not a death), the AP and every metric identical to the offline eva
 same files (an undisturbed run), and the recovery time fault -> finished (or failed, for the
 validation OOM loop) within a generous ``RECOVERY_BOUND_S``. Runs marked ``defaults`` use the
 DEFAULT lease/sweep settings (lease 15 s, renewal 5 s, sweep every 10 s) to prove the bound as
-shipped; the others use short leases (correctness, not timing). The stuck-submission reaper is
+shipped; the others use short leases (correctness, not timing). The runs of a group (``GROUPS``)
+go side by side, each with its own database, Redis database, data dir and workers, so the
+matrix costs about the sum of its slowest runs. The stuck-submission reaper is
 kept out of the way (``stuck_after_seconds`` = 1800 everywhere): recovery comes from leases,
 the sweep and Celery's re-delivery of a lost pool process's task, never from the broker's
 visibility timeout (960 s by default).
@@ -24,7 +26,6 @@ import io
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import threading
@@ -64,30 +65,25 @@ class Run:
         return f"{self.fault}-{self.point}-{self.db}" + ("-defaults" if self.defaults else "")
 
 
-RUNS = [
-    Run("child-kill", "validate", "sqlite", True),
-    Run("child-kill", "score", "sqlite", True),
-    Run("child-kill", "finish", "sqlite", True),
-    Run("child-kill", "score", "postgres", True),
-    Run("main-kill", "validate", "sqlite"),
-    Run("main-kill", "score", "sqlite", True),
-    Run("main-kill", "finish", "postgres"),
-    Run("host-kill", "validate", "sqlite"),
-    Run("host-kill", "score", "sqlite", True),
-    Run("host-kill", "finish", "sqlite"),
-    Run("host-kill", "score", "postgres"),
-    Run("host-kill", "validate", "postgres"),
-    Run("server-kill", "upload", "sqlite", True),
-    Run("server-kill", "upload", "postgres", True),
-    Run("redis-restart", "mid-run", "sqlite", True),
-    Run("redis-restart", "mid-run", "postgres"),
-    Run("redis-wipe", "mid-run", "sqlite", True),
-    Run("redis-wipe", "mid-run", "postgres", True),
-    Run("db-locked", "mid-run", "sqlite", True),
-    Run("db-readonly", "mid-run", "postgres", True),
-    Run("validation-oom", "validate", "sqlite", True),
-    Run("validation-oom", "validate", "postgres", True),
+#: groups of runs done SIDE BY SIDE (each its own database, Redis database, data dir and
+#: workers; one fault event for a Redis group): the matrix costs about its slowest runs, not their sum
+GROUPS: list[tuple[str, list[Run]]] = [
+    ("child-kill-a", [Run("child-kill", "validate", "sqlite", True), Run("child-kill", "score", "postgres", True)]),
+    ("child-kill-b", [Run("child-kill", "score", "sqlite", True), Run("child-kill", "finish", "sqlite", True)]),
+    ("main-kill", [Run("main-kill", "validate", "sqlite"), Run("main-kill", "score", "sqlite", True),
+                   Run("main-kill", "finish", "postgres")]),
+    ("host-kill-a", [Run("host-kill", "validate", "sqlite"), Run("host-kill", "score", "sqlite", True),
+                     Run("host-kill", "finish", "sqlite")]),
+    ("host-kill-b", [Run("host-kill", "score", "postgres"), Run("host-kill", "validate", "postgres")]),
+    ("server-kill-sqlite", [Run("server-kill", "upload", "sqlite", True)]),
+    ("server-kill-postgres", [Run("server-kill", "upload", "postgres", True)]),
+    ("redis-restart", [Run("redis-restart", "mid-run", "sqlite", True), Run("redis-restart", "mid-run", "postgres")]),
+    ("redis-wipe", [Run("redis-wipe", "mid-run", "sqlite", True), Run("redis-wipe", "mid-run", "postgres", True)]),
+    ("db-outage", [Run("db-locked", "mid-run", "sqlite", True), Run("db-readonly", "mid-run", "postgres", True)]),
+    ("validation-oom", [Run("validation-oom", "validate", "sqlite", True),
+                        Run("validation-oom", "validate", "postgres", True)]),
 ]
+RUNS = [run for _, runs in GROUPS for run in runs]
 
 
 # ------------------------------------------------------------------------------------ fixtures
@@ -120,17 +116,37 @@ def _wipe_restart(server: RedisServer) -> None:
     server.start()
 
 
+@dataclasses.dataclass
+class Case:
+    """One run of a group: its run, service (settings, env, data dir), database URL, Redis db."""
+
+    run: Run
+    svc: Any
+    url: str
+    redis_db: int
+    t_fault: float = 0.0
+    sid: int = 0
+
+
 @pytest.fixture
-def run_env(request: pytest.FixtureRequest, tmp_path: Path, matrix_redis: RedisServer, service_factory) -> Any:  # type: ignore[no-untyped-def]
-    run: Run = request.param
-    url = _fresh(run.db, request, tmp_path, migrated=True)
-    n = request.node.name.__hash__() % 60 + 2
+def cases(request: pytest.FixtureRequest, tmp_path: Path, matrix_redis: RedisServer, tiny_dataset: Path) -> Any:  # type: ignore[no-untyped-def]
+    """The group's runs, each set up in ``tmp_path/<run id>`` (the fault markers live there too)."""
+    from tests.worker.conftest import Service, make_settings
+
     if not matrix_redis.ping():
         matrix_redis.start()
-    matrix_redis.client(n).flushdb()
-    svc = service_factory(url, matrix_redis.url(n), **COMMON, **(DEFAULTS if run.defaults else SHORT))
-    svc.redis_db = n  # type: ignore[attr-defined]
-    yield run, svc, url
+    out: list[Case] = []
+    for i, run in enumerate(request.param):
+        tmp = tmp_path / run.id
+        tmp.mkdir()
+        url = _fresh(run.db, request, tmp, migrated=True)
+        n = 2 + i
+        matrix_redis.client(n).flushdb()
+        settings, env = make_settings(tmp, url, matrix_redis.url(n), **COMMON, **(DEFAULTS if run.defaults else SHORT))
+        svc = Service(settings, env, tmp)
+        svc.benchmark_id = helpers.register_benchmark(settings, tiny_dataset)
+        out.append(Case(run, svc, url, n))
+    yield out
     from server import db
 
     db.dispose_engines()
@@ -193,86 +209,100 @@ def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: flo
 
 
 # ------------------------------------------------------------------------------------ the matrix
-@pytest.mark.parametrize("run_env", [pytest.param(r, id=r.id, marks=[pytest.mark.postgres] if r.db == "postgres" else [])
-                                     for r in RUNS], indirect=True)
-def test_fault_recovers(run_env, worker_factory, tiny_zip_of, reference_of, matrix_redis, tmp_path,  # type: ignore[no-untyped-def]
-                        tiny_submission) -> None:
-    run, svc, url = run_env
+@pytest.mark.parametrize(
+    "cases",
+    [pytest.param(runs, id=name, marks=[pytest.mark.postgres] if any(r.db == "postgres" for r in runs) else [])
+     for name, runs in GROUPS], indirect=True)
+def test_fault_recovers(cases: list[Case], worker_factory, tiny_zip_of, reference_of, matrix_redis,  # type: ignore[no-untyped-def]
+                        tiny_submission, tmp_path) -> None:
     reference = reference_of(SPLITS)
     archive = tiny_zip_of(SPLITS)
-    kind = run.fault
+    kind = cases[0].run.fault
     if kind in ("child-kill", "main-kill", "host-kill"):
-        _kill_run(run, svc, worker_factory, archive, reference, matrix_redis)
+        _kill_runs(cases, worker_factory, archive, reference, matrix_redis)
     elif kind == "server-kill":
-        _server_kill_run(run, svc, worker_factory, reference_of(), tiny_submission, tmp_path)
+        (case,) = cases
+        _server_kill_run(case.run, case.svc, worker_factory, reference_of(), tiny_submission, case.svc.tmp)
     elif kind in ("redis-restart", "redis-wipe"):
-        _redis_run(run, svc, worker_factory, archive, reference, matrix_redis)
+        _redis_runs(cases, worker_factory, archive, reference, matrix_redis)
     elif kind in ("db-locked", "db-readonly"):
-        _db_run(run, svc, worker_factory, archive, reference, url)
+        _db_runs(cases, worker_factory, archive, reference)
     elif kind == "validation-oom":
-        _oom_run(run, svc, worker_factory, archive, reference, tmp_path)
-    else:  # pragma: no cover - a typo in RUNS
+        _oom_runs(cases, worker_factory, archive, reference)
+    else:  # pragma: no cover - a typo in GROUPS
         raise AssertionError(kind)
 
 
-def _sweeping(svc: Any, redis: RedisServer) -> None:
+def _sweeping(case: Case, redis: RedisServer) -> None:
     """Wait for the sweeper's first pass (it marks the broker), so a later sweep reads the mark."""
     from worker.reaper import BROKER_MARKER_KEY
 
-    wait_for(lambda: redis.client(svc.redis_db).exists(BROKER_MARKER_KEY), 30, 0.1, "the sweeper's first pass")
+    wait_for(lambda: redis.client(case.redis_db).exists(BROKER_MARKER_KEY), 30, 0.1, "the sweeper's first pass")
 
 
-def _kill_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
-              redis: RedisServer) -> None:
+def _start(case: Case, worker_factory, faults: str):  # type: ignore[no-untyped-def]
+    env = {**case.svc.env, "SB_FAULTS": faults}
+    return env, worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+
+
+def _kill_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
+               redis: RedisServer) -> None:
     """SIGKILL at a kill point: the scoring (pool) child, the worker's main process, or the whole
     worker (main + pool + beat, like a lost machine; a fresh worker is started right after, as a
     supervisor's restart policy does)."""
-    hang = {"child-kill": 60, "main-kill": 6, "host-kill": 60}[run.fault]  # an orphaned child goes on
-    env = {**svc.env, "SB_FAULTS": f"hang:{run.point}:{hang}"}
-    worker = worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    _sweeping(svc, redis)
-    sid = svc.submit(archive, splits=SPLITS)
-    child = _hanging_pid(svc.tmp, f"hang-{run.point}")
-    t_fault = time.time()
-    if run.fault == "child-kill":
-        assert child in worker.children()
-        os.kill(child, signal.SIGKILL)
-    elif run.fault == "main-kill":
-        os.kill(worker.pid, signal.SIGKILL)
-        worker.proc.wait(timeout=30)
-        worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    else:
-        worker.kill()
-        worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    _check(run, svc, sid, reference, t_fault, death=True)  # the killed attempt may stay counted (1)
-    if run.fault == "host-kill":
-        reasons = [e[2] or "" for e in helpers.events(svc.settings, sid)]
-        assert any(r.startswith("sweep: lease expired") for r in reasons), reasons  # not the reaper, not Redis
+    hang = {"child-kill": 60, "main-kill": 6, "host-kill": 60}[cases[0].run.fault]  # an orphaned child goes on
+    started = []
+    for case in cases:
+        env, worker = _start(case, worker_factory, f"hang:{case.run.point}:{hang}")
+        started.append((case, env, worker))
+    for case, _env, _worker in started:
+        _sweeping(case, redis)
+        case.sid = case.svc.submit(archive, splits=SPLITS)
+    for case, env, worker in started:
+        child = _hanging_pid(case.svc.tmp, f"hang-{case.run.point}")
+        case.t_fault = time.time()
+        if case.run.fault == "child-kill":
+            assert child in worker.children()
+            os.kill(child, signal.SIGKILL)
+        elif case.run.fault == "main-kill":
+            os.kill(worker.pid, signal.SIGKILL)
+            worker.proc.wait(timeout=30)
+            worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+        else:
+            worker.kill()
+            worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    for case in cases:
+        _check(case.run, case.svc, case.sid, reference, case.t_fault, death=True)  # the killed attempt may stay (1)
+        if case.run.fault == "host-kill":
+            reasons = [e[2] or "" for e in helpers.events(case.svc.settings, case.sid)]
+            assert any(r.startswith("sweep: lease expired") for r in reasons), reasons  # not the reaper, not Redis
 
 
-def _redis_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
-               redis: RedisServer) -> None:
+def _redis_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
+                redis: RedisServer) -> None:
     """Redis restarted while a scene is being scored and three wait in the queue: with its
     append-only file (messages kept) or wiped (every queued message lost)."""
-    env = {**svc.env, "SB_FAULTS": "hang:score:4"}
-    worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    _sweeping(svc, redis)
-    sid = svc.submit(archive, splits=SPLITS)
-    _hanging_pid(svc.tmp, "hang-score")
+    for case in cases:
+        _start(case, worker_factory, "hang:score:4")
+    for case in cases:
+        _sweeping(case, redis)
+        case.sid = case.svc.submit(archive, splits=SPLITS)
+    for case in cases:
+        _hanging_pid(case.svc.tmp, "hang-score")
     t_fault = time.time()
-    if run.fault == "redis-restart":
+    if cases[0].run.fault == "redis-restart":
         redis.restart(down_seconds=1.0)
     else:
         _wipe_restart(redis)
-    _check(run, svc, sid, reference, t_fault, death=False)
-    if run.fault == "redis-wipe":
-        reasons = [e[2] or "" for e in helpers.events(svc.settings, sid)]
-        assert any(r.startswith("sweep: broker lost its queue") for r in reasons), reasons
+    for case in cases:
+        _check(case.run, case.svc, case.sid, reference, t_fault, death=False)
+        if case.run.fault == "redis-wipe":
+            reasons = [e[2] or "" for e in helpers.events(case.svc.settings, case.sid)]
+            assert any(r.startswith("sweep: broker lost its queue") for r in reasons), reasons
 
 
-@contextlib.contextmanager
-def _sqlite_locked(url: str, seconds: float):  # type: ignore[no-untyped-def]
-    """Another process's exclusive lock on the SQLite database for ``seconds``."""
+def _sqlite_lock(url: str, seconds: float) -> subprocess.Popen[str]:
+    """Another process takes an exclusive lock on the SQLite database and holds it ``seconds``."""
     path = url.removeprefix("sqlite:///")
     code = ("import sqlite3, sys, time\n"
             "c = sqlite3.connect(sys.argv[1], timeout=60, isolation_level=None)\n"
@@ -280,10 +310,7 @@ def _sqlite_locked(url: str, seconds: float):  # type: ignore[no-untyped-def]
             "time.sleep(float(sys.argv[2])); c.execute('COMMIT')\n")
     proc = subprocess.Popen([sys.executable, "-c", code, path, str(seconds)], stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
-    try:
-        yield proc
-    finally:
-        proc.wait(timeout=seconds + 30)
+    return proc
 
 
 def _pg_admin(url: str, sql: str) -> None:
@@ -311,55 +338,62 @@ def _pg_read_only(url: str, on: bool) -> None:
                    "AND pid <> pg_backend_pid()")
 
 
-def _db_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any], url: str) -> None:  # type: ignore[no-untyped-def]
+def _db_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
     """The database locked (SQLite: another process holds an exclusive lock) or read-only
     (PostgreSQL: every session read-only, connections dropped) for 30 s mid-run. Writes wait and
     retry; lease renewals fail for a while; nothing counts as a crash."""
-    env = {**svc.env, "SB_FAULTS": "hang:score:2"}
-    worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    sid = svc.submit(archive, splits=SPLITS)
-    _hanging_pid(svc.tmp, "hang-score")
-    t_fault = time.time()
-    if run.fault == "db-locked":
-        with _sqlite_locked(url, DB_FAULT_S):
-            pass
-    else:
-        _pg_read_only(url, True)
-        try:
-            time.sleep(DB_FAULT_S)
-        finally:
-            _pg_read_only(url, False)
-    t_back = time.time()
-    recovery = _check(run, svc, sid, reference, t_fault, death=False)
-    assert recovery >= DB_FAULT_S - 1 or helpers.state(svc.settings, sid)["status"] == "finished"
-    print(f"{run.id}: finished {recovery - (t_back - t_fault):.1f} s after the database came back")
+    for case in cases:
+        _start(case, worker_factory, "hang:score:2")
+    for case in cases:
+        case.sid = case.svc.submit(archive, splits=SPLITS)
+    for case in cases:
+        _hanging_pid(case.svc.tmp, "hang-score")
+    locks = []
+    for case in cases:
+        case.t_fault = time.time()
+        if case.run.fault == "db-locked":
+            locks.append(_sqlite_lock(case.url, DB_FAULT_S))
+        else:
+            _pg_read_only(case.url, True)
+    time.sleep(DB_FAULT_S)
+    for case in cases:
+        if case.run.fault == "db-readonly":
+            _pg_read_only(case.url, False)
+    for proc in locks:
+        proc.wait(timeout=60)
+    for case in cases:
+        recovery = _check(case.run, case.svc, case.sid, reference, case.t_fault, death=False)
+        assert recovery >= DB_FAULT_S - 5  # it really waited for the database (no write got through)
 
 
-def _oom_run(run: Run, svc: Any, worker_factory, archive: Path, reference: dict[str, Any], tmp: Path) -> None:  # type: ignore[no-untyped-def]
+def _oom_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
     """A validation that kills its process every time (OOM loop) ends ``failed`` with the reason
     after ``max_validation_crashes`` tries; the worker then evaluates a healthy submission."""
     import shutil
 
-    poison = tmp / "oom-archive.zip"
-    shutil.copyfile(archive, poison)
-    env = {**svc.env, "SB_FAULTS": "crash:validate:oom"}
-    worker = worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
-    t_fault = time.time()
-    bad = svc.submit(poison, splits=SPLITS, method="oom")
-    st = _terminal(svc.settings, bad)
-    assert st["status"] == "failed", st
-    limit = svc.settings.max_validation_crashes
-    assert f"validation was interrupted {limit} times" in st["reason"], st
-    assert len(list(svc.tmp.glob("crash-validate.*.crashed"))) == limit  # tried exactly `limit` times
-    recovery = _finished_at(svc.settings, bad) - t_fault  # type: ignore[operator]
-    _record(run, recovery, {"outcome": "failed after the limit"})
-    assert recovery <= RECOVERY_BOUND_S
-    assert worker.alive()
-    assert "SubmissionFailed" in worker.log_text()  # Celery recorded the task as a failure
-    good = svc.submit(archive, splits=SPLITS, method="healthy", user="bob")
-    st = _terminal(svc.settings, good)
-    assert_finished_like_reference(svc.settings, good, reference)
-    assert _open_attempts(svc.settings, good) == 0
+    workers = []
+    for case in cases:
+        poison = case.svc.tmp / "oom-archive.zip"
+        shutil.copyfile(archive, poison)
+        workers.append(_start(case, worker_factory, "crash:validate:oom")[1])
+        case.t_fault = time.time()
+        case.sid = case.svc.submit(poison, splits=SPLITS, method="oom")
+    for case, worker in zip(cases, workers):
+        svc = case.svc
+        st = _terminal(svc.settings, case.sid)
+        assert st["status"] == "failed", st
+        limit = svc.settings.max_validation_crashes
+        assert f"validation was interrupted {limit} times" in st["reason"], st
+        assert len(list(svc.tmp.glob("crash-validate.*.crashed"))) == limit  # tried exactly `limit` times
+        recovery = _finished_at(svc.settings, case.sid) - case.t_fault  # type: ignore[operator]
+        _record(case.run, recovery, {"outcome": "failed after the limit"})
+        assert recovery <= RECOVERY_BOUND_S
+        assert worker.alive()
+        assert "SubmissionFailed" in worker.log_text()  # Celery recorded the task as a failure
+        good = svc.submit(archive, splits=SPLITS, method="healthy", user="bob")
+        _terminal(svc.settings, good)
+        assert_finished_like_reference(svc.settings, good, reference)
+        assert _open_attempts(svc.settings, good) == 0
 
 
 # ------------------------------------------------------------------------------------ server kill
