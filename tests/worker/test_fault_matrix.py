@@ -271,8 +271,14 @@ def _kill_runs(cases: list[Case], worker_factory, archive: Path, reference: dict
         else:
             worker.kill()
             worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
+    try:
+        for case in cases:
+            _check(case.run, case.svc, case.sid, reference, case.t_fault, death=True)  # the killed attempt may stay (1)
+    finally:  # a SIGKILLed main process leaves its embedded beat (a duplicate sweeper until now) behind
+        for _case, _env, worker in started:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(worker.pid, signal.SIGKILL)
     for case in cases:
-        _check(case.run, case.svc, case.sid, reference, case.t_fault, death=True)  # the killed attempt may stay (1)
         if case.run.fault == "host-kill":
             reasons = [e[2] or "" for e in helpers.events(case.svc.settings, case.sid)]
             assert any(r.startswith("sweep: lease expired") for r in reasons), reasons  # not the reaper, not Redis
