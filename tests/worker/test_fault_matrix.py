@@ -68,8 +68,8 @@ class Run:
 #: groups of runs done SIDE BY SIDE (each its own database, Redis database, data dir and
 #: workers; one fault event for a Redis group): the matrix costs about its slowest runs, not their sum
 GROUPS: list[tuple[str, list[Run]]] = [
-    ("child-kill-a", [Run("child-kill", "validate", "sqlite", True), Run("child-kill", "score", "postgres", True)]),
-    ("child-kill-b", [Run("child-kill", "score", "sqlite", True), Run("child-kill", "finish", "sqlite", True)]),
+    ("child-kill", [Run("child-kill", "validate", "sqlite", True), Run("child-kill", "score", "postgres", True),
+                    Run("child-kill", "score", "sqlite", True), Run("child-kill", "finish", "sqlite", True)]),
     ("main-kill", [Run("main-kill", "validate", "sqlite"), Run("main-kill", "score", "sqlite", True),
                    Run("main-kill", "finish", "postgres")]),
     ("host-kill-a", [Run("host-kill", "validate", "sqlite"), Run("host-kill", "score", "sqlite", True),
@@ -204,6 +204,7 @@ def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: flo
     assert done is not None
     recovery = done - t_fault
     _record(run, recovery, {"crash_attempts": attempts, **(extra or {})})
+    assert recovery > 0, f"{run.id}: finished before the fault: the fault hit nothing"
     assert recovery <= RECOVERY_BOUND_S, f"{run.id}: recovered in {recovery:.1f} s"
     return recovery
 
@@ -250,7 +251,7 @@ def _kill_runs(cases: list[Case], worker_factory, archive: Path, reference: dict
     """SIGKILL at a kill point: the scoring (pool) child, the worker's main process, or the whole
     worker (main + pool + beat, like a lost machine; a fresh worker is started right after, as a
     supervisor's restart policy does)."""
-    hang = {"child-kill": 60, "main-kill": 6, "host-kill": 60}[cases[0].run.fault]  # an orphaned child goes on
+    hang = {"child-kill": 60, "main-kill": 20, "host-kill": 60}[cases[0].run.fault]  # an orphaned child may go on
     started = []
     for case in cases:
         env, worker = _start(case, worker_factory, f"hang:{case.run.point}:{hang}")
@@ -258,7 +259,7 @@ def _kill_runs(cases: list[Case], worker_factory, archive: Path, reference: dict
     for case, _env, _worker in started:
         _sweeping(case, redis)
         case.sid = case.svc.submit(archive, splits=SPLITS)
-    for case, env, worker in started:
+    for case, env, worker in started:  # every fault first (they hang side by side) ...
         child = _hanging_pid(case.svc.tmp, f"hang-{case.run.point}")
         case.t_fault = time.time()
         if case.run.fault == "child-kill":
@@ -267,9 +268,10 @@ def _kill_runs(cases: list[Case], worker_factory, archive: Path, reference: dict
         elif case.run.fault == "main-kill":
             os.kill(worker.pid, signal.SIGKILL)
             worker.proc.wait(timeout=30)
-            worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
         else:
             worker.kill()
+    for case, env, _worker in started:  # ... then the restarts a supervisor would do
+        if case.run.fault != "child-kill":
             worker_factory(env, concurrency=1, beat=True, launcher=FAULT_WORKER)
     try:
         for case in cases:
