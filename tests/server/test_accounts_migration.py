@@ -1,4 +1,4 @@
-"""Migration 0005 (accounts) on SQLite and PostgreSQL: rows made before it keep working."""
+"""Migration 0004 (accounts) on SQLite and PostgreSQL: rows made before it keep working."""
 
 from __future__ import annotations
 
