@@ -50,6 +50,21 @@ static inline void to_camera(const double *T, double x, double y, double z, doub
         out[i] = fma(z, T[4 * i + 2], fma(y, T[4 * i + 1], x * T[4 * i])) + T[4 * i + 3];
 }
 
+/* The same product for a float32 cloud and a float32 pose (PROTOCOL §2.2): float32 throughout,
+ * t0·x, then fmaf(t1, y, ·), fmaf(t2, z, ·), + t3, each rounded to float32 (the reference
+ * machine's float32 matmul). The inputs are float32 values held in doubles; fmaf() is exact on
+ * every CPU. */
+static inline void to_camera_f32(const double *T, double x, double y, double z, double *out)
+{
+    for (int i = 0; i < 3; i++) {
+        float acc = (float)x * (float)T[4 * i];
+        acc = fmaf((float)T[4 * i + 1], (float)y, acc);
+        acc = fmaf((float)T[4 * i + 2], (float)z, acc);
+        acc = acc + (float)T[4 * i + 3];
+        out[i] = (double)acc;
+    }
+}
+
 /* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
 static inline int bin_of(double theta, const double *edges)
 {
@@ -110,6 +125,7 @@ struct seal_grid {
     const double *T;     /* object -> camera (4,4) */
     const double *edges; /* bin edges (73,) */
     double rho, rho2, ring_min, ring_min2, above, margin, z_off, inside_h, radius, ring_in, ring_out;
+    int float32; /* float32 cloud and pose: to_camera_f32 */
 };
 
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
@@ -192,7 +208,10 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                     for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
                         int64_t j = c0 + sel[i];
                         double qc[3];
-                        to_camera(T, X[j], Y[j], Z[j], qc);
+                        if (g->float32)
+                            to_camera_f32(T, X[j], Y[j], Z[j], qc);
+                        else
+                            to_camera(T, X[j], Y[j], Z[j], qc);
                         double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
                         double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
                         double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
@@ -246,7 +265,8 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
  * linear cell id (ix*ny + iy)*nz + iz). T (4,4) object -> camera. p_cam (K,3), F (K,3,3) seal
  * frames (columns x, y, z; camera frame); p_obj (K,3), u_obj (K,3) the same lines in the object
  * frame (u unit). params = (rho, ring_min, above, margin, z_offset, inside_height, radius,
- * ring_inner, ring_outer). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
+ * ring_inner, ring_outer, float32) — float32 ≠ 0: the cloud and T hold float32 values and the
+ * product is float32 (to_camera_f32). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
  * uint8 out.
  *
  * Cells are visited slice by slice along the line's dominant axis, from the far end of the
@@ -284,7 +304,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_pc, &b_pc, 0, 8, 3 * K, "p_cam") < 0 ||
         get_buf(o_F, &b_F, 0, 8, 9 * K, "F") < 0 || get_buf(o_po, &b_po, 0, 8, 3 * K, "p_obj") < 0 ||
         get_buf(o_uo, &b_uo, 0, 8, 3 * K, "u_obj") < 0 || get_buf(o_edges, &b_edges, 0, 8, NBINS + 1, "edges") < 0 ||
-        get_buf(o_par, &b_par, 0, 8, 9, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
+        get_buf(o_par, &b_par, 0, 8, 10, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
         goto done;
 
     const double *par = (const double *)b_par.buf;
@@ -311,6 +331,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     g.radius = par[6];
     g.ring_in = par[7];
     g.ring_out = par[8];
+    g.float32 = par[9] != 0;
     g.r_vox = g.rho + g.half_diag + 1e-9;
     g.r_vox2 = g.r_vox * g.r_vox;
     g.rho2 = g.rho * g.rho;

@@ -163,9 +163,12 @@ MODEL_CLUSTER_CELL = 0.02
 class ObjectGT:
     """Per-object ground truth in the OBJECT frame (metres), shared by every scene it appears in.
 
-    ``model`` voxelised ``nontextured.ply`` (M,3); ``dense`` (D,3) dense cloud as stored;
-    ``dense_mean`` (3,) mean of the dense cloud; ``dense_index`` a :class:`evaluator.spatial.VoxelIndex`
-    over ``dense`` (built lazily); ``dense_radius`` max distance of a dense point from ``dense_mean``.
+    ``model`` voxelised ``nontextured.ply`` (M,3); ``dense`` (D,3) float64 values of the dense
+    cloud (any order: it becomes the index's voxel order); ``stored`` (D,3) the dense cloud exactly
+    as stored — its dtype and its order, which the official arithmetic depends on (PROTOCOL §2,
+    §4.5, §4.6; defaults to ``dense``); ``dense_mean`` (3,) float64 mean of the dense cloud (pairwise
+    per column); ``dense_index`` a :class:`evaluator.spatial.VoxelIndex` over ``dense`` (built
+    lazily); ``dense_radius`` max distance of a dense point from ``dense_mean``.
     """
 
     obj_id: int
@@ -173,9 +176,19 @@ class ObjectGT:
     dense: np.ndarray
     dense_mean: np.ndarray
     dense_radius: float
+    stored: np.ndarray | None = None
     _index: object = None
     _clusters: tuple | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.stored is None:
+            self.stored = self.dense
+
+    @property
+    def float32_cloud(self) -> bool:
+        """Whether the dense cloud is stored as float32 (transformed and averaged in float32)."""
+        return self.stored.dtype == np.float32
 
     @property
     def dense_index(self):
@@ -211,7 +224,8 @@ class ObjectGT:
 
     @property
     def nbytes(self) -> int:
-        return self.model.nbytes + self.dense.nbytes + 64 * 1024
+        extra = self.stored.nbytes if self.stored is not self.dense else 0
+        return self.model.nbytes + self.dense.nbytes + extra + 64 * 1024
 
 
 def load_object(root: str | Path, obj_id: int) -> ObjectGT:
@@ -226,12 +240,23 @@ def load_object(root: str | Path, obj_id: int) -> ObjectGT:
     model = voxel_down_sample(read_ply_points(ply), P.VOXEL_SIZE)
     try:
         with np.load(npz) as z:
-            dense = np.asarray(z["points"], dtype=np.float64)
+            stored = np.asarray(z["points"])
     except (OSError, KeyError, ValueError) as exc:
         raise DatasetError(f"{npz}: cannot read key 'points': {exc}") from exc
-    mean = dense.mean(axis=0) if len(dense) else np.zeros(3)
+    if stored.dtype not in (np.float32, np.float64) or stored.ndim != 2 or stored.shape[1] != 3:
+        raise DatasetError(f"{npz}: key 'points' must be (M, 3) float32 or float64, got {stored.dtype} {stored.shape}")
+    return object_gt(obj_id, model, stored)
+
+
+def object_gt(obj_id: int, model: np.ndarray, stored: np.ndarray) -> ObjectGT:
+    """An :class:`ObjectGT` from a voxelised model and the dense cloud as stored (float32 or
+    float64, object frame, metres): its float64 values, pairwise column mean and radius."""
+    stored = np.ascontiguousarray(stored)
+    dense = stored.astype(np.float64)  # exact widening (a new array even for float64: the index reorders it)
+    mean = np.array([np.add.reduce(np.ascontiguousarray(dense[:, i])) for i in range(3)]) / len(dense) \
+        if len(dense) else np.zeros(3)
     radius = float(np.sqrt(((dense - mean) ** 2).sum(axis=1).max())) if len(dense) else 0.0
-    return ObjectGT(obj_id=obj_id, model=model, dense=dense, dense_mean=mean, dense_radius=radius)
+    return ObjectGT(obj_id=obj_id, model=model, dense=dense, dense_mean=mean, dense_radius=radius, stored=stored)
 
 
 # --------------------------------------------------------------------------- scenes
@@ -240,7 +265,8 @@ class SceneGT:
     """Ground truth of one scene and camera.
 
     ``obj_ids`` XML order of view 0000; ``objects`` the matching :class:`ObjectGT`;
-    ``poses`` (V,n,4,4) float32 object→camera per view; ``table_to_camera`` (V,4,4) float64.
+    ``poses`` (V,n,4,4) float32 object→camera per view; ``table_to_camera`` (V,4,4) in the pose
+    files' dtype (float32 files give a float32 product and inverse, PROTOCOL §2.2).
     """
 
     scene_id: int

@@ -20,6 +20,7 @@ from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
+from .exact import center_rounding, near_threshold, official_center, official_gravity, official_seal, official_wrench, quality_margin
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
@@ -59,7 +60,8 @@ class ViewDetail:
     ``rows`` (K,7) the kept suctions (objects in XML order, each object's rows in its top-10
     order), ``obj_index`` (K,) XML position of each row's object, ``seal``/``wrench`` (K,)
     (0 for collided rows), ``collision`` (K,) bool, ``precision`` (50,4). ``nms`` (M,7) the NMS
-    survivors in score order, only when requested.
+    survivors in score order, only when requested. ``rechecked`` how many rows lay on a knife
+    edge and were recomputed in the official order (PROTOCOL §7).
     """
 
     view: int
@@ -72,6 +74,7 @@ class ViewDetail:
     precision: np.ndarray
     n_survivors: int = 0
     nms: np.ndarray | None = None
+    rechecked: int = 0
 
     @property
     def quality(self) -> np.ndarray:
@@ -181,14 +184,14 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     T_tc = gt.table_to_camera[view]
     collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc)  # §4.4
-    # §4.5 seal and §4.6 wrench, for the rows that do not collide
-    seal, wrench = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, gravity_in_camera(T_tc))
+    # §4.5 seal and §4.6 wrench, for the rows that do not collide; knife edges re-checked (§7)
+    seal, wrench, rechecked = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, T_tc)
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
     precision = precision_at_k(kept[:, P.COL_SCORE], quality)  # §4.7
     return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
-                      int(surv.shape[0]), surv if keep_nms else None)
+                      int(surv.shape[0]), surv if keep_nms else None, rechecked)
 
 
 def _associate(kernel, gt: SceneGT, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
@@ -226,20 +229,28 @@ def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, sc
 
 
 def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
-                     active: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once.
+                     active: np.ndarray, T_tc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once,
+    and how many rows the knife-edge re-check recomputed.
 
     Each object's suction lines are mapped into its frame, where its cached voxel index finds
     the dense points near them (:func:`_rim_profiles_compiled` or :func:`_rim_profiles_numpy`);
-    those are tested exactly in the camera frame, with the official arithmetic.
+    those are tested exactly in the camera frame, with the official arithmetic (float32 clouds
+    transformed in float32). The wrench centre is the official one (mean of the transformed cloud)
+    for float32 clouds and the transform of the object-frame mean for float64 clouds; rows whose
+    quality then lies within :func:`evaluator.exact.quality_margin` of a threshold are recomputed
+    in the official order (:func:`_recheck_knife_edges`).
     """
     K = pts.shape[0]
     seal, wrench = np.zeros(K), np.zeros(K)
     rows = np.flatnonzero(active)
     if rows.size == 0:
-        return seal, wrench
+        return seal, wrench, 0
     poses = gt.poses[view]
+    gravity = gravity_in_camera(T_tc)
     centers = np.empty((rows.size, 3))
+    center_err = np.zeros(rows.size)
+    official_centers: dict[int, np.ndarray] = {}
     lines: list[_ObjectLines] = []
     objs = np.unique(kept_obj[rows])
     invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
@@ -247,11 +258,17 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     for o, inv in zip(objs, invs):
         r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
         obj = gt.objects[o]
-        centers[at : at + r_o.size] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+        at_o = slice(at, at + r_o.size)
+        if obj.float32_cloud:  # float32 rounding is far above any margin: always the official centre
+            official_centers[int(o)] = official_center(obj.stored, poses[o])
+            centers[at_o] = official_centers[int(o)]
+        else:
+            centers[at_o] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+            center_err[at_o] = center_rounding(_coordinate_scale(obj, poses[o]), obj.stored.shape[0])
         with np.errstate(invalid="ignore", divide="ignore"):
             u = dirs[r_o] @ inv[:3, :3].T
             u = u / np.linalg.norm(u, axis=1, keepdims=True)
-        lines.append(_ObjectLines(int(o), slice(at, at + r_o.size), pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
+        lines.append(_ObjectLines(int(o), at_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
         at += r_o.size
     wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
     kernel = kernels.active()
@@ -260,7 +277,28 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     else:
         heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
     seal[rows] = seal_from_heights(heights, failed, frame_ok)
-    return seal, wrench
+    good = frame_ok & ~failed  # heights complete or not: official_seal decides empty bins
+    with np.errstate(invalid="ignore"):
+        dist = np.linalg.norm(centers - pts[rows], axis=1)
+        margin = quality_margin(seal[rows], wrench[rows], dist, center_err)
+        edge = np.flatnonzero(good & near_threshold(seal[rows] * wrench[rows], margin))
+    if edge.size:
+        official_gravity_ = official_gravity(T_tc)
+        for i in edge:
+            o = int(kept_obj[rows[i]])
+            if o not in official_centers:
+                official_centers[o] = official_center(gt.objects[o].stored, poses[o])
+            r = rows[i]
+            seal[r] = official_seal(heights[i])
+            wrench[r] = official_wrench(pts[r], dirs[r], official_centers[o], official_gravity_)
+    return seal, wrench, int(edge.size)
+
+
+def _coordinate_scale(obj, pose: np.ndarray) -> float:
+    """Bound (m) on the camera-frame coordinates of an object's dense points: ‖t‖ + ‖R‖·(‖mean‖ +
+    radius), ‖R‖ ≤ 1.001 for a float32 rotation."""
+    t = np.asarray(pose[:3, 3], dtype=np.float64)
+    return float(np.linalg.norm(t) + 1.001 * (np.linalg.norm(obj.dense_mean) + obj.dense_radius))
 
 
 @dataclass
@@ -291,7 +329,8 @@ def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_
         m = frame_margin(e, ln.points, index)
         rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
                            rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
-                           margin=m, heights=heights[ln.at], failed=failed[ln.at])
+                           margin=m, heights=heights[ln.at], failed=failed[ln.at],
+                           float32=gt.objects[ln.obj].float32_cloud)
     return heights, failed.view(bool), frame_ok
 
 
@@ -317,7 +356,7 @@ def _rim_profiles_numpy(gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines
                     continue
             index = gt.objects[ln.obj].dense_index
             idx, own = index.near_lines(p_o, u_o, rho, t_min=t_min, t_max=t_max, ring_min=ring_min, above=above)
-            clouds.append(index.transform(idx, poses[ln.obj]))
+            clouds.append(index.transform(idx, poses[ln.obj], float32=gt.objects[ln.obj].float32_cloud))
             owners.append(own_rows[own])
         if not clouds:
             return np.zeros((0, 3)), np.zeros(0, np.int64)
@@ -361,6 +400,13 @@ class SceneResult:
             out["missing"] += P.TOP_K - len(r)
         return out
 
+    def rechecks(self) -> dict[str, int]:
+        """How often the knife-edge re-check fired (PROTOCOL §7): ``rows`` recomputed in the
+        official order, ``views`` with at least one, out of ``scored`` non-colliding kept rows."""
+        fired = [v.rechecked for v in self.views]
+        scored = sum(int((~v.collision).sum()) for v in self.views)
+        return {"rows": int(sum(fired)), "views": int(sum(1 for n in fired if n)), "scored": scored}
+
     def per_object(self) -> dict[str, dict[str, float]]:
         """Per-object AP: P@k (k = 1…10) on that object's own kept rows, averaged over views and
         thresholds; plus how many rows were kept for it and how many collided."""
@@ -393,6 +439,7 @@ class SceneResult:
             "metrics": self.metrics(),
             "per_object": self.per_object(),
             "failures": self.failures(),
+            "exact_rechecks": self.rechecks(),
             "curve": self.res.mean(axis=0).tolist() if self.res.shape[0] else [],
         }
 

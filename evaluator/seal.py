@@ -179,7 +179,7 @@ def frame_margin(eps: float, points_obj: np.ndarray, index) -> float:
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
                        points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
                        ring_min: float, above: float, margin: float, heights: np.ndarray | None = None,
-                       failed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       failed: np.ndarray | None = None, float32: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The rim profile (``heights`` (K,72), ``failed`` (K,)) of K suctions on one object, with
     the compiled kernel (see :mod:`evaluator.kernels`).
 
@@ -190,6 +190,8 @@ def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndar
     their safety ``margin`` built in. Same result as :func:`rim_heights` over every dense point.
     ``heights`` ((K,72) float64, initially ``-inf``) and ``failed`` ((K,) uint8), C-contiguous,
     are written in place when given; ``failed`` is returned as a bool view of that array.
+    ``float32``: the cloud is stored as float32 and ``T`` is float32 — the camera-frame points are
+    then the float32 product (PROTOCOL §2.2), as :func:`evaluator.exact.transform_f32`.
     """
     K = points.shape[0]
     heights = np.full((K, P.SEAL_BINS), -np.inf) if heights is None else heights
@@ -197,7 +199,7 @@ def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndar
     if K == 0 or index.xyz.shape[1] == 0:
         return heights, failed.view(bool)
     params = np.array([rho, ring_min, above, margin, P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT,
-                       P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER])
+                       P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER, 1.0 if float32 else 0.0])
     c = np.ascontiguousarray
     kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims,
                          c(T, dtype=np.float64), c(points, dtype=np.float64), c(frames, dtype=np.float64),

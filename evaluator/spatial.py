@@ -73,8 +73,14 @@ class VoxelIndex:
         """(M,3) view of the stored points (voxel order)."""
         return self.xyz.T
 
-    def transform(self, idx: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """Points ``idx`` mapped by the 4×4 ``T`` the official way (``[P, 1] @ T.T``), (k,3)."""
+    def transform(self, idx: np.ndarray, T: np.ndarray, float32: bool = False) -> np.ndarray:
+        """Points ``idx`` mapped by the 4×4 ``T`` the official way (``[P, 1] @ T.T``), (k,3)
+        float64. ``float32``: the cloud is stored as float32 and ``T`` is float32, so the product is
+        float32 (:func:`evaluator.exact.transform_f32`), returned widened to float64."""
+        if float32:
+            from .exact import transform_f32
+
+            return transform_f32(self.points[idx], T).astype(np.float64)
         homo = np.empty((idx.size, 4))
         homo[:, 0] = self.xyz[0][idx]
         homo[:, 1] = self.xyz[1][idx]

@@ -11,10 +11,13 @@ def gravity_in_camera(table_to_camera: np.ndarray) -> np.ndarray:
     """The protocol's gravity vector in the camera frame (N), reproducing the official bug.
 
     It is the table-frame POINT (0, 0, −1) mapped into the camera frame (rotation AND
-    translation), normalised, times 9.8 — not the rotated direction. ``table_to_camera`` (4,4).
+    translation), normalised, times 9.8 — not the rotated direction. ``table_to_camera`` (4,4) in
+    the pose files' dtype: float32 files make every step float32 (PROTOCOL §4.6, see
+    :func:`evaluator.exact.official_gravity`). Returns (3,) float64 (the exact values).
     """
-    g = (np.array([0.0, 0.0, -1.0, 1.0]) @ np.asarray(table_to_camera).T)[:3]
-    return g / np.linalg.norm(g) * P.GRAVITY
+    from .exact import official_gravity
+
+    return official_gravity(table_to_camera).astype(np.float64)
 
 
 def wrench_scores(points: np.ndarray, directions: np.ndarray, center: np.ndarray,

@@ -1,0 +1,217 @@
+"""The official arithmetic, operation by operation, where the fast pipeline's shortcuts could
+round differently (PROTOCOL.md §2.2, §4.5, §4.6, §7).
+
+- :func:`transform_f32` — a float32 cloud times a float32 pose, each coordinate the fused
+  multiply-add chain of the reference machine's matrix product, bit for bit on any CPU.
+- :func:`official_center` — the wrench centre: the column-wise mean of the cloud *after* it is
+  transformed to the camera frame, in its stored dtype, summed as numpy 1.23 sums (pairwise within
+  blocks of :data:`REDUCE_BLOCK` elements, the blocks accumulated in order).
+- :func:`official_gravity` — the gravity "point" quirk in the pose files' dtype.
+- :func:`official_seal` / :func:`official_wrench` — the seal (least-squares fit) and wrench of one
+  suction in the official order, from the rim profile the fast pipeline computed exactly.
+- :func:`quality_margin` — how far the fast pipeline's quality can be from the official one (a
+  stated bound on our rounding difference); suctions closer than that to a threshold are re-checked
+  with the functions above (:func:`evaluator.scene.score_view`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import protocol as P
+
+_EPS = float(np.finfo(np.float64).eps)
+#: numpy 1.23 (the official run) reduces a column in buffered blocks of this many elements:
+#: pairwise summation within a block, then the block sums added in order
+REDUCE_BLOCK = 8192
+
+
+# --------------------------------------------------------------------------- float32 transform
+def _round_to_odd_f32(s: np.ndarray, err: np.ndarray) -> np.ndarray:
+    """float32 of ``s + err`` rounded once (``s`` float64, ``err`` the exact remainder of a sum):
+    round ``s`` to odd in float64 (53 ≥ 24 + 2 bits), then to nearest float32."""
+    bits = s.view(np.int64)
+    inexact_even = (err != 0) & ((bits & 1) == 0)
+    if inexact_even.any():
+        toward = np.where(err > 0, np.inf, -np.inf)
+        s = np.where(inexact_even, np.nextafter(s, toward), s)
+    return s.astype(np.float32)
+
+
+def fma_f32(a: np.ndarray | float, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``fmaf(a, b, c)``: ``a·b + c`` rounded once to float32 (all float32-valued)."""
+    p = np.float64(a) * np.asarray(b, dtype=np.float64)  # exact: 24 × 24 bits fit in 53
+    c64 = np.asarray(c, dtype=np.float64)
+    s = p + c64
+    bb = s - p  # TwoSum: s + err == p + c exactly
+    err = (p - (s - bb)) + (c64 - bb)
+    return _round_to_odd_f32(s, err)
+
+
+def transform_f32(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """``[P, 1] @ T.T`` (first three columns) for float32 points and a float32 pose, as the
+    reference machine's float32 product rounds it (PROTOCOL §2.2): coordinate ``i`` is
+    ``t_i0·x → fma(t_i1, y) → fma(t_i2, z) → + t_i3``, each step rounded to float32.
+    ``points`` (N,3) float32-valued (any float dtype), ``T`` (4,4). Returns (N,3) float32."""
+    Pt = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    T32 = np.asarray(T, dtype=np.float32)
+    out = np.empty(Pt.shape, dtype=np.float32)
+    for i in range(3):
+        acc = Pt[:, 0] * T32[i, 0]  # float32 product, rounded once
+        acc = fma_f32(T32[i, 1], Pt[:, 1], acc)
+        acc = fma_f32(T32[i, 2], Pt[:, 2], acc)
+        out[:, i] = acc + T32[i, 3]  # float32 sum, rounded once
+    return out
+
+
+def transform_stored(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The official ``transform_points`` of a stored cloud: float32 points with a float32 pose
+    stay float32 (:func:`transform_f32`); anything else is float64 (numpy's matmul, as
+    :func:`evaluator.geometry.transform_points`)."""
+    from .geometry import transform_points
+
+    if points.dtype == np.float32 and np.asarray(T).dtype == np.float32:
+        return transform_f32(points, T)
+    return transform_points(points, T)
+
+
+# --------------------------------------------------------------------------- centre, gravity
+def official_column_sum(col: np.ndarray) -> np.generic:
+    """Sum of a 1-D array in its dtype as numpy 1.23's ``add.reduce`` of a column does it."""
+    col = np.ascontiguousarray(col)
+    if col.shape[0] <= REDUCE_BLOCK:
+        return np.add.reduce(col)
+    total = np.add.reduce(col[:REDUCE_BLOCK])
+    for start in range(REDUCE_BLOCK, col.shape[0], REDUCE_BLOCK):
+        total = (total + np.add.reduce(col[start : start + REDUCE_BLOCK])).astype(col.dtype)
+    return total
+
+
+def official_center(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The wrench centre (PROTOCOL §4.6): the stored cloud (M,3) (object frame, stored dtype and
+    order) transformed by ``T`` (4,4), then the mean of each coordinate column, in the cloud's
+    dtype. Returns (3,) float32 or float64 (camera frame, metres)."""
+    if stored.shape[0] == 0:
+        return np.full(3, np.nan)
+    homo = np.concatenate([stored, np.ones((stored.shape[0], 1), dtype=stored.dtype)], axis=1)
+    cam = np.matmul(np.asarray(T), homo.T).T[:, :3]  # literally the official transform_points
+    m = cam.dtype.type(cam.shape[0])
+    return np.array([official_column_sum(cam[:, i]) / m for i in range(3)], dtype=cam.dtype)
+
+
+def official_gravity(table_to_camera: np.ndarray) -> np.ndarray:
+    """Gravity in the camera frame (N), the official way (PROTOCOL §4.6): the float32 table-frame
+    point (0, 0, −1) through ``table_to_camera`` (4,4) — float32 throughout when the pose files are
+    float32, float64 otherwise — normalised, times 9.8. Returns (3,) in that dtype."""
+    T = np.asarray(table_to_camera)
+    point = np.array([[0.0, 0.0, -1.0, 1.0]], dtype=np.float32)
+    g = np.matmul(T, point.T).T[:, :3]
+    g = g / np.linalg.norm(g)
+    return (g * P.GRAVITY)[0]
+
+
+# --------------------------------------------------------------------------- seal, wrench
+def _official_rim() -> tuple[list[np.ndarray], list[float]]:
+    n = P.SEAL_BINS
+    verts = []
+    for i in range(n):
+        radian = 2 * np.pi * i / n - np.pi
+        verts.append(np.array([P.SEAL_RADIUS * np.cos(radian + np.pi / n),
+                               P.SEAL_RADIUS * np.sin(radian + np.pi / n), 0.0]))
+    ideal = [np.linalg.norm(verts[j] - verts[j - 1]) for j in range(1, n)] + [np.linalg.norm(verts[0] - verts[-1])]
+    return verts, ideal
+
+
+_RIM_VERTS, _IDEAL = _official_rim()
+
+
+def official_seal(heights: np.ndarray) -> float:
+    """Seal score from one suction's rim profile ``heights`` (72,) (highest ring z per bin minus
+    10, ``-inf`` for an empty bin), in the official order (PROTOCOL §4.5 steps 6–8): per-edge
+    norms, ``min`` of the ratios, then a least-squares fit (``np.linalg.lstsq``) of the vertex
+    heights against a design matrix with zero x/y columns."""
+    h = np.asarray(heights, dtype=np.float64)
+    if h.shape[0] != P.SEAL_BINS or np.isneginf(h).any() or np.isnan(h).any():
+        return 0.0
+    real = [np.array([v[0], v[1], z]) for v, z in zip(_RIM_VERTS, h)]
+    lengths = [np.linalg.norm(real[j] - real[j - 1]) for j in range(1, len(real))]
+    lengths.append(np.linalg.norm(real[0] - real[-1]))
+    deform = min(i / r for i, r in zip(_IDEAL, lengths))
+    vertices = np.vstack(real)
+    A = np.hstack((np.zeros((vertices.shape[0], 2), dtype=np.float32), np.ones((vertices.shape[0], 1))))
+    b = vertices[:, 2]
+    w = np.linalg.lstsq(A, b, rcond=-1)[0]
+    s = (1.0 / A.shape[0]) * np.square(np.linalg.norm(np.dot(A, w) - b)) * P.SEAL_FIT_SCALE
+    return float(np.exp(-s) * deform)
+
+
+def official_wrench(point: np.ndarray, direction: np.ndarray, center: np.ndarray, gravity: np.ndarray) -> float:
+    """Wrench score of one suction in the official order (PROTOCOL §4.6): ``point``/``direction``
+    (3,) camera frame, ``center`` from :func:`official_center`, ``gravity`` from
+    :func:`official_gravity`. NaN for a degenerate direction."""
+    d = np.asarray(direction, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ax = d / np.linalg.norm(d)
+        ay = np.array([-d[1], d[0], 0.0])
+        ay = ay / np.linalg.norm(ay)
+        az = np.cross(ax, ay)
+        R = np.c_[ax, np.c_[ay, az]]
+        coord = np.matmul((center - np.asarray(point, dtype=np.float64))[np.newaxis, :], R)
+        gp = np.matmul(np.asarray(gravity)[np.newaxis, :], R)
+        ty = gp[0, 0] * coord[0, 2] - gp[0, 2] * coord[0, 0]
+        tz = -gp[0, 0] * coord[0, 1] + gp[0, 1] * coord[0, 0]
+    if math.isnan(ty) or math.isnan(tz):
+        return float("nan")
+    return float(1 - min(max(abs(tz), abs(ty)) / P.WRENCH_LIMIT, 1))
+
+
+# --------------------------------------------------------------------------- the margin
+#: |fast seal − official seal| ≤ SEAL_ROUNDING (absolute; seal ∈ [0, 1]). Derivation: each rim
+#: edge length is a 3-term norm (≤ 3 ulp apart between the two orders), so deform's ratios differ
+#: by ≤ 8 ulp relative; the fit's s differs by ≤ 80 ulp relative (a 72-term sum of squares in two
+#: orders, the vertex heights minus a constant that lies within ~10 ulp of their mean — the
+#: residuals' subtraction is exact, and the constant's error enters s only squared), so
+#: |Δ exp(−s)| ≤ 80 ulp · s·exp(−s) ≤ 80/e ulp; exp itself ≤ 2 ulp. Sum < 100 ulp; ×2 for safety.
+SEAL_ROUNDING = 200 * _EPS
+#: |Δ coordinate| of the fast centre (transform of the pairwise object-frame mean) against the
+#: official one, per unit of the object's coordinate scale S (see :func:`center_rounding`):
+#: object-frame pairwise mean ≤ 18 ulp, the transform of it ≤ 4 ulp, the official per-point
+#: transform ≤ 4 ulp, its blockwise pairwise mean ≤ 14 ulp + one per block; ×2 for safety
+CENTER_ROUNDING_ULPS = 80
+#: the wrench arithmetic itself (our vectorised sums vs the official matrix products), in ulps of
+#: |G|·‖center − p‖ per torque component
+WRENCH_ARITH_ULPS = 16
+#: re-check suctions whose quality is within this many bounds of a threshold
+SAFETY_FACTOR = 4.0
+
+
+def center_rounding(scale: float, n_points: int) -> float:
+    """Bound (m, Euclidean) on the fast centre's distance from the official float64 centre, for an
+    object whose camera-frame coordinates are bounded by ``scale`` (m) and whose cloud has
+    ``n_points`` points."""
+    ulps = CENTER_ROUNDING_ULPS + 2 * (n_points // REDUCE_BLOCK + 1)
+    return math.sqrt(3.0) * ulps * _EPS * scale
+
+
+def quality_margin(seal: np.ndarray, wrench: np.ndarray, dist: np.ndarray, center_err: np.ndarray) -> np.ndarray:
+    """Per suction, :data:`SAFETY_FACTOR` × a bound on |fast quality − official quality|.
+
+    ``seal``/``wrench`` (K,) the fast scores, ``dist`` (K,) ‖center − p‖ (m), ``center_err`` (K,)
+    the bound on the fast centre's error (m; 0 where the centre is computed officially). The
+    wrench bound: τ moves by ≤ 2·|G|·(center error + arithmetic rounding), divided by the limit."""
+    g = P.GRAVITY * (1 + 1e-6)
+    d_tau = 2 * g * (center_err + WRENCH_ARITH_ULPS * _EPS * dist)
+    d_w = d_tau / P.WRENCH_LIMIT + 4 * _EPS
+    s, w = np.abs(seal), np.abs(wrench)
+    d_q = SEAL_ROUNDING * w + s * d_w + SEAL_ROUNDING * d_w + 2 * _EPS
+    return SAFETY_FACTOR * d_q
+
+
+def near_threshold(quality: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """(K,) bool: the quality lies within ``margin`` of one of the protocol thresholds."""
+    q = np.asarray(quality, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        gap = np.min(np.abs(q[:, None] - np.asarray(P.THRESHOLDS)[None, :]), axis=1)
+        return gap <= margin
