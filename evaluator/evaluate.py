@@ -92,7 +92,8 @@ def evaluate(root: str | Path, dump: str | Path, camera: str, scenes: Sequence[i
     ordered = [results[s] for s in scene_ids]
     res = np.stack([r.res for r in ordered]) if ordered else np.zeros((0, 0, P.TOP_K, len(P.THRESHOLDS)))
     summary = build_summary(res, scene_ids, camera, dataset.manifest, n_boot=n_boot, seed=seed)
-    summary["breakdown"] = {str(r.scene_id): {"failures": r.failures(), "per_object": r.per_object()} for r in ordered}
+    summary["breakdown"] = {str(r.scene_id): {"failures": r.failures(), "per_object": r.per_object(),
+                                              "exact_rechecks": r.rechecks()} for r in ordered}
     return Evaluation(scene_ids, camera, res, summary, ordered)
 
 

@@ -16,7 +16,9 @@ round differently (PROTOCOL.md §2.2, §4.5, §4.6, §7).
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -89,16 +91,28 @@ def official_column_sum(col: np.ndarray) -> np.generic:
     return total
 
 
+def official_cloud(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """A stored cloud (M,3) (object frame, stored dtype and order) in the camera frame exactly as
+    the official ``transform_points`` computes it: ones of the cloud's dtype, ``T @ [P, 1]ᵀ``,
+    transposed back (float32 cloud and pose → float32). (M,3), column-contiguous."""
+    homo = np.concatenate([stored, np.ones((stored.shape[0], 1), dtype=stored.dtype)], axis=1)
+    return np.matmul(np.asarray(T), homo.T).T[:, :3]
+
+
+def center_of(cloud: np.ndarray) -> np.ndarray:
+    """The official ``cloud.mean(axis=0)`` of a camera-frame cloud from :func:`official_cloud`:
+    per column, in the cloud's dtype, :func:`official_column_sum` divided by M. (3,)."""
+    if cloud.shape[0] == 0:
+        return np.full(3, np.nan)
+    m = cloud.dtype.type(cloud.shape[0])
+    return np.array([official_column_sum(cloud[:, i]) / m for i in range(3)], dtype=cloud.dtype)
+
+
 def official_center(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The wrench centre (PROTOCOL §4.6): the stored cloud (M,3) (object frame, stored dtype and
     order) transformed by ``T`` (4,4), then the mean of each coordinate column, in the cloud's
     dtype. Returns (3,) float32 or float64 (camera frame, metres)."""
-    if stored.shape[0] == 0:
-        return np.full(3, np.nan)
-    homo = np.concatenate([stored, np.ones((stored.shape[0], 1), dtype=stored.dtype)], axis=1)
-    cam = np.matmul(np.asarray(T), homo.T).T[:, :3]  # literally the official transform_points
-    m = cam.dtype.type(cam.shape[0])
-    return np.array([official_column_sum(cam[:, i]) / m for i in range(3)], dtype=cam.dtype)
+    return center_of(official_cloud(stored, T))
 
 
 def official_gravity(table_to_camera: np.ndarray) -> np.ndarray:
@@ -125,6 +139,9 @@ def _official_rim() -> tuple[list[np.ndarray], list[float]]:
 
 
 _RIM_VERTS, _IDEAL = _official_rim()
+_EDGES = [2 * np.pi * i / P.SEAL_BINS - np.pi for i in range(P.SEAL_BINS)] + [np.pi]
+#: :func:`official_seal_at` keeps the points within this distance (m) of the approach line
+_LINE_CROP = 0.012
 
 
 def official_seal(heights: np.ndarray) -> float:
@@ -145,6 +162,46 @@ def official_seal(heights: np.ndarray) -> float:
     w = np.linalg.lstsq(A, b, rcond=-1)[0]
     s = (1.0 / A.shape[0]) * np.square(np.linalg.norm(np.dot(A, w) - b)) * P.SEAL_FIT_SCALE
     return float(np.exp(-s) * deform)
+
+
+def official_seal_at(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> float:
+    """Seal score of one suction against an object's camera-frame cloud (from
+    :func:`official_cloud`), every step in the official order (PROTOCOL §4.5): the frame, the
+    local coordinates as one matrix product ``(cloud − p) · [x y z]``, the inside and ring tests,
+    ``arctan2`` bins, then :func:`official_seal`. Only points within 12 mm of the approach line
+    are kept first (the tests read nothing beyond 11 mm); each kept point's arithmetic is the
+    official one."""
+    p = np.asarray(point, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = d / np.linalg.norm(d)
+        y = np.array((z[1], -z[0], 0), dtype=np.float64)
+        y = y / np.linalg.norm(y)
+        x = np.cross(y, z)
+        x = x / np.linalg.norm(x)
+    if not (np.isfinite(x).all() and np.isfinite(y).all() and np.isfinite(z).all()):
+        return 0.0
+    c64 = np.asarray(cloud, dtype=np.float64)
+    rel = c64 - p
+    along = rel @ z
+    near = np.einsum("ij,ij->i", rel, rel) - along * along < _LINE_CROP ** 2
+    translated = cloud[near] - p[np.newaxis, :]
+    local = np.dot(translated, np.concatenate((x[:, None], y[:, None], z[:, None]), axis=-1))
+    dist = np.linalg.norm(local[:, 0:2], axis=-1)
+    if np.any((local[:, 2] > P.SEAL_INSIDE_HEIGHT) & (dist < P.SEAL_RADIUS)):
+        return 0.0
+    ring = local[np.where((dist > P.SEAL_RING_INNER) & (dist < P.SEAL_RING_OUTER))[0]]
+    if ring.shape[0] == 0:
+        return 0.0
+    ring[:, 2] -= P.SEAL_Z_OFFSET
+    theta = np.arctan2(ring[:, 1], ring[:, 0])
+    heights = np.empty(P.SEAL_BINS)
+    for j in range(1, P.SEAL_BINS + 1):
+        in_bin = ring[np.where((theta > _EDGES[j - 1]) & (theta < _EDGES[j]))]
+        if in_bin.shape[0] == 0:
+            return 0.0
+        heights[j - 1] = in_bin[:, 2].max()
+    return official_seal(heights)
 
 
 def official_wrench(point: np.ndarray, direction: np.ndarray, center: np.ndarray, gravity: np.ndarray) -> float:
@@ -168,13 +225,17 @@ def official_wrench(point: np.ndarray, direction: np.ndarray, center: np.ndarray
 
 
 # --------------------------------------------------------------------------- the margin
-#: |fast seal − official seal| ≤ SEAL_ROUNDING (absolute; seal ∈ [0, 1]). Derivation: each rim
-#: edge length is a 3-term norm (≤ 3 ulp apart between the two orders), so deform's ratios differ
-#: by ≤ 8 ulp relative; the fit's s differs by ≤ 80 ulp relative (a 72-term sum of squares in two
-#: orders, the vertex heights minus a constant that lies within ~10 ulp of their mean — the
-#: residuals' subtraction is exact, and the constant's error enters s only squared), so
-#: |Δ exp(−s)| ≤ 80 ulp · s·exp(−s) ≤ 80/e ulp; exp itself ≤ 2 ulp. Sum < 100 ulp; ×2 for safety.
-SEAL_ROUNDING = 200 * _EPS
+#: The fast pipeline's rim heights equal the official ones up to the rounding of the local
+#: coordinates (our sums of products vs the official matrix product: a few ulps of a ~1e-2 m
+#: coordinate), which the "− 10" of PROTOCOL §4.5 step 4 turns into at most one ulp of the height
+#: (|h| ≈ 10): bound HEIGHT_ULPS ulps, ×2 for safety.
+HEIGHT_ULPS = 2
+#: the seal formula itself (closed form vs per-edge norms and lstsq, same heights): each rim edge
+#: length is a 3-term norm (≤ 3 ulp apart between the two orders), so deform's ratios differ by
+#: ≤ 8 ulp relative; the fit's s by ≤ 80 ulp relative (a 72-term sum of squares in two orders; the
+#: fitted constant's own error enters s only squared), so |Δ exp(−s)| ≤ 80 ulp · s·exp(−s) ≤ 80/e
+#: ulp; exp itself ≤ 2 ulp. Sum < 100 ulp; ×2 for safety.
+SEAL_FORMULA_ROUNDING = 200 * _EPS
 #: |Δ coordinate| of the fast centre (transform of the pairwise object-frame mean) against the
 #: official one, per unit of the object's coordinate scale S (see :func:`center_rounding`):
 #: object-frame pairwise mean ≤ 18 ulp, the transform of it ≤ 4 ulp, the official per-point
@@ -185,6 +246,7 @@ CENTER_ROUNDING_ULPS = 80
 WRENCH_ARITH_ULPS = 16
 #: re-check suctions whose quality is within this many bounds of a threshold
 SAFETY_FACTOR = 4.0
+_IDEAL_MIN = float(min(_IDEAL))
 
 
 def center_rounding(scale: float, n_points: int) -> float:
@@ -195,17 +257,39 @@ def center_rounding(scale: float, n_points: int) -> float:
     return math.sqrt(3.0) * ulps * _EPS * scale
 
 
-def quality_margin(seal: np.ndarray, wrench: np.ndarray, dist: np.ndarray, center_err: np.ndarray) -> np.ndarray:
+def seal_rounding(heights: np.ndarray, seal: np.ndarray) -> np.ndarray:
+    """Bound on |fast seal − official seal| per suction, (K,), from its rim profile (K,72).
+
+    Each height may be off by :data:`HEIGHT_ULPS` ulps ``u``. A height error ``δ`` changes an edge
+    length by at most ``δ`` (so ``deform`` by ≤ ``2δ/ℓ_min`` relative, ``ℓ_min`` the shortest ideal
+    edge, since every real edge is at least as long as its ideal one) and ``s`` by at most
+    ``1e5·(2·max|h − mean|·δ + δ²)``; ``exp`` turns ``Δs`` into ``≤ Δs`` relative. Plus the
+    formula's own rounding (:data:`SEAL_FORMULA_ROUNDING`)."""
+    h = np.asarray(heights, dtype=np.float64)
+    seal = np.abs(np.asarray(seal, dtype=np.float64))
+    out = np.full(h.shape[0], SEAL_FORMULA_ROUNDING)
+    ok = np.isfinite(h).all(axis=1)  # an incomplete profile scores 0 on both sides
+    if ok.any():
+        hv = h[ok]
+        spread = np.abs(hv - hv.mean(axis=1, keepdims=True)).max(axis=1)
+        u = HEIGHT_ULPS * np.spacing(np.maximum(np.abs(hv).max(axis=1), 1.0))
+        out[ok] += seal[ok] * (2 * u / _IDEAL_MIN + P.SEAL_FIT_SCALE * (2 * spread * u + u * u))
+    return out
+
+
+def quality_margin(seal: np.ndarray, wrench: np.ndarray, dist: np.ndarray, center_err: np.ndarray,
+                   seal_err: np.ndarray | float = SEAL_FORMULA_ROUNDING) -> np.ndarray:
     """Per suction, :data:`SAFETY_FACTOR` × a bound on |fast quality − official quality|.
 
     ``seal``/``wrench`` (K,) the fast scores, ``dist`` (K,) ‖center − p‖ (m), ``center_err`` (K,)
-    the bound on the fast centre's error (m; 0 where the centre is computed officially). The
-    wrench bound: τ moves by ≤ 2·|G|·(center error + arithmetic rounding), divided by the limit."""
+    the bound on the fast centre's error (m; 0 where the centre is computed officially),
+    ``seal_err`` the bound on the seal's (:func:`seal_rounding`). The wrench bound: τ moves by
+    ≤ 2·|G|·(center error + arithmetic rounding), divided by the limit."""
     g = P.GRAVITY * (1 + 1e-6)
     d_tau = 2 * g * (center_err + WRENCH_ARITH_ULPS * _EPS * dist)
     d_w = d_tau / P.WRENCH_LIMIT + 4 * _EPS
     s, w = np.abs(seal), np.abs(wrench)
-    d_q = SEAL_ROUNDING * w + s * d_w + SEAL_ROUNDING * d_w + 2 * _EPS
+    d_q = seal_err * w + s * d_w + seal_err * d_w + 2 * _EPS
     return SAFETY_FACTOR * d_q
 
 
@@ -215,3 +299,23 @@ def near_threshold(quality: np.ndarray, margin: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         gap = np.min(np.abs(q[:, None] - np.asarray(P.THRESHOLDS)[None, :]), axis=1)
         return gap <= margin
+
+
+_recheck = True
+
+
+def recheck_enabled() -> bool:
+    """Whether :func:`evaluator.scene.score_view` re-checks knife edges (always, outside tests)."""
+    return _recheck
+
+
+@contextlib.contextmanager
+def recheck_disabled() -> Iterator[None]:
+    """Within the block the fast pipeline's values decide every suction (tests and benchmarks
+    use it to show what the re-check changes)."""
+    global _recheck
+    before, _recheck = _recheck, False
+    try:
+        yield
+    finally:
+        _recheck = before

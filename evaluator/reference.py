@@ -3,6 +3,13 @@
 Plain per-suction loops and brute-force searches over whole point clouds, no KD-trees, no
 candidate pruning, and none of the fast pipeline's helpers: it exists to cross-check
 :mod:`evaluator.scene` (tests) and as the speed baseline of ``bench/eval_speed.py``.
+
+It follows the official operation order wherever rounding could differ (PROTOCOL §2.2, §4.5,
+§4.6, §7): each dense cloud is transformed whole, in its stored dtype and order, with numpy's
+``T @ [P, 1]ᵀ``; the wrench centre is the column-wise mean of that transformed cloud, summed as
+numpy 1.23 does (pairwise within blocks of 8192, blocks in order); gravity goes through the pose
+files' dtype; the seal's flatness comes from ``np.linalg.lstsq``. So its seal, wrench and quality
+are the official values, bit for bit, also at knife edges.
 """
 
 from __future__ import annotations
@@ -17,6 +24,45 @@ from .dataset import SceneGT
 def _to_camera(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     homo = np.concatenate([points, np.ones((points.shape[0], 1))], axis=1)
     return (homo @ T.T)[:, :3]
+
+
+def _to_camera_stored(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The official ``transform_points``: ones of the points' dtype, ``T @ homoᵀ``, transposed
+    back (float32 points and pose give float32)."""
+    homo = np.concatenate([points, np.ones((points.shape[0], 1), dtype=points.dtype)], axis=-1)
+    return np.matmul(T, homo.T).T[:, :3]
+
+
+def _column_mean_numpy123(cloud: np.ndarray) -> np.ndarray:
+    """``cloud.mean(axis=0)`` as numpy 1.23 computes it for a column-contiguous cloud: each
+    column summed pairwise within blocks of 8192 elements, the block sums added in order, in the
+    cloud's dtype, divided by the count."""
+    n = cloud.shape[0]
+    out = []
+    for i in range(3):
+        col = np.ascontiguousarray(cloud[:, i])
+        total = None
+        for start in range(0, n, 8192):
+            part = np.add.reduce(col[start : start + 8192])
+            total = part if total is None else col.dtype.type(total + part)
+        out.append(total / col.dtype.type(n))
+    return np.array(out, dtype=cloud.dtype)
+
+
+def reference_quality(p: np.ndarray, d: np.ndarray, gt: SceneGT, view: int, obj: int) -> tuple[float, float]:
+    """(seal, wrench) of one suction (camera frame, not colliding) against object ``obj`` (XML
+    position) in ``view``, the official way (no collision test, no NMS)."""
+    stored = gt.objects[obj].stored
+    dense = _to_camera_stored(stored, gt.poses[view, obj])
+    g = _gravity(gt.table_to_camera[view])
+    return _seal_literal(p, d, dense), _wrench_literal(p, d, _column_mean_numpy123(dense), g)
+
+
+def _gravity(T_tc: np.ndarray) -> np.ndarray:
+    g = np.array([[0.0, 0.0, -1.0]], dtype=np.float32)
+    g = _to_camera_stored(g, T_tc)
+    g = g / np.linalg.norm(g)
+    return (g * 9.8)[0]
 
 
 def _table() -> np.ndarray:
@@ -72,8 +118,8 @@ def reference_view(suctions: np.ndarray, gt: SceneGT, view: int) -> dict:
     kept = np.array(kept_rows).reshape(-1, 7)
     T_tc = gt.table_to_camera[view]
     obstacles = np.concatenate(models + [_to_camera(_table(), T_tc)])
-    g = (np.array([0.0, 0.0, -1.0, 1.0]) @ T_tc.T)[:3]
-    g = g / np.linalg.norm(g) * 9.8
+    g = _gravity(T_tc)
+    dense_cam = {}
     seal, wrench, coll = [], [], []
     for k in range(len(kept)):
         o = kept_obj[k]
@@ -92,9 +138,12 @@ def reference_view(suctions: np.ndarray, gt: SceneGT, view: int) -> dict:
             seal.append(0.0)
             wrench.append(0.0)
             continue
-        dense = _to_camera(gt.objects[o].dense, poses[o])
+        if o not in dense_cam:
+            dense = _to_camera_stored(gt.objects[o].stored, poses[o])
+            dense_cam[o] = (dense, _column_mean_numpy123(dense))
+        dense, center = dense_cam[o]
         seal.append(_seal_literal(p, d, dense))
-        wrench.append(_wrench_literal(p, d, dense.mean(axis=0), g))
+        wrench.append(_wrench_literal(p, d, center, g))
     seal_a, wrench_a = np.array(seal), np.array(wrench)
     with np.errstate(invalid="ignore"):
         q = seal_a * wrench_a
@@ -126,24 +175,24 @@ def _seal_literal(p: np.ndarray, d: np.ndarray, dense: np.ndarray) -> float:
     ring = ring.copy()
     ring[:, 2] -= 10
     edges = [2 * np.pi * i / 72 - np.pi for i in range(72)] + [np.pi]
+    xs = [0.01 * np.cos(edges[i] + np.pi / 72) for i in range(72)]
+    ys = [0.01 * np.sin(edges[i] + np.pi / 72) for i in range(72)]
     theta = np.arctan2(ring[:, 1], ring[:, 0])
     verts = []
     for j in range(1, 73):
         sel = (theta > edges[j - 1]) & (theta < edges[j])
         if not sel.any():
             return 0.0
-        phi = edges[j - 1] + np.pi / 72
-        verts.append([0.01 * np.cos(phi), 0.01 * np.sin(phi), ring[sel, 2].max()])
-    V = np.array(verts)
-    ideal_v = V[:, :2]
-    ratios = []
-    for j in range(72):
-        nxt = (j + 1) % 72
-        ratios.append(np.linalg.norm(ideal_v[nxt] - ideal_v[j]) / np.linalg.norm(V[nxt] - V[j]))
-    deform = min(ratios)
-    vz = V[:, 2]
-    s = 1e5 * (1 / 72) * np.sum((vz - vz.mean()) ** 2)
-    return float(math.exp(-s) * deform)
+        verts.append(np.array([xs[j - 1], ys[j - 1], ring[sel, 2].max()]))
+    ideal_v = [np.array([xs[j], ys[j], 0]) for j in range(72)]
+    ideal = [np.linalg.norm(ideal_v[j] - ideal_v[j - 1]) for j in range(1, 72)] + [np.linalg.norm(ideal_v[0] - ideal_v[-1])]
+    real = [np.linalg.norm(verts[j] - verts[j - 1]) for j in range(1, 72)] + [np.linalg.norm(verts[0] - verts[-1])]
+    deform = min(ideal[j] / real[j] for j in range(72))
+    V = np.vstack(verts)
+    A = np.hstack((np.zeros((72, 2), dtype=np.float32), np.ones((72, 1))))  # a plane fit with zero x/y columns
+    w = np.linalg.lstsq(A, V[:, 2], rcond=-1)[0]
+    s = (1.0 / 72) * np.square(np.linalg.norm(np.dot(A, w) - V[:, 2])) * 100000
+    return float(np.exp(-s) * deform)
 
 
 def _wrench_literal(p: np.ndarray, d: np.ndarray, center: np.ndarray, g: np.ndarray) -> float:
@@ -152,10 +201,10 @@ def _wrench_literal(p: np.ndarray, d: np.ndarray, center: np.ndarray, g: np.ndar
         y = np.array([-d[1], d[0], 0.0])
         y = y / np.linalg.norm(y)
         z = np.cross(x, y)
-        M = np.stack([x, y, z], axis=1)
-        c = (center - p) @ M
-        G = g @ M
+        M = np.c_[x, np.c_[y, z]]
+        c = np.matmul((center - p)[np.newaxis, :], M)[0]
+        G = np.matmul(g[np.newaxis, :], M)[0]
         ty = G[0] * c[2] - G[2] * c[0]
         tz = -G[0] * c[1] + G[1] * c[0]
-        tau = max(abs(ty), abs(tz)) if not (math.isnan(ty) or math.isnan(tz)) else float("nan")
+        tau = max(abs(tz), abs(ty)) if not (math.isnan(ty) or math.isnan(tz)) else float("nan")
     return float(1 - min(tau / (15.6 * 0.01 * math.pi), 1)) if not math.isnan(tau) else float("nan")

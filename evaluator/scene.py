@@ -20,7 +20,8 @@ from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
-from .exact import center_rounding, near_threshold, official_center, official_gravity, official_seal, official_wrench, quality_margin
+from .exact import (center_of, center_rounding, near_threshold, official_center, official_cloud, official_gravity,
+                    official_seal_at, official_wrench, quality_margin, recheck_enabled, seal_rounding)
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
@@ -250,7 +251,6 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     gravity = gravity_in_camera(T_tc)
     centers = np.empty((rows.size, 3))
     center_err = np.zeros(rows.size)
-    official_centers: dict[int, np.ndarray] = {}
     lines: list[_ObjectLines] = []
     objs = np.unique(kept_obj[rows])
     invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
@@ -260,8 +260,7 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
         obj = gt.objects[o]
         at_o = slice(at, at + r_o.size)
         if obj.float32_cloud:  # float32 rounding is far above any margin: always the official centre
-            official_centers[int(o)] = official_center(obj.stored, poses[o])
-            centers[at_o] = official_centers[int(o)]
+            centers[at_o] = official_center(obj.stored, poses[o])
         else:
             centers[at_o] = transform_points(obj.dense_mean[None, :], poses[o])[0]
             center_err[at_o] = center_rounding(_coordinate_scale(obj, poses[o]), obj.stored.shape[0])
@@ -278,20 +277,33 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
         heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
     seal[rows] = seal_from_heights(heights, failed, frame_ok)
     good = frame_ok & ~failed  # heights complete or not: official_seal decides empty bins
+    if not recheck_enabled():
+        return seal, wrench, 0
     with np.errstate(invalid="ignore"):
         dist = np.linalg.norm(centers - pts[rows], axis=1)
-        margin = quality_margin(seal[rows], wrench[rows], dist, center_err)
+        margin = quality_margin(seal[rows], wrench[rows], dist, center_err, seal_rounding(heights, seal[rows]))
         edge = np.flatnonzero(good & near_threshold(seal[rows] * wrench[rows], margin))
     if edge.size:
-        official_gravity_ = official_gravity(T_tc)
-        for i in edge:
-            o = int(kept_obj[rows[i]])
-            if o not in official_centers:
-                official_centers[o] = official_center(gt.objects[o].stored, poses[o])
-            r = rows[i]
-            seal[r] = official_seal(heights[i])
-            wrench[r] = official_wrench(pts[r], dirs[r], official_centers[o], official_gravity_)
+        _recheck_knife_edges(gt, poses, T_tc, rows[edge], pts, dirs, kept_obj, seal, wrench)
     return seal, wrench, int(edge.size)
+
+
+def _recheck_knife_edges(gt: SceneGT, poses: np.ndarray, T_tc: np.ndarray, rows: np.ndarray, pts: np.ndarray,
+                         dirs: np.ndarray, kept_obj: np.ndarray, seal: np.ndarray, wrench: np.ndarray) -> None:
+    """Recompute seal and wrench of the kept ``rows`` (knife edges) in the official order, in
+    place: each object's whole stored cloud transformed as the official code does it (stored
+    dtype), its centre the column mean of that cloud, gravity in the pose files' dtype, the seal
+    from the official local coordinates and ``lstsq`` fit (:mod:`evaluator.exact`)."""
+    gravity = official_gravity(T_tc)
+    clouds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for r in rows:
+        o = int(kept_obj[r])
+        if o not in clouds:
+            cloud = official_cloud(gt.objects[o].stored, poses[o])
+            clouds[o] = (cloud, center_of(cloud))
+        cloud, center = clouds[o]
+        seal[r] = official_seal_at(pts[r], dirs[r], cloud)
+        wrench[r] = official_wrench(pts[r], dirs[r], center, gravity)
 
 
 def _coordinate_scale(obj, pose: np.ndarray) -> float:

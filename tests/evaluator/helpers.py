@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluator import protocol as P
-from evaluator.dataset import MANIFEST_NAME, ObjectGT, SceneGT
+from evaluator.dataset import MANIFEST_NAME, ObjectGT, SceneGT, object_gt
 from evaluator.geometry import voxel_down_sample
 
 # --------------------------------------------------------------------------- shapes
@@ -221,32 +221,30 @@ def to_camera(points: np.ndarray, T: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- ground truth in memory
 
 
-def make_object(obj_id: int, shape: Shape) -> ObjectGT:
-    """The evaluator's per-object record: the model voxelised at 5 mm, dense cloud as given."""
-    dense = np.asarray(shape.dense, dtype=np.float64)
-    mean = dense.mean(axis=0)
-    radius = float(np.sqrt(((dense - mean) ** 2).sum(axis=1).max()))
-    return ObjectGT(obj_id=obj_id, model=voxel_down_sample(shape.model, P.VOXEL_SIZE), dense=dense,
-                    dense_mean=mean, dense_radius=radius)
+def make_object(obj_id: int, shape: Shape, dense_dtype=np.float64) -> ObjectGT:
+    """The evaluator's per-object record: the model voxelised at 5 mm, dense cloud as given,
+    stored as ``dense_dtype`` (float32 rounds it, as a float32 ``.npz`` would)."""
+    return object_gt(obj_id, voxel_down_sample(shape.model, P.VOXEL_SIZE), np.asarray(shape.dense, dtype=dense_dtype))
 
 
 def make_scene(shapes: Sequence[Shape], object_to_table: Sequence[np.ndarray],
                table_to_camera: np.ndarray | Sequence[np.ndarray], *, obj_ids: Sequence[int] | None = None,
-               scene_id: int = 100, camera: str = "realsense") -> SceneGT:
+               scene_id: int = 100, camera: str = "realsense", float32: bool = False) -> SceneGT:
     """A :class:`SceneGT` from shapes placed on the table.
 
     ``object_to_table`` one 4×4 per shape; ``table_to_camera`` one 4×4 (one view) or a sequence
     (one per view). Object→camera poses are ``table_to_camera @ object_to_table`` cast to float32,
-    like the dataset's decoded XML poses.
+    like the dataset's decoded XML poses. ``float32``: dense clouds and ``table_to_camera`` stored
+    as float32 (as float32 ``.npz``/pose files give them).
     """
     T_tc = np.asarray(table_to_camera, dtype=np.float64)
     if T_tc.ndim == 2:
         T_tc = T_tc[None]
     obj_ids = list(obj_ids) if obj_ids is not None else list(range(len(shapes)))
-    objects = [make_object(i, s) for i, s in zip(obj_ids, shapes)]
+    objects = [make_object(i, s, np.float32 if float32 else np.float64) for i, s in zip(obj_ids, shapes)]
     poses = np.stack([np.stack([(T @ np.asarray(o2t)).astype(np.float32) for o2t in object_to_table])
                       for T in T_tc]) if shapes else np.zeros((len(T_tc), 0, 4, 4), np.float32)
-    return SceneGT(scene_id, camera, obj_ids, objects, poses, T_tc.copy())
+    return SceneGT(scene_id, camera, obj_ids, objects, poses, T_tc.astype(np.float32) if float32 else T_tc.copy())
 
 
 def surface_suction(gt: SceneGT, obj: int, point_obj: Sequence[float], normal_obj: Sequence[float],
