@@ -20,13 +20,13 @@ from evaluator.reference import reference_view
 from evaluator.scene import score_view
 from tests.evaluator import helpers as H
 
-_SCENE = None
+_SCENES: dict[bool, tuple] = {}
 
 
-def property_scene():
-    """The shared hand-built scene (built once per process; SceneGT objects are read-only here)."""
-    global _SCENE
-    if _SCENE is None:
+def property_scene(float32: bool = False):
+    """The shared hand-built scene (built once per process; SceneGT objects are read-only here).
+    ``float32``: the same scene with its dense clouds and table→camera poses stored as float32."""
+    if float32 not in _SCENES:
         shapes = [
             H.box_shape((0.04, 0.04, 0.015), top_density=6.0, side_density=0.5, seed=11),
             H.box_shape((0.03, 0.03, 0.04), top_density=6.0, side_density=0.5, seed=12),
@@ -36,9 +36,9 @@ def property_scene():
                H.rigid(H.rot_z(-0.5), (0.01, 0.03, 0.0)),
                H.rigid(None, (0.0, -0.035, 0.015))]
         cams = [H.tilted_camera(), H.look_at((0.25, 0.1, 0.45), (0.0, 0.0, 0.02))]
-        gt = H.make_scene(shapes, o2t, cams, obj_ids=[3, 7, 9])
-        _SCENE = (gt, shapes)
-    return _SCENE
+        gt = H.make_scene(shapes, o2t, cams, obj_ids=[3, 7, 9], float32=float32)
+        _SCENES[float32] = (gt, shapes)
+    return _SCENES[float32]
 
 
 def random_suctions(n: int, seed: int, view: int, as_float32: bool = False) -> np.ndarray:
@@ -92,9 +92,9 @@ def random_suctions(n: int, seed: int, view: int, as_float32: bool = False) -> n
     return out
 
 
-def assert_same(arr: np.ndarray, view: int):
+def assert_same(arr: np.ndarray, view: int, float32: bool = False):
     """score_view and reference_view agree (PROTOCOL §7 tolerances). Returns the fast result."""
-    gt, _ = property_scene()
+    gt, _ = property_scene(float32)
     got = score_view(arr, gt, view, keep_nms=True)
     ref = reference_view(arr, gt, view)
     np.testing.assert_array_equal(got.nms, ref["nms"])
@@ -111,6 +111,22 @@ def assert_same(arr: np.ndarray, view: int):
 @given(n=st.integers(0, 60), seed=st.integers(0, 2**32 - 1), view=st.integers(0, 1), as_float32=st.booleans())
 def test_score_view_equals_reference(n, seed, view, as_float32):
     assert_same(random_suctions(n, seed, view, as_float32), view)
+
+
+@settings(max_examples=10, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(1, 60), seed=st.integers(0, 2**32 - 1), view=st.integers(0, 1))
+def test_score_view_equals_reference_float32_stored(n, seed, view):
+    """The same with float32-stored dense clouds and pose files: float32 transforms, centre and
+    gravity on both sides (PROTOCOL §2.2, §4.6)."""
+    assert_same(random_suctions(n, seed, view), view, float32=True)
+
+
+def test_float32_storage_changes_scores():
+    """The float32 scene really differs from the float64 one (else the test above proves nothing)."""
+    arr = random_suctions(60, 1, 0)
+    a, b = assert_same(arr, 0), assert_same(arr, 0, float32=True)
+    ok = ~a.collision & (a.seal > 0)
+    assert ok.any() and np.abs(a.seal[ok] - b.seal[ok]).max() > 1e-9 and np.abs(a.wrench[ok] - b.wrench[ok]).max() > 1e-9
 
 
 @pytest.mark.parametrize("seed, view", [(1, 0), (2, 1)])
