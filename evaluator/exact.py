@@ -115,13 +115,15 @@ def official_center(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
     return center_of(official_cloud(stored, T))
 
 
+#: the official gravity "direction" as a homogeneous float32 column: the table point (0, 0, −1)
+_GRAVITY_POINT_T = np.array([[0.0, 0.0, -1.0, 1.0]], dtype=np.float32).T
+
+
 def official_gravity(table_to_camera: np.ndarray) -> np.ndarray:
     """Gravity in the camera frame (N), the official way (PROTOCOL §4.6): the float32 table-frame
     point (0, 0, −1) through ``table_to_camera`` (4,4) — float32 throughout when the pose files are
     float32, float64 otherwise — normalised, times 9.8. Returns (3,) in that dtype."""
-    T = np.asarray(table_to_camera)
-    point = np.array([[0.0, 0.0, -1.0, 1.0]], dtype=np.float32)
-    g = np.matmul(T, point.T).T[:, :3]
+    g = np.matmul(table_to_camera, _GRAVITY_POINT_T).T[:, :3]
     g = g / np.linalg.norm(g)
     return (g * P.GRAVITY)[0]
 
@@ -291,6 +293,26 @@ def quality_margin(seal: np.ndarray, wrench: np.ndarray, dist: np.ndarray, cente
     s, w = np.abs(seal), np.abs(wrench)
     d_q = seal_err * w + s * d_w + seal_err * d_w + 2 * _EPS
     return SAFETY_FACTOR * d_q
+
+
+def margin_bound(heights: np.ndarray, dist: np.ndarray, center_err: np.ndarray) -> float:
+    """An upper bound on every :func:`quality_margin` of a view's suctions with complete rim
+    profiles (K,72), from scalar maxima: seal and wrench ≤ 1, the largest height magnitude and
+    spread, distance (K,) and centre error (K,). Plain float arithmetic (it runs for every view)."""
+    h = heights
+    if h.size == 0:
+        return 0.0
+    lo, hi = float(h.min()), float(h.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return math.inf
+    top, spread = max(abs(lo), abs(hi)), hi - lo
+    u = HEIGHT_ULPS * math.ulp(max(top, 1.0))
+    seal_err = 2 * u / _IDEAL_MIN + P.SEAL_FIT_SCALE * (2 * spread * u + u * u) + SEAL_FORMULA_ROUNDING
+    d, e = float(np.max(dist)), float(np.max(center_err))
+    if not math.isfinite(d):
+        return math.inf
+    d_w = 2 * P.GRAVITY * (1 + 1e-6) * (e + WRENCH_ARITH_ULPS * _EPS * d) / P.WRENCH_LIMIT + 4 * _EPS
+    return SAFETY_FACTOR * (seal_err + d_w + seal_err * d_w + 2 * _EPS) * (1 + 1e-6)
 
 
 def near_threshold(quality: np.ndarray, margin: np.ndarray) -> np.ndarray:

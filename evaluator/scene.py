@@ -8,6 +8,7 @@ the camera frame, with the official arithmetic, before the exact tests.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -20,8 +21,9 @@ from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
-from .exact import (center_of, center_rounding, near_threshold, official_center, official_cloud, official_gravity,
-                    official_seal_at, official_wrench, quality_margin, recheck_enabled, seal_rounding)
+from .exact import (center_of, center_rounding, margin_bound, near_threshold, official_center,
+                    official_cloud, official_gravity, official_seal_at, official_wrench, quality_margin, recheck_enabled,
+                    seal_rounding)
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
@@ -34,6 +36,7 @@ _FRAME_MARGIN = 1e-4
 #: pass-1 seal candidates cover the approach line from this far behind the suction point (m)
 _BACK_REACH = 0.02
 _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
+_THRESHOLDS = np.asarray(P.THRESHOLDS)
 
 
 #: outcome labels of a scored suction, best first (see :func:`classify_outcomes`)
@@ -276,13 +279,27 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     else:
         heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
     seal[rows] = seal_from_heights(heights, failed, frame_ok)
-    good = frame_ok & ~failed  # heights complete or not: official_seal decides empty bins
+    good = frame_ok & ~failed  # a failed or degenerate suction scores 0 in both orders
     if not recheck_enabled():
         return seal, wrench, 0
     with np.errstate(invalid="ignore"):
-        dist = np.linalg.norm(centers - pts[rows], axis=1)
-        margin = quality_margin(seal[rows], wrench[rows], dist, center_err, seal_rounding(heights, seal[rows]))
-        edge = np.flatnonzero(good & near_threshold(seal[rows] * wrench[rows], margin))
+        quality = seal[rows] * wrench[rows]
+        scored = np.flatnonzero(good & (quality > 0))  # complete rim profiles, finite wrench
+        if scored.size == 0:
+            return seal, wrench, 0
+        # one bound for the whole view (≥ every row's margin) rules most views out at once; the
+        # rows' own margins are computed only for the rows it cannot rule out
+        gaps = np.abs(np.subtract.outer(quality[scored], _THRESHOLDS)).min(axis=1)
+        rel = centers[scored] - pts[rows[scored]]
+        dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        bound = margin_bound(heights[scored], dist, center_err[scored])
+        cand = scored[gaps <= bound]
+        edge = cand
+        if cand.size:
+            keep = gaps <= bound
+            margin = quality_margin(seal[rows[cand]], wrench[rows[cand]], dist[keep], center_err[cand],
+                                    seal_rounding(heights[cand], seal[rows[cand]]))
+            edge = cand[near_threshold(quality[cand], margin)]
     if edge.size:
         _recheck_knife_edges(gt, poses, T_tc, rows[edge], pts, dirs, kept_obj, seal, wrench)
     return seal, wrench, int(edge.size)
@@ -309,8 +326,9 @@ def _recheck_knife_edges(gt: SceneGT, poses: np.ndarray, T_tc: np.ndarray, rows:
 def _coordinate_scale(obj, pose: np.ndarray) -> float:
     """Bound (m) on the camera-frame coordinates of an object's dense points: ‖t‖ + ‖R‖·(‖mean‖ +
     radius), ‖R‖ ≤ 1.001 for a float32 rotation."""
-    t = np.asarray(pose[:3, 3], dtype=np.float64)
-    return float(np.linalg.norm(t) + 1.001 * (np.linalg.norm(obj.dense_mean) + obj.dense_radius))
+    t = pose[:3, 3].tolist()
+    m = obj.dense_mean.tolist()
+    return math.hypot(*t) + 1.001 * (math.hypot(*m) + obj.dense_radius)
 
 
 @dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import protocol as P
+from .exact import official_gravity
 
 
 def gravity_in_camera(table_to_camera: np.ndarray) -> np.ndarray:
@@ -15,8 +16,6 @@ def gravity_in_camera(table_to_camera: np.ndarray) -> np.ndarray:
     the pose files' dtype: float32 files make every step float32 (PROTOCOL §4.6, see
     :func:`evaluator.exact.official_gravity`). Returns (3,) float64 (the exact values).
     """
-    from .exact import official_gravity
-
     return official_gravity(table_to_camera).astype(np.float64)
 
 
