@@ -7,11 +7,12 @@ round differently (PROTOCOL.md §2.2, §4.5, §4.6, §7).
   transformed to the camera frame, in its stored dtype, summed as numpy 1.23 sums (pairwise within
   blocks of :data:`REDUCE_BLOCK` elements, the blocks accumulated in order).
 - :func:`official_gravity` — the gravity "point" quirk in the pose files' dtype.
-- :func:`official_seal` / :func:`official_wrench` — the seal (least-squares fit) and wrench of one
-  suction in the official order, from the rim profile the fast pipeline computed exactly.
-- :func:`quality_margin` — how far the fast pipeline's quality can be from the official one (a
-  stated bound on our rounding difference); suctions closer than that to a threshold are re-checked
-  with the functions above (:func:`evaluator.scene.score_view`).
+- :func:`official_seal_at` / :func:`official_wrench` — the seal (local coordinates as one matrix
+  product, ``lstsq`` fit) and the wrench of one suction in the official order.
+- :func:`seal_rounding`, :func:`center_rounding`, :func:`quality_margin` — stated bounds on how far
+  the fast pipeline's values can be from the official ones; :func:`evaluator.scene.score_view`
+  re-checks the suctions whose quality lies within the margin of a threshold with the functions
+  above, and counts them (PROTOCOL.md §8).
 """
 
 from __future__ import annotations
@@ -66,17 +67,6 @@ def transform_f32(points: np.ndarray, T: np.ndarray) -> np.ndarray:
         acc = fma_f32(T32[i, 2], Pt[:, 2], acc)
         out[:, i] = acc + T32[i, 3]  # float32 sum, rounded once
     return out
-
-
-def transform_stored(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """The official ``transform_points`` of a stored cloud: float32 points with a float32 pose
-    stay float32 (:func:`transform_f32`); anything else is float64 (numpy's matmul, as
-    :func:`evaluator.geometry.transform_points`)."""
-    from .geometry import transform_points
-
-    if points.dtype == np.float32 and np.asarray(T).dtype == np.float32:
-        return transform_f32(points, T)
-    return transform_points(points, T)
 
 
 # --------------------------------------------------------------------------- centre, gravity
