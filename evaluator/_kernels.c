@@ -363,6 +363,109 @@ done:
 }
 
 
+/* numpy's pairwise summation of n float32 values (loops_utils.h: 8 accumulators, blocks of 128,
+ * halves rounded down to a multiple of 8), float32 throughout. */
+static float pairwise_sum_f32(const float *a, Py_ssize_t n)
+{
+    if (n < 8) {
+        float res = 0.f;
+        for (Py_ssize_t i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        float r[8];
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        Py_ssize_t i;
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        float res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    Py_ssize_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum_f32(a, n2) + pairwise_sum_f32(a + n2, n - n2);
+}
+
+/* Transform a block of float32 points (to_camera_f32) into three column buffers. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+__attribute__((target_clones("fma", "default")))
+#endif
+static void transform_block_f32(const float *xyz, Py_ssize_t n, const double *T, float *cx, float *cy, float *cz)
+{
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double q[3];
+        to_camera_f32(T, xyz[3 * j], xyz[3 * j + 1], xyz[3 * j + 2], q);
+        cx[j] = (float)q[0];
+        cy[j] = (float)q[1];
+        cz[j] = (float)q[2];
+    }
+}
+
+/* center_f32(xyz, T, block, out)
+ *
+ * The official wrench centre of a float32 cloud (PROTOCOL §4.6): xyz (M,3) float32 as stored
+ * (object frame, stored order), T (4,4) float64 holding float32 values (object -> camera). Each
+ * point is transformed as the float32 product (to_camera_f32); each coordinate column is summed
+ * the way numpy 1.23 reduces a column (pairwise within blocks of `block` values, the block sums
+ * added in order to a float32 accumulator starting at 0) and divided by M in float32.
+ * out (3,) float64 receives the three float32 means.
+ */
+static PyObject *center_f32(PyObject *self, PyObject *args)
+{
+    PyObject *o_xyz, *o_T, *o_out;
+    Py_ssize_t block;
+    if (!PyArg_ParseTuple(args, "OOnO", &o_xyz, &o_T, &block, &o_out))
+        return NULL;
+    Py_buffer b_xyz = {0}, b_T = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_xyz, &b_T, &b_out};
+    PyObject *ret = NULL;
+    float *buf = NULL;
+    if (block < 1) {
+        PyErr_SetString(PyExc_ValueError, "block must be positive");
+        goto done;
+    }
+    if (PyObject_GetBuffer(o_xyz, &b_xyz, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    if (b_xyz.itemsize != 4 || b_xyz.len % 12 != 0) {
+        PyErr_SetString(PyExc_ValueError, "xyz: expected (M, 3) float32");
+        goto done;
+    }
+    if (get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_out, &b_out, 1, 8, 3, "out") < 0)
+        goto done;
+    Py_ssize_t M = b_xyz.len / 12;
+    buf = (float *)malloc(3 * (size_t)block * sizeof(float));
+    if (!buf) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const float *xyz = (const float *)b_xyz.buf;
+    const double *T = (const double *)b_T.buf;
+    double *out = (double *)b_out.buf;
+    float total[3] = {0.f, 0.f, 0.f};
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < M; s += block) {
+        Py_ssize_t n = M - s < block ? M - s : block;
+        transform_block_f32(xyz + 3 * s, n, T, buf, buf + block, buf + 2 * block);
+        for (int c = 0; c < 3; c++)
+            total[c] += pairwise_sum_f32(buf + c * block, n);
+    }
+    Py_END_ALLOW_THREADS
+    for (int c = 0; c < 3; c++)
+        out[c] = (double)(total[c] / (float)M);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(buf);
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+
 static inline size_t hash_key(int64_t key)
 {
     uint64_t x = (uint64_t)key * 0x9E3779B97F4A7C15ull;
@@ -748,6 +851,7 @@ static PyMethodDef methods[] = {
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
+    {"center_f32", center_f32, METH_VARARGS, "Official wrench centre of a float32 cloud (see _kernels.c)."},
     {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},
     {NULL, NULL, 0, NULL},

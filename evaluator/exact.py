@@ -101,7 +101,16 @@ def center_of(cloud: np.ndarray) -> np.ndarray:
 def official_center(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The wrench centre (PROTOCOL §4.6): the stored cloud (M,3) (object frame, stored dtype and
     order) transformed by ``T`` (4,4), then the mean of each coordinate column, in the cloud's
-    dtype. Returns (3,) float32 or float64 (camera frame, metres)."""
+    dtype. Returns (3,) float32 or float64 (camera frame, metres). A float32 cloud with a float32
+    pose goes through the compiled kernel when it is built (same bits, without the whole
+    transformed cloud in memory)."""
+    from . import kernels
+
+    kernel = kernels.active()
+    if kernel is not None and stored.dtype == np.float32 and np.asarray(T).dtype == np.float32 and stored.shape[0]:
+        out = np.empty(3)
+        kernel.center_f32(np.ascontiguousarray(stored), np.ascontiguousarray(T, dtype=np.float64), REDUCE_BLOCK, out)
+        return out.astype(np.float32)
     return center_of(official_cloud(stored, T))
 
 

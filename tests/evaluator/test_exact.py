@@ -9,7 +9,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from evaluator import exact
+from evaluator import exact, kernels
 from evaluator.dataset import Dataset
 from evaluator.reference import reference_view
 from evaluator.submission import open_submission, view_member
@@ -113,3 +113,17 @@ def test_official_order_wrench_is_the_official_bits(golden_dir, case):
     np.testing.assert_array_equal(ref["rows"], official["rows"])
     np.testing.assert_array_equal(ref["wrench"], official["wrench"])
     np.testing.assert_allclose(ref["seal"], official["seal"], rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 100, 129, 8192, 8193, 40000, 130001])
+def test_compiled_float32_center_equals_the_official_numpy_one(n):
+    """The compiled centre of a float32 cloud (float32 FMA products, numpy's pairwise sum in
+    blocks of 8192) equals the literal numpy computation bit for bit, at every size boundary."""
+    rng = np.random.default_rng(n)
+    cloud = rng.uniform(-0.08, 0.08, size=(n, 3)).astype(np.float32)
+    T = H.rigid(H.rot_x(0.4) @ H.rot_z(-0.9), (0.03, 0.01, 0.6)).astype(np.float32)
+    with kernels.disabled():
+        numpy_center = exact.official_center(cloud, T)
+    compiled = exact.official_center(cloud, T)
+    assert compiled.dtype == numpy_center.dtype == np.float32
+    np.testing.assert_array_equal(compiled, numpy_center)
