@@ -50,6 +50,21 @@ static inline void to_camera(const double *T, double x, double y, double z, doub
         out[i] = fma(z, T[4 * i + 2], fma(y, T[4 * i + 1], x * T[4 * i])) + T[4 * i + 3];
 }
 
+/* The same product for a float32 cloud and a float32 pose (PROTOCOL §2.2): float32 throughout,
+ * t0·x, then fmaf(t1, y, ·), fmaf(t2, z, ·), + t3, each rounded to float32 (the reference
+ * machine's float32 matmul). The inputs are float32 values held in doubles; fmaf() is exact on
+ * every CPU. */
+static inline void to_camera_f32(const double *T, double x, double y, double z, double *out)
+{
+    for (int i = 0; i < 3; i++) {
+        float acc = (float)x * (float)T[4 * i];
+        acc = fmaf((float)T[4 * i + 1], (float)y, acc);
+        acc = fmaf((float)T[4 * i + 2], (float)z, acc);
+        acc = acc + (float)T[4 * i + 3];
+        out[i] = (double)acc;
+    }
+}
+
 /* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
 static inline int bin_of(double theta, const double *edges)
 {
@@ -110,6 +125,7 @@ struct seal_grid {
     const double *T;     /* object -> camera (4,4) */
     const double *edges; /* bin edges (73,) */
     double rho, rho2, ring_min, ring_min2, above, margin, z_off, inside_h, radius, ring_in, ring_out;
+    int float32; /* float32 cloud and pose: to_camera_f32 */
 };
 
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
@@ -192,7 +208,10 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                     for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
                         int64_t j = c0 + sel[i];
                         double qc[3];
-                        to_camera(T, X[j], Y[j], Z[j], qc);
+                        if (g->float32)
+                            to_camera_f32(T, X[j], Y[j], Z[j], qc);
+                        else
+                            to_camera(T, X[j], Y[j], Z[j], qc);
                         double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
                         double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
                         double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
@@ -246,7 +265,8 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
  * linear cell id (ix*ny + iy)*nz + iz). T (4,4) object -> camera. p_cam (K,3), F (K,3,3) seal
  * frames (columns x, y, z; camera frame); p_obj (K,3), u_obj (K,3) the same lines in the object
  * frame (u unit). params = (rho, ring_min, above, margin, z_offset, inside_height, radius,
- * ring_inner, ring_outer). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
+ * ring_inner, ring_outer, float32) — float32 ≠ 0: the cloud and T hold float32 values and the
+ * product is float32 (to_camera_f32). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
  * uint8 out.
  *
  * Cells are visited slice by slice along the line's dominant axis, from the far end of the
@@ -284,7 +304,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_pc, &b_pc, 0, 8, 3 * K, "p_cam") < 0 ||
         get_buf(o_F, &b_F, 0, 8, 9 * K, "F") < 0 || get_buf(o_po, &b_po, 0, 8, 3 * K, "p_obj") < 0 ||
         get_buf(o_uo, &b_uo, 0, 8, 3 * K, "u_obj") < 0 || get_buf(o_edges, &b_edges, 0, 8, NBINS + 1, "edges") < 0 ||
-        get_buf(o_par, &b_par, 0, 8, 9, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
+        get_buf(o_par, &b_par, 0, 8, 10, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
         goto done;
 
     const double *par = (const double *)b_par.buf;
@@ -311,6 +331,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     g.radius = par[6];
     g.ring_in = par[7];
     g.ring_out = par[8];
+    g.float32 = par[9] != 0;
     g.r_vox = g.rho + g.half_diag + 1e-9;
     g.r_vox2 = g.r_vox * g.r_vox;
     g.rho2 = g.rho * g.rho;
@@ -337,6 +358,109 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     ret = Py_None;
     Py_INCREF(ret);
 done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+
+/* numpy's pairwise summation of n float32 values (loops_utils.h: 8 accumulators, blocks of 128,
+ * halves rounded down to a multiple of 8), float32 throughout. */
+static float pairwise_sum_f32(const float *a, Py_ssize_t n)
+{
+    if (n < 8) {
+        float res = 0.f;
+        for (Py_ssize_t i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        float r[8];
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        Py_ssize_t i;
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        float res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    Py_ssize_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum_f32(a, n2) + pairwise_sum_f32(a + n2, n - n2);
+}
+
+/* Transform a block of float32 points (to_camera_f32) into three column buffers. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+__attribute__((target_clones("fma", "default")))
+#endif
+static void transform_block_f32(const float *xyz, Py_ssize_t n, const double *T, float *cx, float *cy, float *cz)
+{
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double q[3];
+        to_camera_f32(T, xyz[3 * j], xyz[3 * j + 1], xyz[3 * j + 2], q);
+        cx[j] = (float)q[0];
+        cy[j] = (float)q[1];
+        cz[j] = (float)q[2];
+    }
+}
+
+/* center_f32(xyz, T, block, out)
+ *
+ * The official wrench centre of a float32 cloud (PROTOCOL §4.6): xyz (M,3) float32 as stored
+ * (object frame, stored order), T (4,4) float64 holding float32 values (object -> camera). Each
+ * point is transformed as the float32 product (to_camera_f32); each coordinate column is summed
+ * the way numpy 1.23 reduces a column (pairwise within blocks of `block` values, the block sums
+ * added in order to a float32 accumulator starting at 0) and divided by M in float32.
+ * out (3,) float64 receives the three float32 means.
+ */
+static PyObject *center_f32(PyObject *self, PyObject *args)
+{
+    PyObject *o_xyz, *o_T, *o_out;
+    Py_ssize_t block;
+    if (!PyArg_ParseTuple(args, "OOnO", &o_xyz, &o_T, &block, &o_out))
+        return NULL;
+    Py_buffer b_xyz = {0}, b_T = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_xyz, &b_T, &b_out};
+    PyObject *ret = NULL;
+    float *buf = NULL;
+    if (block < 1) {
+        PyErr_SetString(PyExc_ValueError, "block must be positive");
+        goto done;
+    }
+    if (PyObject_GetBuffer(o_xyz, &b_xyz, PyBUF_C_CONTIGUOUS) < 0)
+        goto done;
+    if (b_xyz.itemsize != 4 || b_xyz.len % 12 != 0) {
+        PyErr_SetString(PyExc_ValueError, "xyz: expected (M, 3) float32");
+        goto done;
+    }
+    if (get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_out, &b_out, 1, 8, 3, "out") < 0)
+        goto done;
+    Py_ssize_t M = b_xyz.len / 12;
+    buf = (float *)malloc(3 * (size_t)block * sizeof(float));
+    if (!buf) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const float *xyz = (const float *)b_xyz.buf;
+    const double *T = (const double *)b_T.buf;
+    double *out = (double *)b_out.buf;
+    float total[3] = {0.f, 0.f, 0.f};
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < M; s += block) {
+        Py_ssize_t n = M - s < block ? M - s : block;
+        transform_block_f32(xyz + 3 * s, n, T, buf, buf + block, buf + 2 * block);
+        for (int c = 0; c < 3; c++)
+            total[c] += pairwise_sum_f32(buf + c * block, n);
+    }
+    Py_END_ALLOW_THREADS
+    for (int c = 0; c < 3; c++)
+        out[c] = (double)(total[c] / (float)M);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(buf);
     release_all(all, sizeof(all) / sizeof(all[0]));
     return ret;
 }
@@ -727,6 +851,7 @@ static PyMethodDef methods[] = {
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},
+    {"center_f32", center_f32, METH_VARARGS, "Official wrench centre of a float32 cloud (see _kernels.c)."},
     {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},
     {NULL, NULL, 0, NULL},

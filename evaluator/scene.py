@@ -8,6 +8,7 @@ the camera frame, with the official arithmetic, before the exact tests.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -20,6 +21,9 @@ from .aggregate import metrics as _metrics
 from .association import cap_per_object, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
+from .exact import (center_of, center_rounding, margin_bound, near_threshold, official_center,
+                    official_cloud, official_gravity, official_seal_at, official_wrench, quality_margin, recheck_enabled,
+                    seal_rounding)
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
@@ -32,6 +36,7 @@ _FRAME_MARGIN = 1e-4
 #: pass-1 seal candidates cover the approach line from this far behind the suction point (m)
 _BACK_REACH = 0.02
 _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
+_THRESHOLDS = np.asarray(P.THRESHOLDS)
 
 
 #: outcome labels of a scored suction, best first (see :func:`classify_outcomes`)
@@ -59,7 +64,8 @@ class ViewDetail:
     ``rows`` (K,7) the kept suctions (objects in XML order, each object's rows in its top-10
     order), ``obj_index`` (K,) XML position of each row's object, ``seal``/``wrench`` (K,)
     (0 for collided rows), ``collision`` (K,) bool, ``precision`` (50,4). ``nms`` (M,7) the NMS
-    survivors in score order, only when requested.
+    survivors in score order, only when requested. ``rechecked`` how many rows lay on a knife
+    edge and were recomputed in the official order (PROTOCOL §7).
     """
 
     view: int
@@ -72,6 +78,7 @@ class ViewDetail:
     precision: np.ndarray
     n_survivors: int = 0
     nms: np.ndarray | None = None
+    rechecked: int = 0
 
     @property
     def quality(self) -> np.ndarray:
@@ -181,14 +188,14 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     T_tc = gt.table_to_camera[view]
     collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc)  # §4.4
-    # §4.5 seal and §4.6 wrench, for the rows that do not collide
-    seal, wrench = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, gravity_in_camera(T_tc))
+    # §4.5 seal and §4.6 wrench, for the rows that do not collide; knife edges re-checked (§7)
+    seal, wrench, rechecked = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, T_tc)
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
     precision = precision_at_k(kept[:, P.COL_SCORE], quality)  # §4.7
     return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
-                      int(surv.shape[0]), surv if keep_nms else None)
+                      int(surv.shape[0]), surv if keep_nms else None, rechecked)
 
 
 def _associate(kernel, gt: SceneGT, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
@@ -226,20 +233,27 @@ def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, sc
 
 
 def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
-                     active: np.ndarray, gravity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once.
+                     active: np.ndarray, T_tc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once,
+    and how many rows the knife-edge re-check recomputed.
 
     Each object's suction lines are mapped into its frame, where its cached voxel index finds
     the dense points near them (:func:`_rim_profiles_compiled` or :func:`_rim_profiles_numpy`);
-    those are tested exactly in the camera frame, with the official arithmetic.
+    those are tested exactly in the camera frame, with the official arithmetic (float32 clouds
+    transformed in float32). The wrench centre is the official one (mean of the transformed cloud)
+    for float32 clouds and the transform of the object-frame mean for float64 clouds; rows whose
+    quality then lies within :func:`evaluator.exact.quality_margin` of a threshold are recomputed
+    in the official order (:func:`_recheck_knife_edges`).
     """
     K = pts.shape[0]
     seal, wrench = np.zeros(K), np.zeros(K)
     rows = np.flatnonzero(active)
     if rows.size == 0:
-        return seal, wrench
+        return seal, wrench, 0
     poses = gt.poses[view]
+    gravity = gravity_in_camera(T_tc)
     centers = np.empty((rows.size, 3))
+    center_err = np.zeros(rows.size)
     lines: list[_ObjectLines] = []
     objs = np.unique(kept_obj[rows])
     invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
@@ -247,11 +261,16 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     for o, inv in zip(objs, invs):
         r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
         obj = gt.objects[o]
-        centers[at : at + r_o.size] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+        at_o = slice(at, at + r_o.size)
+        if obj.float32_cloud:  # float32 rounding is far above any margin: always the official centre
+            centers[at_o] = official_center(obj.stored, poses[o])
+        else:
+            centers[at_o] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+            center_err[at_o] = center_rounding(_coordinate_scale(obj, poses[o]), obj.stored.shape[0])
         with np.errstate(invalid="ignore", divide="ignore"):
             u = dirs[r_o] @ inv[:3, :3].T
             u = u / np.linalg.norm(u, axis=1, keepdims=True)
-        lines.append(_ObjectLines(int(o), slice(at, at + r_o.size), pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
+        lines.append(_ObjectLines(int(o), at_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
         at += r_o.size
     wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
     kernel = kernels.active()
@@ -260,7 +279,56 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     else:
         heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
     seal[rows] = seal_from_heights(heights, failed, frame_ok)
-    return seal, wrench
+    good = frame_ok & ~failed  # a failed or degenerate suction scores 0 in both orders
+    if not recheck_enabled():
+        return seal, wrench, 0
+    with np.errstate(invalid="ignore"):
+        quality = seal[rows] * wrench[rows]
+        scored = np.flatnonzero(good & (quality > 0))  # complete rim profiles, finite wrench
+        if scored.size == 0:
+            return seal, wrench, 0
+        # one bound for the whole view (≥ every row's margin) rules most views out at once; the
+        # rows' own margins are computed only for the rows it cannot rule out
+        gaps = np.abs(np.subtract.outer(quality[scored], _THRESHOLDS)).min(axis=1)
+        rel = centers[scored] - pts[rows[scored]]
+        dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        bound = margin_bound(heights[scored], dist, center_err[scored])
+        cand = scored[gaps <= bound]
+        edge = cand
+        if cand.size:
+            keep = gaps <= bound
+            margin = quality_margin(seal[rows[cand]], wrench[rows[cand]], dist[keep], center_err[cand],
+                                    seal_rounding(heights[cand], seal[rows[cand]]))
+            edge = cand[near_threshold(quality[cand], margin)]
+    if edge.size:
+        _recheck_knife_edges(gt, poses, T_tc, rows[edge], pts, dirs, kept_obj, seal, wrench)
+    return seal, wrench, int(edge.size)
+
+
+def _recheck_knife_edges(gt: SceneGT, poses: np.ndarray, T_tc: np.ndarray, rows: np.ndarray, pts: np.ndarray,
+                         dirs: np.ndarray, kept_obj: np.ndarray, seal: np.ndarray, wrench: np.ndarray) -> None:
+    """Recompute seal and wrench of the kept ``rows`` (knife edges) in the official order, in
+    place: each object's whole stored cloud transformed as the official code does it (stored
+    dtype), its centre the column mean of that cloud, gravity in the pose files' dtype, the seal
+    from the official local coordinates and ``lstsq`` fit (:mod:`evaluator.exact`)."""
+    gravity = official_gravity(T_tc)
+    clouds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for r in rows:
+        o = int(kept_obj[r])
+        if o not in clouds:
+            cloud = official_cloud(gt.objects[o].stored, poses[o])
+            clouds[o] = (cloud, center_of(cloud))
+        cloud, center = clouds[o]
+        seal[r] = official_seal_at(pts[r], dirs[r], cloud)
+        wrench[r] = official_wrench(pts[r], dirs[r], center, gravity)
+
+
+def _coordinate_scale(obj, pose: np.ndarray) -> float:
+    """Bound (m) on the camera-frame coordinates of an object's dense points: ‖t‖ + ‖R‖·(‖mean‖ +
+    radius), ‖R‖ ≤ 1.001 for a float32 rotation."""
+    t = pose[:3, 3].tolist()
+    m = obj.dense_mean.tolist()
+    return math.hypot(*t) + 1.001 * (math.hypot(*m) + obj.dense_radius)
 
 
 @dataclass
@@ -291,7 +359,8 @@ def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_
         m = frame_margin(e, ln.points, index)
         rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
                            rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
-                           margin=m, heights=heights[ln.at], failed=failed[ln.at])
+                           margin=m, heights=heights[ln.at], failed=failed[ln.at],
+                           float32=gt.objects[ln.obj].float32_cloud)
     return heights, failed.view(bool), frame_ok
 
 
@@ -317,7 +386,7 @@ def _rim_profiles_numpy(gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines
                     continue
             index = gt.objects[ln.obj].dense_index
             idx, own = index.near_lines(p_o, u_o, rho, t_min=t_min, t_max=t_max, ring_min=ring_min, above=above)
-            clouds.append(index.transform(idx, poses[ln.obj]))
+            clouds.append(index.transform(idx, poses[ln.obj], float32=gt.objects[ln.obj].float32_cloud))
             owners.append(own_rows[own])
         if not clouds:
             return np.zeros((0, 3)), np.zeros(0, np.int64)
@@ -361,6 +430,13 @@ class SceneResult:
             out["missing"] += P.TOP_K - len(r)
         return out
 
+    def rechecks(self) -> dict[str, int]:
+        """How often the knife-edge re-check fired (PROTOCOL §7): ``rows`` recomputed in the
+        official order, ``views`` with at least one, out of ``scored`` non-colliding kept rows."""
+        fired = [v.rechecked for v in self.views]
+        scored = sum(int((~v.collision).sum()) for v in self.views)
+        return {"rows": int(sum(fired)), "views": int(sum(1 for n in fired if n)), "scored": scored}
+
     def per_object(self) -> dict[str, dict[str, float]]:
         """Per-object AP: P@k (k = 1…10) on that object's own kept rows, averaged over views and
         thresholds; plus how many rows were kept for it and how many collided."""
@@ -393,6 +469,7 @@ class SceneResult:
             "metrics": self.metrics(),
             "per_object": self.per_object(),
             "failures": self.failures(),
+            "exact_rechecks": self.rechecks(),
             "curve": self.res.mean(axis=0).tolist() if self.res.shape[0] else [],
         }
 
