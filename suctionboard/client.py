@@ -17,7 +17,11 @@ API = "/api/v1"
 
 
 class ClientError(RuntimeError):
-    pass
+    """The server answered with an error (``status`` is the HTTP status)."""
+
+    def __init__(self, message: str, status: int | None = None) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 def _num(value) -> float:
@@ -73,7 +77,7 @@ def _check(resp) -> dict:
             detail = resp.json().get("detail")
         except ValueError:
             detail = resp.text
-        raise ClientError(f"HTTP {resp.status_code}: {detail}")
+        raise ClientError(f"HTTP {resp.status_code}: {detail}", resp.status_code)
     return resp.json()
 
 
@@ -100,12 +104,16 @@ class _ProgressFile:
         self.close()
 
 
-def _archive_of(dump: Path, camera: str) -> tuple[Path, bool]:
-    """The dump as an archive (zip a folder to a temporary file); (path, is_temporary)."""
+def _archive_of(dump: Path, camera: str, quiet: bool = False) -> tuple[Path, bool]:
+    """The dump as an archive: a folder is packed (the ground-truth-free NMS step applied, then
+    zipped, :mod:`suctionboard.pack`) into a temporary file; (path, is_temporary)."""
     if dump.is_file():
         return dump, False
     from .pack import pack_submission
 
+    if not quiet:
+        print("packing the dump before upload: applying the ground-truth-free NMS step (scores are "
+              "unchanged, see 'suctionboard pack') and zipping ...", file=sys.stderr)
     fd, name = tempfile.mkstemp(suffix=".zip", prefix="suctionboard-")
     os.close(fd)
     pack_submission(dump, name, camera=camera)
@@ -148,7 +156,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
             print(report.format_text(), file=sys.stderr)
             print("error: the submission is invalid; nothing was uploaded", file=sys.stderr)
             return 1
-        archive, temporary = _archive_of(dump, args.camera)
+        archive, temporary = _archive_of(dump, args.camera, quiet)
         try:
             size = archive.stat().st_size
             bar = None
@@ -156,27 +164,17 @@ def cmd_submit(args: argparse.Namespace) -> int:
                 from tqdm import tqdm
 
                 bar = tqdm(total=size, unit="B", unit_scale=True, desc="uploading")
-            data = {"benchmark": args.benchmark, "camera": args.camera, "method_name": args.method,
-                    "description": args.description or "", "is_public": "false" if args.private else "true"}
+            fields = {"benchmark": args.benchmark, "camera": args.camera, "method_name": args.method,
+                      "description": args.description or "", "is_public": "false" if args.private else "true"}
             if args.paper:
-                data["paper_url"] = args.paper
+                fields["paper_url"] = args.paper
             if args.code:
-                data["code_url"] = args.code
-            tries = []
-
-            def post():  # a fresh stream per try (the server may have died mid-upload)
-                if bar is not None:
-                    bar.reset()
-                tries.append(1)
-                with _ProgressFile(archive, bar) as fh:
-                    return c.post(f"{API}/submissions", data=data, files={"file": (archive.name, fh, "application/zip")})
-
+                fields["code_url"] = args.code
             try:
-                resp = with_retries(post, args.retry_for, what="upload", retry_statuses=())
+                created = upload_archive(c, archive, fields, retry_for=args.retry_for, bar=bar)
             finally:
                 if bar is not None:
                     bar.close()
-            created = _created_or_earlier_try(resp, retried=len(tries) > 1)
         finally:
             if temporary:
                 archive.unlink(missing_ok=True)
@@ -193,6 +191,24 @@ def cmd_submit(args: argparse.Namespace) -> int:
         print(f"submission {sid}: {sub['status']}" + (f" — {sub.get('status_reason')}" if sub.get("status_reason") else ""))
         print_results(sub)
     return 0 if sub["status"] == "finished" else 1
+
+
+def upload_archive(c, archive: Path, fields: dict[str, str], *, retry_for: float, bar=None) -> dict:
+    """POST ``archive`` with the form ``fields`` to ``/submissions`` through the client ``c``; the
+    created submission's JSON. Network errors are retried with backoff for ``retry_for`` seconds
+    (a fresh stream per try: the server may have died mid-upload); an error answer raises
+    :class:`ClientError` with its status. ``bar``: an optional tqdm bar fed as bytes are sent."""
+    tries = []
+
+    def post():
+        if bar is not None:
+            bar.reset()
+        tries.append(1)
+        with _ProgressFile(archive, bar) as fh:
+            return c.post(f"{API}/submissions", data=fields, files={"file": (archive.name, fh, "application/zip")})
+
+    resp = with_retries(post, retry_for, what="upload", retry_statuses=())
+    return _created_or_earlier_try(resp, retried=len(tries) > 1)
 
 
 def _created_or_earlier_try(resp, *, retried: bool) -> dict:
@@ -255,7 +271,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     if sub.get("status_reason"):
         print(f"reason: {sub['status_reason']}")
     print_results(sub)
-    return 0
+    return 1 if sub["status"] == "failed" else 0
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
@@ -362,14 +378,14 @@ def _guard(fn):
     def run(args: argparse.Namespace) -> int:
         try:
             return fn(args)
-        except ClientError as exc:
+        except ClientError as exc:  # the server refused: invalid input or a failed request
             print(f"error: {exc}", file=sys.stderr)
-            return 2
+            return 1
         except Exception as exc:  # network errors: say so plainly
             import httpx
 
             if isinstance(exc, httpx.HTTPError):
                 print(f"error: cannot reach {args.server}: {exc}", file=sys.stderr)
-                return 2
+                return 3
             raise
     return run

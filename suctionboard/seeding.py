@@ -47,14 +47,12 @@ def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cam
     Returns the new submission ids (an entry uploaded by an earlier run answers 409 and is skipped).
     ``on_step(done, total, what)`` reports progress.
     """
-    import httpx
-
     from evaluator.baselines import run_baseline
 
+    from .client import ClientError, _client, upload_archive
     from .pack import pack_submission
 
     ids = []
-    headers = {"Authorization": f"Bearer {token}"}
     jobs = [(camera, name) for camera in cameras for name in BASELINES]
     for i, (camera, name) in enumerate(jobs):
         method, description = BASELINES[name]
@@ -69,17 +67,16 @@ def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cam
         archive = out_dir / f"{name}-{camera}.zip"
         if not archive.is_file():
             pack_submission(dump, archive, camera=camera)
-        with open(archive, "rb") as fh:
-            r = httpx.post(f"{server}/api/v1/submissions", headers=headers, timeout=600,
-                           data={"benchmark": benchmark, "camera": camera, "method_name": method,
-                                 "description": description, "is_public": "true"},
-                           files={"file": (archive.name, fh, "application/zip")})
-        if r.status_code == 409:
-            continue  # already submitted in an earlier run
-        r.raise_for_status()
-        sid = r.json()["id"]
-        httpx.patch(f"{server}/api/v1/submissions/{sid}", headers=headers, json={"is_baseline": True},
-                    timeout=60).raise_for_status()
+        with _client(server, token) as c:
+            try:
+                sid = upload_archive(c, archive, {"benchmark": benchmark, "camera": camera, "method_name": method,
+                                                  "description": description, "is_public": "true"},
+                                     retry_for=60)["id"]
+            except ClientError as exc:
+                if exc.status == 409:
+                    continue  # already submitted in an earlier run
+                raise
+            c.patch(f"/api/v1/submissions/{sid}", json={"is_baseline": True}).raise_for_status()
         ids.append(sid)
         print(f"  uploaded {method} [{camera}] as submission {sid}", flush=True)
     if on_step:
