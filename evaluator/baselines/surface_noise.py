@@ -5,7 +5,7 @@ only runs on the server side. It needs no images, so it works on ``--eval-only``
 is cheap (no scoring): about a millisecond per view, which makes full-size submissions (90 scenes ×
 256 views × 1024 rows, ~0.66 GB as stored) practical. Per view:
 
-1. draw :data:`SAMPLES_PER_OBJECT` dense points of every object and move them into the camera frame
+1. draw :data:`SAMPLES_PER_OBJECT` dense points of every object (with replacement) and move them into the camera frame
    with the view's annotated pose; keep those facing the camera (normal · point < 0);
 2. draw :data:`~evaluator.baselines.rows.ROWS_PER_VIEW` of them, move each point by Gaussian noise of
    :data:`POINT_NOISE` m per axis and tilt each normal by Gaussian noise of :data:`NORMAL_NOISE`
@@ -64,7 +64,8 @@ class SurfaceNoiseScene:
         for j, (dense, dense_normals) in enumerate(self.clouds):
             if dense.shape[0] == 0:
                 continue
-            idx = rng.choice(dense.shape[0], size=min(SAMPLES_PER_OBJECT, dense.shape[0]), replace=False)
+            # with replacement: drawing without it permutes the whole cloud (~100k points) every view
+            idx = rng.integers(0, dense.shape[0], size=SAMPLES_PER_OBJECT)
             rot, trans = self.poses[view, j, :3, :3], self.poses[view, j, :3, 3]
             p = dense[idx] @ rot.T + trans
             n = dense_normals[idx] @ rot.T
