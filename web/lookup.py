@@ -44,9 +44,17 @@ def bearer_token(request: Request) -> str | None:
 
 
 def request_viewer(request: Request, lookup: WebLookup) -> Viewer | None:
-    """The requesting user (401 for a bad token, like the API)."""
+    """The requesting user: the bearer token (401 for a bad one, like the API), else the login
+    session's cookie (these GET endpoints change nothing, so no CSRF token is needed)."""
+    token = bearer_token(request)
+    if token is None:
+        from server.security import SESSION_COOKIE
+
+        cookie = request.cookies.get(SESSION_COOKIE)
+        by_session = getattr(lookup, "session_viewer", None)
+        return by_session(cookie) if cookie and by_session is not None else None
     try:
-        return lookup.viewer(bearer_token(request))
+        return lookup.viewer(token)
     except InvalidToken:
         raise HTTPException(401, "invalid, expired or revoked API token", headers={"WWW-Authenticate": "Bearer"}) from None
 
@@ -83,6 +91,17 @@ class ServerLookup:
             user = authenticate(s, token)
             if user is None:
                 raise InvalidToken()
+            return Viewer(user_id=user.id, name=user.name, is_admin=bool(user.is_admin))
+
+    def session_viewer(self, cookie: str) -> Viewer | None:
+        """The user of a live login session (None for an unknown or expired one)."""
+        from server.security import find_session
+
+        with self.sessionmaker() as s:
+            found = find_session(s, cookie)
+            if found is None:
+                return None
+            user = found[1]
             return Viewer(user_id=user.id, name=user.name, is_admin=bool(user.is_admin))
 
     def visible_submission(self, submission_id: int, viewer: Viewer | None) -> SubmissionInfo | None:
