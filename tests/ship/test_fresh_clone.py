@@ -81,9 +81,11 @@ def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
         text = (tmp_path / "service.log").read_text()
         assert re.search(r"admin token: \S{20,}", text)
         assert httpx.get(f"{url}/api/v1/health", timeout=10).status_code == 200
-        bench = httpx.get(f"{url}/api/v1/benchmarks", timeout=10).json()[0]["name"]
-        assert httpx.get(f"{url}/leaderboard/{bench}", timeout=10).status_code == 200
+        # the page is up before the demo data: the benchmark is generated and registered in the background
         assert 'id="setup-banner"' in httpx.get(f"{url}/", timeout=10).text
+        m_bench = re.search(r"\(leaderboard: http://\S+/leaderboard/(\S+)\)", text)
+        assert m_bench, text[-2000:]
+        bench = m_bench.group(1)
         stages = set()
 
         def set_up():
@@ -94,6 +96,8 @@ def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
 
         wait_for(set_up, timeout=900, interval=1.0, what="the background set-up")
         assert "done" in stages and stages <= {"generating", "registering", "baselines", "evaluating", "done"}
+        assert bench in [b["name"] for b in httpx.get(f"{url}/api/v1/benchmarks", timeout=10).json()]
+        assert httpx.get(f"{url}/leaderboard/{bench}", timeout=10).status_code == 200
 
         def populated():
             rows = httpx.get(f"{url}/api/v1/leaderboards/{bench}", timeout=10).json()["rows"]
