@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 import time
 import uuid
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from evaluator.protocol import COL_DIR, COL_POINT, COL_SCORE, THRESHOLDS, view_name
+from server.submissions import json_safe
 from web.pointcloud import sample_point_map
 
 #: bump when the cached JSON changes shape
@@ -282,14 +282,3 @@ def claim_pending(cache_dir: Path, key: OutcomeKey, now: float | None = None) ->
         except OSError:
             return True
         return False
-
-
-def json_safe(value: Any) -> Any:
-    """``value`` with non-finite floats replaced by None (responses are always valid JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value

@@ -23,7 +23,6 @@ changes nothing in git. Run it again whenever new material arrives; existing cas
 from __future__ import annotations
 
 import argparse
-import hashlib
 import io
 import json
 import lzma
@@ -32,17 +31,11 @@ import sys
 import tarfile
 from pathlib import Path
 
+from tests.golden.store import _sha256
+
 HERE = Path(__file__).resolve().parent
 MANIFEST = HERE / "MANIFEST.json"
 _VIEW_FILE = re.compile(r"(?:^|/)(\d{4})\.npz$")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _keep(rel: str, stride: int) -> bool:
