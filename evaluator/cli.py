@@ -138,7 +138,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="write OUT/res.npy and OUT/summary.json")
     p.add_argument("--workers", type=int, default=1, help="processes (parallel over scenes)")
     p.add_argument("--allow-invalid", action="store_true", help="score even if validation fails")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "-q", "--no-progress", dest="quiet", action="store_true",
+                   help="no progress bar (--no-progress: the older name)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("validate", parents=[common], help="check a submission's layout and contents")

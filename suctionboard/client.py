@@ -300,7 +300,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
     from .pack import pack_submission
 
     bar = None
-    if not args.quiet:
+    if not (args.quiet or args.json):
         from tqdm import tqdm
 
         bar = tqdm(unit="file", desc="packing")
@@ -324,6 +324,9 @@ def cmd_pack(args: argparse.Namespace) -> int:
                 print(report.format_text(), file=sys.stderr)
                 return 1
     ratio = figures["bytes_out"] / max(figures["bytes_in"], 1)
+    if args.json:
+        print(json.dumps({"out": str(args.out), **figures, "ratio": ratio}))
+        return 0
     print(f"packed {figures['files']} views: rows {figures['rows_in']} -> {figures['rows_out']}, "
           f"bytes {figures['bytes_in']} -> {figures['bytes_out']} ({100 * ratio:.1f} %) into {args.out}")
     return 0
@@ -370,7 +373,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="FILE.zip")
     p.add_argument("--camera", default=None, choices=P.CAMERAS, help="only this camera's views")
     p.add_argument("--root", default=None, help="dataset (manifest) to validate the packed result against")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object (implies --quiet)")
     p.set_defaults(func=cmd_pack)
 
 

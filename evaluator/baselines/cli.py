@@ -27,7 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", required=True, type=Path, help="output folder (the dump root)")
     parser.add_argument("--workers", type=int, default=1, help="processes (one scene each)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random, oracle and surface-noise baselines")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--quiet", "-q", "--no-progress", dest="quiet", action="store_true",
+                        help="no progress bar (--no-progress: the older name)")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object (implies --quiet)")
     parser.set_defaults(func=handle)
 
 
@@ -35,10 +37,16 @@ def handle(args: argparse.Namespace) -> int:
     try:
         out = run_baseline(
             args.method, args.data, args.camera, args.scenes, out=args.out, workers=args.workers,
-            progress=not args.no_progress, seed=args.seed,
+            progress=not (args.quiet or args.json), seed=args.seed,
         )
     except (ValueError, OSError, DatasetError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.json:
+        import json
+
+        files = sum(1 for _ in Path(out).rglob("*.npz"))
+        print(json.dumps({"method": args.method, "camera": args.camera, "out": str(out), "views": files}))
+        return 0
     print(f"wrote {args.method} submission to {out}")
     return 0

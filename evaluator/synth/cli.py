@@ -32,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="realsense", help="camera for stats")
     p.add_argument("--max-per-object", type=int, default=400, help="stats: candidates sampled per object")
     p.add_argument("--json", action="store_true", help="stats: print JSON instead of the table")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", "-q", "--no-progress", dest="quiet", action="store_true",
+                   help="no progress bars (--no-progress: the older name)")
     p.set_defaults(func=run)
 
 
@@ -45,7 +46,7 @@ def _need(args: argparse.Namespace, *names: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    progress = not args.no_progress
+    progress = not args.quiet
     if args.action == "generate":
         from evaluator.synth import generate
 

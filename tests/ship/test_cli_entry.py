@@ -52,3 +52,33 @@ def test_unknown_command_is_a_usage_error(capsys):
         cli.main(["no-such-command"])
     assert exc.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["eval", "--root", "R", "--dump", "D", "--camera", "realsense"],
+    ["synth", "--preset", "tiny"],
+    ["baseline", "random", "--data", "D", "--camera", "realsense", "--out", "O"],
+    ["pack", "--dump", "D", "--out", "O.zip"],
+])
+def test_one_quiet_flag_everywhere(argv):
+    """``--quiet`` (and ``-q``) means no progress output on every long-running command; the older
+    ``--no-progress`` still works where it existed."""
+    command = argv[0]
+    for flag in ("--quiet", "-q"):
+        assert cli.build_parser(command).parse_args(argv + [flag]).quiet is True
+    assert cli.build_parser(command).parse_args(argv).quiet is False
+    if command in ("synth", "baseline", "eval"):
+        assert cli.build_parser(command).parse_args(argv + ["--no-progress"]).quiet is True
+
+
+def test_pack_and_baseline_print_json(golden_dir, tiny_dataset, tmp_path, capsys):
+    import json
+
+    sub = golden_dir / "tiny" / "submissions" / "clean"
+    assert cli.main(["pack", "--dump", str(sub), "--out", str(tmp_path / "p.zip"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["files"] == 64 and out["rows_out"] < out["rows_in"] and 0 < out["ratio"] < 1
+    assert cli.main(["baseline", "random", "--data", str(tiny_dataset), "--camera", "realsense", "--scenes", "100",
+                     "--out", str(tmp_path / "rand"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (out["method"], out["camera"], out["views"]) == ("random", "realsense", 6)
