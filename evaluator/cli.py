@@ -94,10 +94,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print("note: scoring with the numpy path (compiled kernels " +
               ("disabled by SUCTIONBOARD_NO_KERNELS" if kernels.available() else "not built: no C compiler at install")
               + "); same results, about 5x slower", file=sys.stderr)
-    ev = evaluate(args.root, args.dump, args.camera, list(scenes), workers=args.workers, progress=not args.quiet)
-    print(format_table(ev.summary))
+    ev = evaluate(args.root, args.dump, args.camera, list(scenes), workers=args.workers,
+                  progress=not (args.quiet or args.json))
     if args.out:
         ev.write(args.out)
+    if args.json:  # exactly what summary.json holds
+        print(json.dumps(ev.summary, indent=1))
+        return 0
+    print(format_table(ev.summary))
+    if args.out:
         print(f"wrote {Path(args.out) / 'res.npy'} and {Path(args.out) / 'summary.json'}")
     return 0
 
@@ -140,6 +145,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-invalid", action="store_true", help="score even if validation fails")
     p.add_argument("--quiet", "-q", "--no-progress", dest="quiet", action="store_true",
                    help="no progress bar (--no-progress: the older name)")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary (summary.json's content) instead of the table")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("validate", parents=[common], help="check a submission's layout and contents")

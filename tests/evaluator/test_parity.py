@@ -123,6 +123,11 @@ def test_cli_eval_reproduces_first_case(golden_dir, tmp_path, capsys):
     assert summary["overall"]["AP"] == pytest.approx(ap, abs=1e-12)
     out = capsys.readouterr().out
     assert f"{100 * ap:.2f}" in out
+    rc = main(["eval", "--root", str(ds), "--dump", str(sub), "--camera", camera,
+               "--scenes", ",".join(map(str, scenes)), "--json"])
+    assert rc == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["overall"] == summary["overall"] and printed["per_scene"] == summary["per_scene"]
 
 
 def test_cli_eval_rejects_invalid_edge_submission_unless_allowed(golden_dir, tmp_path):
