@@ -1,6 +1,8 @@
-"""Leaderboards: one row per method (its best public finished submission), JSON or CSV, cached.
+"""Leaderboards: one row per method, one fixed submission per row (:data:`RULE`), JSON or CSV, cached.
 
-A method is (owner, method name case-insensitively). Each row carries, for every result split
+A method is (owner, method name case-insensitively). Its row is the submission its owner pinned
+(``server/pins.py``), else its best AP on ``all``; the sort column only orders and ranks the rows
+(standard competition ranking). Each row carries, for every result split
 ("all" = the overall test AP, then each test split), the paper metrics with their bootstrap CI.
 Rendered bodies are cached per (benchmark, camera, split, sort, order, format): served without
 any query for ``ttl_seconds``, then re-validated against a cheap stamp of the board's
@@ -25,6 +27,7 @@ from sqlalchemy import and_, func, select
 from sqlalchemy.orm import Session
 
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
+from server import pins
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
 
 SORT_FIELDS: tuple[str, ...] = (*METRIC_NAMES, "submitted_at", "method_name")
@@ -65,63 +68,118 @@ def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, n
             "ci": None if not interval else [_finite(interval[0]), _finite(interval[-1])]}
 
 
-def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
-    """Leaderboard rows (dicts, ranked) for ``benchmark``/``camera``; ``sort`` refers to ``split``.
+#: the rule of a board, in one sentence (the page and the JSON state it)
+RULE = ("Each method (an owner's method name, case-insensitive) shows one fixed submission: the one its owner "
+        "pinned, otherwise its best AP on all test scenes (the earlier submission on a tie); sorting only reorders "
+        "these rows, equal values share a rank (1, 2, 2, 4) and rows without a value come last.")
 
-    A method's row is its best submission by ``sort`` (by ``AP`` when sorting by date or name).
+
+def _eligible(benchmark: Benchmark, camera: str) -> Any:
+    """Where-clause of the submissions a board may show: finished, public, not hidden."""
+    return and_(Submission.benchmark_id == benchmark.id, Submission.camera == camera, Submission.status == "finished",
+                Submission.is_public.is_(True), Submission.hidden.is_(False))
+
+
+def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[int, bool]:
+    """The submission each method shows, independent of any sort: ``{submission id: shown because pinned}``.
+
+    A method's row is its pinned submission (the most recently pinned one if a rename brought two
+    pins together), else its best ``AP`` on split ``all``; on equal AP the earlier submission
+    (``submitted_at``, then lower id) wins, and a submission without a finite AP loses to any with one.
     """
     q = (
-        select(Submission.id, Submission.owner_id, User.name, Submission.method_name, Submission.paper_url,
-               Submission.code_url, Submission.is_baseline, Submission.submitted_at, Submission.evaluator_version,
+        select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
+               Submission.pinned_at, SplitResult.metrics)
+        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run,
+                                     SplitResult.split == "all"))
+        .where(_eligible(benchmark, camera))
+    )
+    best: dict[tuple[int, str], tuple[tuple[Any, ...], int, bool]] = {}
+    for sid, owner_id, method, submitted, pinned_at, metrics in session.execute(q):
+        ap = _finite((metrics or {}).get("AP"))
+        if pinned_at is not None:  # any pin beats every unpinned one; the latest pin wins
+            preference: tuple[Any, ...] = (1, pinned_at.timestamp(), sid)
+        else:  # higher AP, then earlier submission
+            preference = (0, float("-inf") if ap is None else ap, -submitted.timestamp(), -sid)
+        key = pins.method_key(owner_id, method)
+        cur = best.get(key)
+        if cur is None or preference > cur[0]:
+            best[key] = (preference, sid, pinned_at is not None)
+    return {sid: pinned for _, sid, pinned in best.values()}
+
+
+def _sort_value(row: dict[str, Any], sort: str, split: str) -> Any:
+    """The value ``row`` is sorted and ranked by (None: no value, sorts last)."""
+    if sort == "submitted_at":
+        return row["submitted_at"]
+    if sort == "method_name":
+        return row["method_name"].strip().lower()
+    return _finite(row["_raw"].get(split, {}).get(sort))
+
+
+def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str) -> list[dict[str, Any]]:
+    """``rows`` ordered by ``sort`` on ``split`` with standard competition ranks (1, 2, 2, 4).
+
+    Rows with equal values share a rank and are listed by method name, then submission id; rows
+    without a value (null, non-finite) come last in either order and share the last rank.
+    """
+    valued = [r for r in rows if _sort_value(r, sort, split) is not None]
+    missing = [r for r in rows if _sort_value(r, sort, split) is None]
+    tie_break = lambda r: (r["method_name"].strip().lower(), r["submission_id"])  # noqa: E731
+    valued.sort(key=tie_break)
+    valued.sort(key=lambda r: _sort_value(r, sort, split), reverse=(order == "desc"))  # stable: ties keep tie_break
+    missing.sort(key=tie_break)
+    out: list[dict[str, Any]] = []
+    previous: Any = object()
+    rank = 0
+    for position, row in enumerate(valued, start=1):
+        value = _sort_value(row, sort, split)
+        if value != previous:
+            rank, previous = position, value
+        out.append({"rank": rank, **row})
+    out += [{"rank": len(valued) + 1, **row} for row in missing]
+    return out
+
+
+def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
+    """Leaderboard rows (dicts, ranked) for ``benchmark``/``camera``, the rule of :data:`RULE`.
+
+    Which submission a method shows is chosen once (:func:`choose_shown`), whatever ``sort``,
+    ``split`` and ``order`` are; those only order and rank the rows (:func:`order_and_rank`).
+    """
+    shown = choose_shown(session, benchmark, camera)
+    if not shown:
+        return []
+    q = (
+        select(Submission.id, User.name, Submission.method_name, Submission.paper_url, Submission.code_url,
+               Submission.is_baseline, Submission.submitted_at, Submission.evaluator_version,
                SplitResult.split, SplitResult.metrics, SplitResult.ci)
         .join(User, User.id == Submission.owner_id)
-        .join(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
-        .where(Submission.benchmark_id == benchmark.id, Submission.camera == camera,
-               Submission.status == "finished", Submission.is_public.is_(True), Submission.hidden.is_(False))
+        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
+        .where(Submission.id.in_(list(shown)))
     )
     subs: dict[int, dict[str, Any]] = {}
-    for (sid, owner_id, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
+    for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
         row = subs.get(sid)
         if row is None:
             row = subs[sid] = {
                 "submission_id": sid, "method_name": method, "owner": owner, "paper_url": paper, "code_url": code,
-                "is_baseline": bool(baseline), "submitted_at": submitted.strftime("%Y-%m-%dT%H:%M:%SZ"),
-                "evaluator_version": ev, "splits": {}, "_key": (owner_id, method.strip().lower()),
+                "is_baseline": bool(baseline), "pinned": shown[sid],
+                "submitted_at": submitted.strftime("%Y-%m-%dT%H:%M:%SZ"), "evaluator_version": ev, "splits": {},
                 "_raw": {},
             }
-        row["_raw"][sp] = metrics or {}
-        row["splits"][sp] = {name: _metric_cell(metrics or {}, ci, name) for name in COLUMNS}
-
-    best_metric = sort if sort in METRIC_NAMES else "AP"  # a method's best submission is by a metric
-
-    def metric_value(row: dict[str, Any], name: str) -> float:
-        v = _finite(row["_raw"].get(split, {}).get(name))
-        return float("-inf") if v is None else v
-
-    def sort_value(row: dict[str, Any]) -> Any:
-        if sort == "submitted_at":
-            return row["submitted_at"]
-        if sort == "method_name":
-            return row["method_name"].lower()
-        return metric_value(row, sort)
-
-    best: dict[tuple[int, str], dict[str, Any]] = {}
-    for row in subs.values():
-        cur = best.get(row["_key"])
-        if cur is None or (metric_value(row, best_metric), -row["submission_id"]) > (
-                metric_value(cur, best_metric), -cur["submission_id"]):
-            best[row["_key"]] = row
-    rows = sorted(best.values(), key=lambda r: (sort_value(r), -r["submission_id"]), reverse=(order == "desc"))
-    out = []
-    for rank, row in enumerate(rows, start=1):
-        row.pop("_key"), row.pop("_raw")
-        out.append({"rank": rank, **row})
-    return out
+        if sp is not None:
+            row["_raw"][sp] = metrics or {}
+            row["splits"][sp] = {name: _metric_cell(metrics or {}, ci, name) for name in COLUMNS}
+    ranked = order_and_rank(list(subs.values()), sort, split, order)
+    for row in ranked:
+        row.pop("_raw")
+    return ranked
 
 
 def render_json(query: Query, rows: list[dict[str, Any]]) -> bytes:
     doc = {"benchmark": query.benchmark, "camera": query.camera, "split": query.split, "sort": query.sort,
-           "order": query.order, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
+           "order": query.order, "rule": RULE, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
@@ -139,7 +197,7 @@ def render_csv(rows: list[dict[str, Any]]) -> bytes:
     """The board as CSV; text cells from users (method, owner, URLs) are neutralised (:func:`csv_text`)."""
     buf = io.StringIO()
     header = ["rank", "submission_id", "method_name", "owner", "is_baseline", "paper_url", "code_url",
-              "submitted_at", "evaluator_version"]
+              "submitted_at", "evaluator_version", "pinned"]
     for sp in RESULT_SPLITS:
         for name in COLUMNS:
             header += [f"{sp}/{name}", f"{sp}/{name}_ci_lo", f"{sp}/{name}_ci_hi"]
@@ -148,7 +206,7 @@ def render_csv(rows: list[dict[str, Any]]) -> bytes:
     for row in rows:
         line = [row["rank"], row["submission_id"], csv_text(row["method_name"]), csv_text(row["owner"]),
                 int(row["is_baseline"]), csv_text(row["paper_url"]), csv_text(row["code_url"]), row["submitted_at"],
-                csv_text(row["evaluator_version"])]
+                csv_text(row["evaluator_version"]), int(row["pinned"])]
         for sp in RESULT_SPLITS:
             cells = row["splits"].get(sp, {})
             for name in COLUMNS:

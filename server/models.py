@@ -199,6 +199,8 @@ class Submission(Base):
     run: Mapped[int] = mapped_column(Integer, default=1, nullable=False)
     heartbeat_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     summary: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    #: when its owner pinned it as its method's leaderboard row (``server/pins.py``); None: not pinned
+    pinned_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
 
     owner: Mapped[User] = relationship(foreign_keys=[owner_id])
     benchmark: Mapped[Benchmark] = relationship()

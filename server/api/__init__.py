@@ -3,6 +3,7 @@
 from fastapi import APIRouter
 
 from server.api import admin, auth, benchmarks, health, leaderboards, submissions, users
+from server.api import pins
 
 api_router = APIRouter(prefix="/api/v1")
 api_router.include_router(health.router)
@@ -11,4 +12,5 @@ api_router.include_router(users.router)
 api_router.include_router(benchmarks.router)
 api_router.include_router(submissions.router)
 api_router.include_router(leaderboards.router)
+api_router.include_router(pins.router)
 api_router.include_router(admin.router)

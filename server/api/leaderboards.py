@@ -3,7 +3,7 @@
 The hot path is a dictionary lookup: while a cached body is younger than
 ``settings.leaderboard_cache_seconds`` it is served without touching the database; after that
 the board's cheap change stamp is checked (in a thread) and the body rebuilt only if it changed.
-Changes made through this API (PATCH, cancel, rerun, uploads) clear the cache immediately.
+Changes made through this API (PATCH, cancel, rerun, uploads, pins) clear the cache immediately.
 """
 
 from __future__ import annotations
@@ -40,20 +40,24 @@ def _render_from_db(request: Request, benchmark: str, camera: str | None, split:
 @router.get(
     "/leaderboards/{benchmark}", responses={**errors(401, 404, 422), 200: {
         "content": {"application/json": {}, "text/csv": {}},
-        "description": "rows: rank, submission_id, method_name, owner, paper_url, code_url, is_baseline, "
+        "description": "rows: rank, submission_id, method_name, owner, paper_url, code_url, is_baseline, pinned, "
                        "submitted_at, evaluator_version, splits{split: {metric: {value, ci}}}"}},
 )
 async def leaderboard(
     request: Request,
     benchmark: str,
     camera: str | None = Query(None, description="default: the benchmark's first camera"),
-    split: str = Query("all", description="split the sort column refers to: all | test_seen | test_similar | test_novel"),
+    split: str = Query("all", description="split the sort column refers to: all | test_seen | test_similar | test_novel "
+                       "(never changes which submission a row shows)"),
     sort: str = Query("AP", description="AP, AP_0.8, AP_0.4, AP_top1, ... or submitted_at, method_name"),
     order: Literal["asc", "desc"] = "desc",
     format: Literal["json", "csv"] = "json",
     _user: User | None = Depends(optional_user),  # no token: anonymous, no query; a bad token: 401 as elsewhere
 ) -> Response:
-    """One row per method: its best public finished submission by ``sort`` on ``split``."""
+    """One row per method: the submission its owner pinned, else its best AP on ``all`` (earlier one on a tie).
+
+    ``sort`` on ``split`` only orders the rows; equal values share a rank (1, 2, 2, 4) and rows
+    without a value come last with the last rank."""
     if split not in RESULT_SPLITS:
         raise HTTPException(422, detail=f"split must be one of {', '.join(RESULT_SPLITS)}")
     if sort not in SORT_FIELDS:
