@@ -17,7 +17,9 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query,
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 
-from evaluator.protocol import DEFAULT_MAX_ROWS
+from evaluator.protocol import DEFAULT_MAX_ROWS, PAPER_METRICS, THRESHOLDS
+from server.leaderboard import RULE as LEADERBOARD_RULE, SORT_FIELDS as LEADERBOARD_SORTS
+from server.models import RESULT_SPLITS
 from web.access import may_inspect_scene, split_of
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
@@ -90,15 +92,34 @@ def _login_redirect(request: Request) -> RedirectResponse:
     return RedirectResponse(f"/login?next={quote(request.url.path)}", status_code=303)
 
 
+def metric_label(name: str) -> dict[str, str]:
+    """Column header of a metric: ``{name, text, sub}``, e.g. ``AP_top1_0.8`` -> ``top-1 AP`` with subscript ``0.8``."""
+    parts = name.split("_")[1:]
+    top1 = "top1" in parts
+    threshold = next((p for p in parts if p != "top1"), "")
+    text = ("top-1 AP" if threshold else "AP top-1") if top1 else "AP"
+    return {"name": name, "text": text, "sub": threshold}
+
+
+def _leaderboard(request: Request, title: str, benchmark: str) -> HTMLResponse:
+    """The leaderboard page; its columns, thresholds and rule come from ``evaluator.protocol`` and
+    ``server.leaderboard`` (the script reads ``lb_config``), never from hard-coded copies."""
+    return _page(request, "leaderboard.html", title, benchmark=benchmark, nav="leaderboard",
+                 metrics=[metric_label(m) for m in PAPER_METRICS], thresholds=[f"{t:g}" for t in THRESHOLDS],
+                 rule=LEADERBOARD_RULE,
+                 lb_config={"metrics": list(PAPER_METRICS), "sorts": list(LEADERBOARD_SORTS),
+                            "splits": list(RESULT_SPLITS)})
+
+
 @router.get("/", response_class=HTMLResponse)
 def index_page(request: Request) -> HTMLResponse:
     """Leaderboard of the first registered benchmark (chosen in the browser)."""
-    return _page(request, "leaderboard.html", "Leaderboard", benchmark="", nav="leaderboard")
+    return _leaderboard(request, "Leaderboard", "")
 
 
 @router.get("/leaderboard/{benchmark}", response_class=HTMLResponse)
 def leaderboard_page(request: Request, benchmark: str) -> HTMLResponse:
-    return _page(request, "leaderboard.html", f"Leaderboard · {benchmark}", benchmark=benchmark, nav="leaderboard")
+    return _leaderboard(request, f"Leaderboard · {benchmark}", benchmark)
 
 
 @router.get("/submit", response_class=HTMLResponse)

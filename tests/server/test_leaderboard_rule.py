@@ -12,41 +12,16 @@ from typing import Any
 from fastapi.testclient import TestClient
 
 from server.leaderboard import RULE, SORT_FIELDS, order_and_rank
-from server.models import AuditEntry, Benchmark, SplitResult, Submission, User
-from server.states import record_created
-from tests.server.helpers import BENCH, Env, fake_finish, fake_metrics
+from server.models import AuditEntry, Submission
+from tests.server.helpers import BENCH, Env
+from tests.server.leaderboard_helpers import add as add_submission
 
 ORDERS = ("desc", "asc")
 SPLITS = ("all", "test_seen", "test_novel")
 
 
-def add(env: Env, who: str = "alice", method: str = "Net", ap: float = 50.0, ap08: float | None = 40.0,
-        finished: bool = True, public: bool = True, hidden: bool = False,
-        submitted_at: dt.datetime | None = None) -> int:
-    """A submission inserted directly; when finished, every split gets ``AP`` = ap and ``AP_0.8`` = ap08
-    (None: that metric is missing) on top of the helpers' fake metrics."""
-    with env.session() as s:
-        bench = s.query(Benchmark).filter_by(name=BENCH).one()
-        owner = s.query(User).filter_by(name=who).one()
-        sub = Submission(owner_id=owner.id, benchmark_id=bench.id, camera="realsense", splits=list(bench.splits),
-                         method_name=method, sha256=f"{s.query(Submission).count():064x}", size_bytes=1,
-                         progress_total=4, is_public=public, hidden=hidden,
-                         submitted_at=submitted_at or dt.datetime.now(dt.timezone.utc))
-        s.add(sub)
-        s.flush()
-        record_created(s, sub)
-        sid = sub.id
-    if finished:
-        fake_finish(env.settings, sid, ap)
-        with env.session() as s:
-            for row in s.query(SplitResult).filter_by(submission_id=sid):
-                metrics = fake_metrics(ap)
-                if ap08 is None:
-                    del metrics["AP_0.8"]
-                else:
-                    metrics["AP_0.8"] = ap08
-                row.metrics = metrics
-    return sid
+def add(env: Env, **kwargs: Any) -> int:
+    return add_submission(env.settings, **kwargs)
 
 
 def board(env: Env, **params: str) -> dict[str, Any]:
@@ -114,7 +89,8 @@ def test_equal_values_share_a_rank_and_rows_without_a_value_come_last(env: Env) 
     # a missing value sorts last in either order and takes the last rank
     rows = board(env, sort="AP_0.8")["rows"]
     assert [(r["rank"], r["submission_id"]) for r in rows] == [(1, b), (1, top), (3, a), (4, low)]
-    assert rows[-1]["splits"]["all"]["AP_0.8"] == {"value": None, "ci": [39.0, 41.0]}
+    assert rows[-1]["splits"]["all"]["AP_0.8"] == {"value": None, "ci": None}
+    assert rows[0]["splits"]["all"]["AP_0.8"] == {"value": 20.0, "ci": [18.0, 22.0]}
     rows = board(env, sort="AP_0.8", order="asc")["rows"]
     assert [(r["rank"], r["submission_id"]) for r in rows] == [(1, a), (2, b), (2, top), (4, low)]
     assert [t["rank"] for t in csv_rows(env, sort="AP_0.8")] == ["1", "1", "3", "4"]

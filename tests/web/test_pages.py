@@ -61,10 +61,10 @@ def test_leaderboard_sorts_switches_camera_and_split(site, page) -> None:  # typ
     assert method_order(page) == ["RandomSuction", "Normal-STD", "DeepSuction"]
     assert "order=asc" in page.url and "sort=AP" in page.url
     # another column: descending first
-    page.click('button.sort[data-sort="AP_top1_0.8"]')
+    page.click('button.sort[data-sort="AP_top1_0.8"]')  # the server sorts: aria-sort follows the rows shown
+    page.wait_for_function("document.querySelector('th[data-col=\"AP_top1_0.8\"]').getAttribute('aria-sort') === 'descending'")
     vals = metric_values(page, "AP_top1_0.8")
     assert vals == sorted(vals, reverse=True)
-    assert page.locator('th[data-col="AP_top1_0.8"]').get_attribute("aria-sort") == "descending"
     assert page.locator('th[data-col="AP"]').get_attribute("aria-sort") is None
 
     # camera switch
@@ -81,6 +81,7 @@ def test_leaderboard_sorts_switches_camera_and_split(site, page) -> None:  # typ
     page.click('#lb-cameras button[data-camera="realsense"]')
     page.wait_for_function("document.querySelector('#lb-status').textContent.includes('realsense')")
     page.click('button.sort[data-sort="AP"]')
+    page.wait_for_function("document.querySelector('th[data-col=\"AP\"]').getAttribute('aria-sort') === 'descending'")
     all_ap = metric_values(page, "AP")
     page.click('#lb-splits button[data-split="test_novel"]')
     page.wait_for_function("document.querySelector('#lb-status').textContent.includes('test_novel')")

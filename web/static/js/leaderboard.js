@@ -1,52 +1,28 @@
-/* Leaderboard page: benchmark/camera/split selection, server + client sorting, CI display, downloads. */
+/* Leaderboard page: benchmark/camera/split selection, sorting (by the server), CI display, downloads.
+   A row is one fixed submission chosen by the server (its owner's pin, else its best AP on "all");
+   the page only asks for an order and shows the server's rows and ranks as they come. */
 "use strict";
 (() => {
-  const { el, api, pct, date, safeUrl, PAPER_METRICS } = SB;
+  const { el, api, pct, date, safeUrl } = SB;
+  // columns, sort fields and splits come from Python (web/routes.py renders them into the page)
+  const CONFIG = JSON.parse(document.getElementById("lb-config").textContent);
   const q = new URLSearchParams(location.search);
+  const wanted = (value, allowed, fallback) => (allowed.includes(value) ? value : fallback);
   const state = {
-    benchmark: "", camera: q.get("camera") || "realsense", split: q.get("split") || "all",
-    sort: q.get("sort") || "AP", order: q.get("order") || "desc", rows: [],
+    benchmark: "", camera: q.get("camera") || "realsense", split: wanted(q.get("split"), CONFIG.splits, "all"),
+    sort: wanted(q.get("sort"), CONFIG.sorts, "AP"), order: q.get("order") === "asc" ? "asc" : "desc", rows: [],
   };
   const $ = (id) => document.getElementById(id);
   const status = (msg, isError) => { $("lb-status").textContent = msg; $("lb-status").classList.toggle("error", !!isError); };
 
-  /** {value, ci} of metric `name` for `split` in a leaderboard row (tolerates flat and nested layouts). */
+  /** {value, ci} of metric `name` for `split` in a leaderboard row (null value: none). */
   function cell(row, split, name) {
-    const keys = split === "all" ? ["all", "overall"] : [split];
-    const containers = [];
-    for (const k of keys) {
-      if (row.splits && row.splits[k]) containers.push(row.splits[k]);
-      if (row.results && row.results[k]) containers.push(row.results[k]);
-      if (row[k] && typeof row[k] === "object") containers.push(row[k]);
-    }
-    containers.push(row);
-    for (const c of containers) {
-      let v = c.metrics && c.metrics[name] !== undefined ? c.metrics[name] : c[name];
-      if (v === undefined || v === null) continue;
-      let ci = (c.ci && c.ci[name]) || c[name + "_ci"] || null;
-      if (typeof v === "object") { ci = v.ci || ci; v = v.value !== undefined ? v.value : v.mean; }
-      return { value: typeof v === "number" ? v : Number(v), ci: Array.isArray(ci) ? ci : null };
-    }
-    return { value: NaN, ci: null };
-  }
-
-  function sortKey(row) {
-    if (state.sort === "rank") return row.rank || 0;
-    if (state.sort === "submitted_at") return Date.parse(row.submitted_at) || 0;
-    const v = cell(row, state.split, state.sort).value;
-    return isFinite(v) ? v : -Infinity;
-  }
-  function sortedRows() {
-    const dir = state.order === "asc" ? 1 : -1;
-    return state.rows.map((r, i) => [r, i]).sort((a, b) => {
-      const ka = sortKey(a[0]), kb = sortKey(b[0]);
-      return ka === kb ? a[1] - b[1] : (ka < kb ? -dir : dir);
-    }).map((x) => x[0]);
+    const c = (row.splits[split] || {})[name];
+    return c ? { value: c.value, ci: c.ci } : { value: null, ci: null };
   }
 
   function queryString(extra) {
-    const p = new URLSearchParams({ camera: state.camera, split: state.split });
-    if (PAPER_METRICS.includes(state.sort) || state.sort === "submitted_at") { p.set("sort", state.sort); p.set("order", state.order); }
+    const p = new URLSearchParams({ camera: state.camera, split: state.split, sort: state.sort, order: state.order });
     for (const [k, v] of Object.entries(extra || {})) p.set(k, v);
     return p.toString();
   }
@@ -80,36 +56,42 @@
       row.is_baseline ? el("span", { class: "baseline-mark", title: "baseline", "aria-label": "baseline" }, "★ ") : null,
       main,
       code ? el("a", { class: "links", href: code, rel: "noopener", target: "_blank" }, "[code]") : null,
-      row.submission_id !== undefined ? el("a", { class: "links", href: `/submissions/${row.submission_id}` }, "[details]") : null,
-      el("span", { class: "owner" }, row.owner ? `by ${typeof row.owner === "object" ? row.owner.name : row.owner}` : ""));
+      el("a", { class: "links", href: `/submissions/${row.submission_id}` }, "[details]"),
+      row.pinned ? [" ", el("span", { class: "badge pin-mark", title: "its owner pinned this submission as the method's row" }, "pinned")] : null,
+      el("span", { class: "owner" }, `by ${row.owner}`));
   }
   function render() {
     updateChrome();
     const body = document.querySelector("#leaderboard tbody");
-    const rows = sortedRows();
-    body.replaceChildren(...rows.map((row, i) => {
+    const rows = state.rows;  // in the server's order, with the server's (shared) ranks
+    body.replaceChildren(...rows.map((row) => {
       const tr = el("tr", { class: row.is_baseline ? "baseline" : "", dataset: { submission: row.submission_id } },
-        el("td", { class: "rank" }, String(row.rank !== undefined ? row.rank : i + 1)), methodCell(row));
-      for (const name of PAPER_METRICS) {
+        el("td", { class: "rank" }, String(row.rank)), methodCell(row));
+      for (const name of CONFIG.metrics) {
         const c = cell(row, state.split, name);
-        tr.append(el("td", { class: "num", dataset: { metric: name, value: c.value } }, pct(c.value),
+        tr.append(el("td", { class: "num", dataset: { metric: name, value: c.value === null ? "" : c.value } }, pct(c.value),
           c.ci ? el("span", { class: "ci", title: "95% bootstrap CI" }, `[${pct(c.ci[0])}, ${pct(c.ci[1])}]`) : null));
       }
       tr.append(el("td", {}, date(row.submitted_at)), el("td", {}, el("code", {}, row.evaluator_version || "–")));
       return tr;
     }));
-    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: 10, class: "muted" }, "No finished public submissions yet.")));
+    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: CONFIG.metrics.length + 4, class: "muted" }, "No finished public submissions yet.")));
   }
 
+  let latest = 0;  // only the answer to the latest request is shown (clicks may overtake each other)
+  /** Fetch the rows for the current state and show them; the headers' aria-sort follows what is shown. */
   async function load() {
     if (!state.benchmark) return;
+    const mine = ++latest;
     status("Loading…");
     try {
       const body = await api(`/leaderboards/${encodeURIComponent(state.benchmark)}?${queryString({ format: "json" })}`);
-      state.rows = SB.listOf(body, "rows", "entries");
+      if (mine !== latest) return;
+      state.rows = body.rows;
       render();
       status(`${state.rows.length} method${state.rows.length === 1 ? "" : "s"} · ${state.camera} · ${state.split === "all" ? "all test scenes" : state.split}`);
     } catch (e) {
+      if (mine !== latest) return;
       state.rows = []; render();
       status(`Could not load the leaderboard: ${e.message}`, true);
     }
@@ -140,7 +122,7 @@
       btn.addEventListener("click", () => { state.camera = btn.dataset.camera; load(); });
     const tabs = [...document.querySelectorAll("#lb-splits button")];
     tabs.forEach((btn, i) => {
-      btn.addEventListener("click", () => { state.split = btn.dataset.split; render(); load(); });
+      btn.addEventListener("click", () => { state.split = btn.dataset.split; load(); });
       btn.addEventListener("keydown", (ev) => {
         const d = ev.key === "ArrowRight" ? 1 : ev.key === "ArrowLeft" ? -1 : 0;
         if (d) { const t = tabs[(i + d + tabs.length) % tabs.length]; t.focus(); t.click(); }
@@ -150,8 +132,8 @@
       btn.addEventListener("click", () => {
         const col = btn.dataset.sort;
         if (state.sort === col) state.order = state.order === "desc" ? "asc" : "desc";
-        else { state.sort = col; state.order = col === "rank" ? "asc" : "desc"; }
-        render(); load();
+        else { state.sort = col; state.order = col === "method_name" ? "asc" : "desc"; }
+        load();
       });
     await load();
   }
