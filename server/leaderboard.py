@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import and_, func, select
+from sqlalchemy import ColumnElement, and_, func, select
 from sqlalchemy.orm import Session
 
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
@@ -55,6 +55,7 @@ class Rendered:
 
 
 def _finite(value: Any) -> float | None:
+    """``value`` as a finite float, else None (NaN, ±inf, missing, not a number): JSON null / an empty CSV cell."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -74,7 +75,7 @@ RULE = ("Each method (an owner's method name, case-insensitive) shows one fixed 
         "these rows, equal values share a rank (1, 2, 2, 4) and rows without a value come last.")
 
 
-def _eligible(benchmark: Benchmark, camera: str) -> Any:
+def _eligible(benchmark: Benchmark, camera: str) -> ColumnElement[bool]:
     """Where-clause of the submissions a board may show: finished, public, not hidden."""
     return and_(Submission.benchmark_id == benchmark.id, Submission.camera == camera, Submission.status == "finished",
                 Submission.is_public.is_(True), Submission.hidden.is_(False))
