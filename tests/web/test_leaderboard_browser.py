@@ -92,3 +92,39 @@ def test_the_page_states_the_rule_ranks_ties_and_never_swaps_on_resort(board_sit
     csv_text = page.request.get(board_site.url + page.locator("#lb-csv").get_attribute("href")).text()
     assert [line.split(",")[1] for line in csv_text.splitlines()[1:]] == [str(B), str(C), str(D)]
     assert errors == []
+
+
+def test_the_owner_pins_from_the_submission_page(board_site, browser) -> None:  # type: ignore[no-untyped-def]
+    ids: dict[str, Any] = board_site.ids
+    A, B = ids["A"], ids["B"]
+    for who in ("bob", "alice"):
+        ctx = browser.new_context()
+        ctx.add_init_script(f"localStorage.setItem('suctionboard.token', '{board_site.tokens[who]}')")
+        page = ctx.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(f"{board_site.url}/submissions/{B}")
+        page.wait_for_selector('#sub-status[data-status="finished"]')
+        if who == "bob":  # not the owner: no button
+            page.wait_for_load_state("networkidle")
+            assert page.locator("#pin-card").is_hidden()
+            ctx.close()
+            continue
+        page.wait_for_selector("#pin-card:not([hidden])")
+        assert page.locator("#sub-pin").inner_text() == "Pin to leaderboard"
+        page.click("#sub-pin")
+        page.wait_for_function("document.getElementById('pin-result').textContent === 'Pinned.'")
+        assert page.locator("#sub-pin").inner_text() == "Unpin from the leaderboard"
+        screenshot(page, "submission-pinned")
+        page.goto(f"{board_site.url}/leaderboard/{BENCH}")
+        page.wait_for_selector(f'#leaderboard tbody tr[data-submission="{B}"] .pin-mark')
+        assert page.locator(f'#leaderboard tbody tr[data-submission="{A}"]').count() == 0
+        page.goto(f"{board_site.url}/submissions/{B}")  # the page knows it is pinned, and unpins
+        page.wait_for_selector("#pin-card:not([hidden])")
+        assert page.locator("#sub-pin").inner_text() == "Unpin from the leaderboard"
+        page.click("#sub-pin")
+        page.wait_for_function("document.getElementById('pin-result').textContent === 'Unpinned.'")
+        r = httpx.get(f"{board_site.url}/api/v1/leaderboards/{BENCH}")
+        assert [row["submission_id"] for row in r.json()["rows"]][0] == A
+        assert errors == []
+        ctx.close()
