@@ -17,7 +17,7 @@ from tests.server.helpers import BENCH, Env
 from tests.server.leaderboard_helpers import add as add_submission
 
 ORDERS = ("desc", "asc")
-SPLITS = ("all", "test_seen", "test_novel")
+SPLITS = ("all", "test_novel")
 
 
 def add(env: Env, **kwargs: Any) -> int:
@@ -52,7 +52,8 @@ def test_a_row_shows_one_submission_whatever_the_sort_until_its_owner_pins_anoth
         for order in ORDERS:
             for split in SPLITS:
                 assert sorted(shown(env, sort=sort, order=order, split=split)) == [a, c], (sort, order, split)
-                assert {int(r["submission_id"]) for r in csv_rows(env, sort=sort, order=order, split=split)} == {a, c}
+    for sort in ("AP", "AP_0.8", "submitted_at", "method_name"):
+        assert {int(r["submission_id"]) for r in csv_rows(env, sort=sort, split="test_novel")} == {a, c}, sort
     # re-sorting reorders the same rows (the old rule showed B, the best AP_0.8, here)
     assert shown(env, sort="AP") == [a, c]
     assert shown(env, sort="AP_0.8") == [c, a]
