@@ -157,7 +157,7 @@ def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, 
                SplitResult.split, SplitResult.metrics, SplitResult.ci)
         .join(User, User.id == Submission.owner_id)
         .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
-        .where(Submission.id.in_(list(shown)))
+        .where(Submission.id.in_(list(shown)), _eligible(benchmark, camera))  # still eligible (no race)
     )
     subs: dict[int, dict[str, Any]] = {}
     for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
