@@ -72,6 +72,13 @@ METRIC_NAMES: tuple[str, ...] = (
 #: the paper's table columns
 PAPER_METRICS: tuple[str, ...] = ("AP", "AP_0.8", "AP_0.4", "AP_top1", "AP_top1_0.8", "AP_top1_0.4")
 
+# --- per-suction outcomes (failure causes; the 3-D view's colours) ------------------------
+#: outcome of one scored suction, best first (``evaluator.scene.classify_outcomes``): the names of
+#: ``SceneResult.failures()``, of the worker's 3-D view cache and of the web pages
+OUTCOMES: tuple[str, ...] = ("success", "below_threshold", "wrench_failed", "seal_failed", "collided")
+#: the failure count of top-50 slots with no kept suction at all
+NO_SUCTION = "missing"
+
 # --- §6 validation policy ---------------------------------------------------------------
 DEFAULT_MAX_ROWS = 4096
 DIRECTION_NORM_TOL = 1e-3

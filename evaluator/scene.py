@@ -39,8 +39,8 @@ _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
 _THRESHOLDS = np.asarray(P.THRESHOLDS)
 
 
-#: outcome labels of a scored suction, best first (see :func:`classify_outcomes`)
-OUTCOMES: tuple[str, ...] = ("success", "below_threshold", "wrench_failed", "seal_failed", "collided")
+#: outcome labels of a scored suction, best first (see :func:`classify_outcomes`; defined in protocol)
+OUTCOMES = P.OUTCOMES
 
 
 def classify_outcomes(seal: np.ndarray, wrench: np.ndarray, collision: np.ndarray,
@@ -54,7 +54,8 @@ def classify_outcomes(seal: np.ndarray, wrench: np.ndarray, collision: np.ndarra
     with np.errstate(invalid="ignore"):
         ok = seal * wrench >= threshold
         conds = [collision, ~(seal > 0), ~(wrench > 0), ok]
-    return np.select(conds, ["collided", "seal_failed", "wrench_failed", "success"], default="below_threshold")
+    success, below, wrench_failed, seal_failed, collided = P.OUTCOMES
+    return np.select(conds, [collided, seal_failed, wrench_failed, success], default=below)
 
 
 @dataclass
@@ -421,13 +422,13 @@ class SceneResult:
         """Outcome counts of the ranked slots among the top 50 of every view (see
         :func:`classify_outcomes`); ``missing`` counts slots with no kept suction."""
         out = {name: 0 for name in OUTCOMES}
-        out["missing"] = 0
+        out[P.NO_SUCTION] = 0
         for v in self.views:
             r = v.ranked()[: P.TOP_K]
             labels, counts = np.unique(v.outcomes()[r], return_counts=True)
             for label, n in zip(labels, counts):
                 out[str(label)] += int(n)
-            out["missing"] += P.TOP_K - len(r)
+            out[P.NO_SUCTION] += P.TOP_K - len(r)
         return out
 
     def rechecks(self) -> dict[str, int]:

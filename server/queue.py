@@ -15,7 +15,13 @@ from typing import Any
 
 from server.settings import Settings, get_settings
 
+#: Celery task names: defined HERE only (the worker registers its tasks under these names,
+#: ``worker/app.py`` and ``worker/view3d.py`` import them; the server and the web layer send by name)
 PROCESS_TASK = "suctionboard.process_submission"
+SCENE_TASK = "suctionboard.score_scene"
+AGGREGATE_TASK = "suctionboard.aggregate"
+REAP_TASK = "suctionboard.reap"
+VIEW_TASK = "suctionboard.view_outcomes"
 
 Enqueuer = Callable[[int, int], None]
 

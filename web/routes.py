@@ -4,7 +4,7 @@ Pages are thin Jinja2 shells; their data comes from the JSON API (``/api/v1``) t
 in ``static/js``. The one endpoint the API lacks is the 3-D view data
 (``GET /web/api/view3d/{benchmark}/{scene_id}/{camera}/{view}``): rate-limited, finished
 submissions only, rows through the evaluator's header and content checks, outcomes read from the
-worker's cache (``web.scene_view``), never computed in the request.
+worker's cache (``server.view_cache``), never computed in the request.
 """
 
 from __future__ import annotations
@@ -21,23 +21,15 @@ from evaluator.protocol import DEFAULT_MAX_ROWS
 from web.access import may_inspect_scene, split_of
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
-from web.scene_view import (
-    OutcomeKey,
-    ViewDataMissing,
-    ViewRequest,
-    build_view_payload,
-    claim_pending,
-    read_cached,
-    require_view_images,
-    scored_from_cache,
-)
+from server.queue import VIEW_TASK
+from server.view_cache import OutcomeKey, claim_pending, read_cached, scored_from_cache, view_cache_dir as settings_cache_dir
+from web.scene_view import ViewDataMissing, ViewRequest, build_view_payload, require_view_images
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 STATIC_DIR = PACKAGE_DIR / "static"
 TEMPLATES_DIR = PACKAGE_DIR / "templates"
 API_PREFIX = "/api/v1"
-#: the worker's task computing a view's outcomes (``worker/view3d.py``), sent by NAME
-VIEW_TASK = "suctionboard.view_outcomes"
+#: seconds a view-outcomes request to the worker (``server.queue.VIEW_TASK``, sent by NAME) stays valid
 VIEW_TASK_EXPIRES_S = 600
 
 
@@ -186,7 +178,7 @@ def view_cache_dir(request: Request) -> Path | None:
     if explicit is not None:
         return Path(explicit)
     settings = getattr(request.app.state, "settings", None)
-    return Path(settings.data_dir) / "view3d" if settings is not None else None
+    return settings_cache_dir(settings) if settings is not None else None
 
 
 def _send_to_worker(request: Request, key: OutcomeKey) -> None:
@@ -207,7 +199,7 @@ PENDING_NOTE = "outcomes are being computed by the worker; reload in a few secon
 
 def cached_outcomes(request: Request, key: OutcomeKey) -> tuple[dict[str, Any] | None, str | None]:
     """``(cached entry, note)``: the worker's entry for ``key``; when missing it is requested (once
-    per :data:`web.scene_view.PENDING_RETRY_S`) and ``note`` is :data:`PENDING_NOTE`."""
+    per :data:`server.view_cache.PENDING_RETRY_S`) and ``note`` is :data:`PENDING_NOTE`."""
     cache_dir = view_cache_dir(request)
     if cache_dir is None:
         return None, "outcomes unavailable: no worker cache configured"

@@ -14,13 +14,8 @@ from typing import Any
 from celery import Celery
 from celery.signals import beat_init, worker_process_init
 
+from server.queue import AGGREGATE_TASK, PROCESS_TASK, REAP_TASK, SCENE_TASK  # noqa: F401  (names: server/queue.py)
 from server.settings import Settings, get_settings
-
-#: Celery task names (the server enqueues by NAME through server/queue.py)
-PROCESS_TASK = "suctionboard.process_submission"
-SCENE_TASK = "suctionboard.score_scene"
-AGGREGATE_TASK = "suctionboard.aggregate"
-REAP_TASK = "suctionboard.reap"
 
 #: seconds added to the hard time limit to get the Redis visibility timeout (an unacked message
 #: of a dead worker is re-delivered after this long; it must exceed the longest task)

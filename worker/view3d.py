@@ -1,29 +1,96 @@
 """The 3-D view's outcomes task: ``suctionboard.view_outcomes(key)`` scores ONE view of a finished
-submission (or the Normal-STD baseline's suctions) and caches the result under
-``<data_dir>/view3d`` for the web endpoint, which never scores inside a request.
+submission (or the Normal-STD baseline's suctions) with the scoring core and caches the result
+(:mod:`server.view_cache`, ``<data_dir>/view3d``) for the web endpoint, which never scores inside
+a request and imports none of this.
 
 The rows are read through the evaluator's header check (``open_submission(..., max_rows=...)``)
 and the validator's content checks; anything refused is cached as a note, so a bad view is
-computed once, not on every request.
+computed once, not on every request. Frames and units: the view's camera frame, metres.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from server.queue import VIEW_TASK
 from server.settings import Settings, get_settings
+from server.submissions import json_safe
+from server.view_cache import CACHE_VERSION, OutcomeKey, note_entry, view_cache_dir, write_cached
 from worker.app import app
 
 log = logging.getLogger(__name__)
 
-VIEW_TASK = "suctionboard.view_outcomes"
+DATASET_CACHE_BYTES = 512 << 20
+__all__ = ["VIEW_TASK", "baseline_rows", "compute_outcomes", "compute_view_outcomes", "score_rows", "view_outcomes"]
 
 
-def view_cache_dir(settings: Settings) -> Path:
-    """``<data_dir>/view3d`` (the web endpoint reads the same folder)."""
-    return Path(settings.data_dir) / "view3d"
+def baseline_rows(root: Path, scene_id: int, camera: str, view: int) -> np.ndarray:
+    """Normal-STD baseline suctions (N, 7) of one view (camera frame, metres)."""
+    from evaluator.baselines.normal_std import normal_std_view
+    from evaluator.baselines.views import load_view_images
+
+    return np.asarray(normal_std_view(load_view_images(root, scene_id, camera, view)), dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=4)
+def _dataset(root: str):  # type: ignore[no-untyped-def]
+    from evaluator.dataset import Dataset
+
+    return Dataset(root, cache_bytes=DATASET_CACHE_BYTES)
+
+
+def score_rows(root: Path, scene_id: int, camera: str, view: int, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Scored (kept) suctions of one view via the evaluator: rows (K,7), seal, wrench, collision (K,).
+
+    Raises ``FileNotFoundError``/``evaluator.dataset.DatasetError`` when the ground truth is absent.
+    """
+    from evaluator.scene import score_view
+
+    gt = _dataset(str(root)).load_scene(scene_id, camera, views=view + 1)
+    detail = score_view(rows, gt, view)
+    return {
+        "rows": np.asarray(detail.rows, dtype=np.float64),
+        "seal": np.asarray(detail.seal, dtype=np.float64),
+        "wrench": np.asarray(detail.wrench, dtype=np.float64),
+        "collision": np.asarray(detail.collision, dtype=bool),
+    }
+
+
+Scorer = Callable[[Path, int, str, int, np.ndarray], dict[str, np.ndarray]]
+
+
+def compute_outcomes(root: Path, scene_id: int, camera: str, view: int, rows: np.ndarray | None,
+                     scorer: Scorer = score_rows) -> dict[str, Any]:
+    """The cache entry of a view (:mod:`server.view_cache`): the kept suctions with seal, wrench,
+    collision and outcome (``evaluator.scene.classify_outcomes``, the rule ``SceneResult.failures``
+    counts with), or the reason outcomes are unavailable. ``rows`` None: the Normal-STD baseline's."""
+    from evaluator.scene import classify_outcomes
+
+    if rows is None:
+        rows = baseline_rows(root, scene_id, camera, view)
+    rows = np.asarray(rows, dtype=np.float64)
+    out: dict[str, Any] = {"version": CACHE_VERSION, "n_rows": int(len(rows)), "scored": None, "note": None}
+    if len(rows) == 0:
+        out["rows"] = []
+        return out
+    out["rows"] = json_safe(rows[:, :7].tolist())
+    try:
+        scored = scorer(root, scene_id, camera, view, rows)
+    except (OSError, LookupError, RuntimeError, ValueError) as exc:
+        out["note"] = f"outcomes unavailable: {exc}"[:500]
+        return out
+    outcome = classify_outcomes(scored["seal"], scored["wrench"], scored["collision"])
+    out["scored"] = {"rows": json_safe(scored["rows"][:, :7].tolist()), "seal": json_safe(scored["seal"].tolist()),
+                     "wrench": json_safe(scored["wrench"].tolist()),
+                     "collision": [bool(x) for x in scored["collision"]],
+                     "outcome": [str(x) for x in outcome]}
+    return out
 
 
 def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | None:
@@ -34,10 +101,8 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
 
     from server.db import session_scope
     from server.models import Benchmark, Submission
-    from web.scene_view import OutcomeKey, compute_outcomes, write_cached
 
-    k = OutcomeKey(str(key["benchmark"]), int(key["scene_id"]), str(key["camera"]), int(key["view"]),
-                   None if key.get("submission_id") is None else int(key["submission_id"]), int(key.get("run") or 0))
+    k = OutcomeKey.from_dict(key)
     with session_scope(settings) as s:
         bench = s.scalar(select(Benchmark).where(Benchmark.name == k.benchmark))
         if bench is None or k.camera not in (bench.cameras or []):
@@ -51,6 +116,7 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
                     or sub.camera != k.camera or not sub.archive_path):
                 return None
             archive = sub.archive_path
+    cache = view_cache_dir(settings)
     rows = None
     if archive is not None:
         member = view_member(k.scene_id, k.camera, k.view, split)
@@ -58,21 +124,15 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
             with open_submission(archive, max_rows=settings.max_rows_per_view) as reader:
                 rows = reader.load(member)
         except SubmissionError as exc:
-            return write_cached(view_cache_dir(settings), k, _note(f"rows refused: {exc}"))
+            return write_cached(cache, k, note_entry(f"rows refused: {exc}"))
         problems = check_rows(rows, member, settings.max_rows_per_view)
         if problems:
-            return write_cached(view_cache_dir(settings), k, _note("rows refused: " + "; ".join(f.message for f in problems)))
+            return write_cached(cache, k, note_entry("rows refused: " + "; ".join(f.message for f in problems)))
     try:
         entry = compute_outcomes(root, k.scene_id, k.camera, k.view, rows)
     except (OSError, LookupError, RuntimeError, ValueError) as exc:
-        entry = _note(f"outcomes unavailable: {type(exc).__name__}: {exc}")
-    return write_cached(view_cache_dir(settings), k, entry)
-
-
-def _note(text: str) -> dict[str, Any]:
-    from web.scene_view import CACHE_VERSION
-
-    return {"version": CACHE_VERSION, "n_rows": 0, "rows": [], "scored": None, "note": text[:500]}
+        entry = note_entry(f"outcomes unavailable: {type(exc).__name__}: {exc}")
+    return write_cached(cache, k, entry)
 
 
 @app.task(name=VIEW_TASK, ignore_result=True, soft_time_limit=120, time_limit=180)

@@ -12,11 +12,13 @@ from fastapi.testclient import TestClient
 
 from evaluator.baselines.depth_geometry import backproject
 from evaluator.baselines.views import load_view_images
-from evaluator.protocol import TOP_K
+from evaluator.protocol import OUTCOMES, THRESHOLDS, TOP_K
+from server.view_cache import scored_from_cache, write_cached
+from tests.evaluator import helpers as H
 from tests.web.fake_api import FakeApi, StaticLookup, build_app
 from web.access import BenchmarkInfo, SubmissionInfo, Viewer, may_inspect_scene, split_of
 from web.pointcloud import sample_point_map, stride_for_budget
-from web.scene_view import baseline_rows, classify_outcomes, compute_outcomes, score_rows, write_cached
+from worker.view3d import baseline_rows, compute_outcomes
 
 SPLITS = {"test_seen": [100], "test_similar": [130], "test_novel": [160]}
 ALICE, BOB, ADMIN = Viewer(1, "alice"), Viewer(2, "bob"), Viewer(3, "root", is_admin=True)
@@ -48,8 +50,8 @@ def test_access_rules() -> None:
     assert may_inspect_scene(per_scene, 100, ADMIN)
 
 
-def test_outcome_classes_match_the_evaluator_failure_counts(tiny_dataset: Path) -> None:
-    """Per-suction outcomes use the rule of ``SceneResult.failures`` (same counts on real data)."""
+def test_worker_cache_counts_match_the_evaluator_failure_counts(tiny_dataset: Path) -> None:
+    """The worker's cached outcomes of the top 50 count like ``SceneResult.failures`` (real data)."""
     from evaluator.dataset import Dataset
     from evaluator.scene import score_scene
 
@@ -57,12 +59,59 @@ def test_outcome_classes_match_the_evaluator_failure_counts(tiny_dataset: Path) 
     rows = {v: baseline_rows(tiny_dataset, 0, "realsense", v) for v in range(2)}
     result = score_scene(gt, rows, views=[0, 1])
     ours: Counter[str] = Counter()
-    for detail in result.views:
-        r = detail.ranked()[:TOP_K]
-        ours.update(classify_outcomes(detail.seal[r], detail.wrench[r], detail.collision[r]))
+    for v in range(2):
+        scored = scored_from_cache(compute_outcomes(tiny_dataset, 0, "realsense", v, rows[v]))
+        assert scored is not None
+        top = np.argsort(-scored["rows"][:, 0], kind="stable")[:TOP_K]
+        ours.update(str(x) for x in scored["outcome"][top])
     expected = {k: v for k, v in result.failures().items() if k != "missing" and v}
     assert dict(ours) == expected
     assert len(set(ours)) >= 2  # the data exercises more than one class
+
+
+PLATE_TOP = 0.02  # m, top face of tests.evaluator.helpers.plate_shape() (object frame z)
+
+
+def test_worker_outcomes_on_a_hand_made_scene() -> None:
+    """Independent expectations from the geometry (PROTOCOL §4.4-4.6), not from the code: a 6 cm
+    plate seen by a tilted camera; a cup at the centre of its top face seals (1.0) with a wrench
+    above the loosest threshold -> success; a cup on the top face's edge leaves half the ring in
+    the air -> seal_failed; a cup on a side face 5 mm above the table dips its 1 cm cylinder into
+    the table -> collided. Suctions > 2 cm apart, so NMS keeps all three."""
+    from evaluator.scene import score_view
+
+    gt = H.make_scene([H.plate_shape()], [H.rigid()], H.tilted_camera())
+    centre = H.surface_suction(gt, 0, (0.0, 0.0, PLATE_TOP), (0.0, 0.0, 1.0))
+    edge = H.surface_suction(gt, 0, (0.03, 0.0, PLATE_TOP), (0.0, 0.0, 1.0))
+    side = H.surface_suction(gt, 0, (-0.03, 0.0, 0.005), (-1.0, 0.0, 0.0))
+    rows = H.rows([0.7, 0.9, 0.8], np.stack([side[1], centre[1], edge[1]]), np.stack([side[0], centre[0], edge[0]]))
+
+    def scorer(_root, _scene, _camera, view, r):  # type: ignore[no-untyped-def]
+        d = score_view(r, gt, view)
+        return {"rows": np.asarray(d.rows), "seal": np.asarray(d.seal), "wrench": np.asarray(d.wrench),
+                "collision": np.asarray(d.collision, dtype=bool)}
+
+    entry = compute_outcomes(Path("/unused"), 100, "realsense", 0, rows, scorer=scorer)
+    scored = scored_from_cache(entry)
+    assert scored is not None and entry["n_rows"] == 3
+    order = np.argsort(-scored["rows"][:, 0], kind="stable")
+    assert scored["rows"][order, 0].tolist() == [0.9, 0.8, 0.7]
+    assert [str(x) for x in scored["outcome"][order]] == ["success", "seal_failed", "collided"]
+    assert scored["seal"][order][0] == pytest.approx(1.0, abs=1e-9) and scored["seal"][order][1] == 0.0
+    assert scored["wrench"][order][0] >= THRESHOLDS[0]
+    assert scored["collision"][order].tolist() == [False, False, True]
+
+
+def _rule(seal: float | None, wrench: float | None, collided: bool) -> str:
+    """PROTOCOL's outcome rule restated: collided; else seal <= 0; else wrench not > 0; else
+    success when seal x wrench >= 0.2, else below the threshold."""
+    if collided:
+        return "collided"
+    if seal is None or not seal > 0:
+        return "seal_failed"
+    if wrench is None or not wrench > 0:
+        return "wrench_failed"
+    return "success" if seal * wrench >= 0.2 else "below_threshold"
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +169,8 @@ def test_train_scene_point_cloud_with_baseline_outcomes(client: TestClient, tiny
     assert valid.min() - 1e-3 <= pts[:, 2].min() and pts[:, 2].max() <= valid.max() + 1e-3  # metres, camera z
     scores = [s["score"] for s in d["suctions"]]
     assert 0 < len(scores) <= 20 and scores == sorted(scores, reverse=True)
-    assert {s["outcome"] for s in d["suctions"]} <= {"success", "below_threshold", "wrench_failed", "seal_failed", "collided"}
+    assert {s["outcome"] for s in d["suctions"]} <= set(OUTCOMES)
+    assert all(s["outcome"] == _rule(s["seal"], s["wrench"], s["collided"]) for s in d["suctions"])
     for s in d["suctions"]:
         assert np.linalg.norm(s["direction"]) == pytest.approx(1.0, abs=1e-4)
 
@@ -148,12 +198,12 @@ def test_submission_suctions_scored_like_the_evaluator(client: TestClient, tiny_
     assert r.status_code == 200, r.text
     d = r.json()
     assert d["source"] == "submission 10" and d["split"] == "test_seen" and d["outcomes"]
-    scored = score_rows(tiny_dataset, 100, "realsense", 2, np.asarray(rows, dtype=np.float64))
-    order = np.argsort(-scored["rows"][:, 0], kind="stable")
-    assert [s["score"] for s in d["suctions"]] == pytest.approx(scored["rows"][order, 0].tolist())
-    assert [s["collided"] for s in d["suctions"]] == scored["collision"][order].tolist()
-    assert [s["outcome"] for s in d["suctions"]] == [
-        classify_outcomes(scored["seal"], scored["wrench"], scored["collision"])[i] for i in order]
+    # the kept rows only (<= 10 per object, NMS survivors: a subset of the submitted scores), best first
+    scores = [s["score"] for s in d["suctions"]]
+    assert 0 < len(scores) < len(rows) and scores == sorted(scores, reverse=True)
+    assert set(scores) <= {float(x) for x in np.asarray(rows)[:, 0]}
+    assert all(s["outcome"] == _rule(s["seal"], s["wrench"], s["collided"]) for s in d["suctions"])
+    assert len({s["outcome"] for s in d["suctions"]}) >= 2
     # private submission of alice: invisible to bob and to anonymous users; bob's public one is visible
     bob = {"Authorization": "Bearer bob-token"}
     assert client.get("/web/api/view3d/tiny-full/100/realsense/2", params={"submission": 10}, headers=bob).status_code == 404
