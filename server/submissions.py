@@ -1,4 +1,5 @@
-"""Submission bookkeeping used by the API: quota, duplicates, reuse, serialisation.
+"""Submission bookkeeping used by the API: quota, duplicates, reuse, serialisation, and the
+upload's business logic (section "uploads" at the end: the route only translates).
 
 Nothing here scores anything: results are written by the worker (``SceneResult``/``SplitResult``)
 and only copied when an identical archive reuses an earlier evaluation.
@@ -8,10 +9,15 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from typing import Any
+import os
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from server import access
 from server.models import (
@@ -25,6 +31,9 @@ from server.models import (
     utcnow,
 )
 from server.settings import Settings
+
+if TYPE_CHECKING:
+    from server.uploads import ReceivedUpload
 
 
 class QuotaExceeded(Exception):
@@ -207,3 +216,195 @@ def detail(session: Session, sub: Submission, user: User | None) -> dict[str, An
         "results": results_of(session, sub, access.can_see_scenes(sub.benchmark, user)),
     })
     return out
+
+
+# =============================================================================== uploads
+# The upload's business logic (the route ``POST /submissions`` only translates): metadata checks,
+# quota, archive checks, duplicates and reuse, the row, the stored archive, the hand-off to the
+# queue. The body is streamed by ``server.uploads``; every blocking step (database, archive
+# checks, fsync, rename) runs in a worker thread, never on the event loop.
+
+UPLOAD_TRUE_WORDS = frozenset({"1", "true", "yes", "on"})
+UPLOAD_FALSE_WORDS = frozenset({"0", "false", "no", "off", ""})
+MAX_DESCRIPTION_CHARS = 10_000
+#: the headers of an answer sent before the request body was read in full
+CLOSE_CONNECTION = {"Connection": "close"}
+
+
+class UploadRejected(Exception):
+    """The upload is refused: HTTP ``status_code``, ``message``, extra response ``headers``."""
+
+    def __init__(self, status_code: int, message: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.status_code, self.message, self.headers = status_code, message, dict(headers or {})
+
+
+@dataclass
+class UploadOutcome:
+    """What an accepted upload became: the new row, the evaluation it reused (or None), the
+    message for the client, and the broker's refusal (None when queued or reused)."""
+
+    submission: Submission
+    reused: Submission | None
+    message: str
+    refused: str | None = None
+
+
+def upload_bool(value: str | None, default: bool, name: str) -> bool:
+    """A form/query boolean (``true``/``false``, ``1``/``0``, ``yes``/``no``, ``on``/``off``)."""
+    if value is None:
+        return default
+    v = value.strip().lower()
+    if v in UPLOAD_TRUE_WORDS:
+        return True
+    if v in UPLOAD_FALSE_WORDS:
+        return False
+    raise UploadRejected(422, f"{name}: expected true or false, got {value!r}")
+
+
+def upload_metadata(session: Session, fields: dict[str, str]) -> dict[str, Any]:
+    """Validate the upload's form/query fields: 404 unknown benchmark, 422 bad values."""
+    from server.schemas import check_method_name, check_url
+
+    missing = [k for k in ("benchmark", "camera", "method_name") if not (fields.get(k) or "").strip()]
+    if missing:
+        raise UploadRejected(422, f"missing required field(s): {', '.join(missing)}")
+    name = fields["benchmark"].strip()
+    bench = session.scalar(select(Benchmark).where(Benchmark.name == name))
+    if bench is None:
+        raise UploadRejected(404, f"benchmark {name!r} not found")
+    camera = fields["camera"].strip()
+    if camera not in bench.cameras:
+        raise UploadRejected(422, f"camera {camera!r} is not one of {', '.join(bench.cameras)} for benchmark {bench.name!r}")
+    try:
+        method_name = check_method_name(fields["method_name"])
+        paper_url = check_url(fields.get("paper_url"))
+        code_url = check_url(fields.get("code_url"))
+    except ValueError as exc:
+        raise UploadRejected(422, str(exc)) from None
+    description = fields.get("description") or ""
+    if len(description) > MAX_DESCRIPTION_CHARS:
+        raise UploadRejected(422, f"description longer than {MAX_DESCRIPTION_CHARS} characters")
+    splits = list(bench.splits)
+    if (fields.get("splits") or "").strip():
+        wanted = [s.strip() for s in fields["splits"].split(",") if s.strip()]
+        unknown = [s for s in wanted if s not in bench.splits]
+        if unknown:
+            raise UploadRejected(422, f"unknown split(s) {', '.join(unknown)}; benchmark has {', '.join(bench.splits)}")
+        splits = [s for s in bench.splits if s in wanted]
+    return {"benchmark": bench, "camera": camera, "method_name": method_name, "paper_url": paper_url,
+            "code_url": code_url, "description": description, "splits": splits,
+            "is_public": upload_bool(fields.get("is_public"), True, "is_public")}
+
+
+def quota_or_reject(session: Session, user: User, bench: Benchmark, settings: Settings, close: bool = False) -> None:
+    """429 with Retry-After when the quota is used; ``close``: the body was not read, close the connection."""
+    try:
+        check_quota(session, user, bench, settings)
+    except QuotaExceeded as exc:
+        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after else {}
+        raise UploadRejected(429, exc.message, {**headers, **(CLOSE_CONNECTION if close else {})}) from None
+
+
+def early_quota_check(session: Session, user: User, benchmark: str | None, settings: Settings) -> None:
+    """Refuse before the body is read (connection closed) when the named benchmark's quota is used."""
+    if not benchmark:
+        return
+    bench = session.scalar(select(Benchmark).where(Benchmark.name == benchmark))
+    if bench is not None:
+        quota_or_reject(session, user, bench, settings, close=True)
+
+
+def store_archive(upload_path: Path, settings: Settings, sub_id: int, sha256: str, ext: str) -> Path:
+    """Move the received archive to ``archives_dir/<id>-<sha16><ext>`` (atomic: same filesystem)."""
+    final = settings.archives_dir / f"{sub_id:08d}-{sha256[:16]}{ext}"
+    final.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(upload_path, final)
+    return final
+
+
+def register_upload(session: Session, user: User, settings: Settings, upload: ReceivedUpload) -> UploadOutcome:
+    """Validate metadata, quota, archive and duplicates; insert the row and store the archive (blocking:
+    call in a thread). On any error nothing is left behind: the transaction is rolled back and the
+    stored archive removed (the caller drops the temporary file)."""
+    from server.archive_checks import ArchiveLimits, ArchiveRejected, check_archive
+    from server.states import record_created, transition
+
+    final: Path | None = None
+    try:
+        meta = upload_metadata(session, upload.fields)
+        bench = meta["benchmark"]
+        quota_or_reject(session, user, bench, settings)  # cheap early refusal, before reading the archive
+        limits = ArchiveLimits(settings.max_archive_members, settings.max_uncompressed_bytes,
+                               settings.max_compression_ratio)
+        try:
+            info = check_archive(upload.path, limits)
+        except ArchiveRejected as exc:
+            raise UploadRejected(exc.status_code, exc.message) from None
+        # quota, duplicates and the insert are one transaction serialised per user (no race)
+        session.commit()  # end the read transaction: the lock must be the next one's first statement
+        lock_owner(session, user.id)
+        quota_or_reject(session, user, bench, settings)
+        dup = find_duplicate_of_owner(session, user, bench, meta["camera"], upload.sha256)
+        if dup is not None:
+            raise UploadRejected(409, (
+                f"identical archive (sha256 {upload.sha256[:12]}…) already submitted as submission {dup.id} "
+                f"({dup.status}) on {bench.name}/{meta['camera']}"))
+        reusable = find_reusable(session, user, bench, meta["camera"], upload.sha256)
+        if reusable is not None and sorted(reusable.splits) != sorted(meta["splits"]):
+            reusable = None
+        sub = Submission(
+            owner_id=user.id, benchmark_id=bench.id, camera=meta["camera"], splits=meta["splits"],
+            method_name=meta["method_name"], description=meta["description"], paper_url=meta["paper_url"],
+            code_url=meta["code_url"], is_public=meta["is_public"], status="uploaded", sha256=upload.sha256,
+            size_bytes=upload.size_bytes, progress_total=sum(len(bench.splits[s]) for s in meta["splits"]),
+            gt_sha256=bench.gt_sha256, submitted_at=utcnow(),
+            reused_from_id=reusable.id if reusable is not None else None,
+            archive_path=reusable.archive_path if reusable is not None else None,
+        )
+        session.add(sub)
+        session.flush()
+        record_created(session, sub, f"uploaded {info.members} files, {upload.size_bytes} bytes ({info.kind})")
+        if reusable is None:
+            final = store_archive(upload.path, settings, sub.id, upload.sha256, info.extension)
+            sub.archive_path = str(final.resolve())
+            message = "accepted; queued for validation and scoring"
+        else:
+            copy_results(session, reusable, sub)
+            transition(session, sub, "finished", f"reused the evaluation of submission {reusable.id} (identical archive)")
+            message = f"identical archive already evaluated: reused the evaluation of submission {reusable.id}"
+        session.commit()
+        return UploadOutcome(sub, reusable, message)
+    except BaseException:
+        session.rollback()
+        if final is not None:
+            final.unlink(missing_ok=True)
+        raise
+
+
+async def accept_upload(session: Session, user: User, settings: Settings, enqueue: Callable[[int, int], None],
+                        stream: AsyncIterator[bytes], content_type: str | None, content_length: str | None,
+                        query_fields: dict[str, str]) -> UploadOutcome:
+    """The whole upload: early quota refusal, the streamed body (``server.uploads``), registration
+    and, unless an earlier evaluation is reused, the hand-off to the queue (``refused`` set when the
+    broker is down: the submission is then failed with the reason, archive kept for a rerun).
+    Raises :class:`UploadRejected`; only the body's streaming runs on the event loop."""
+    from server.queue import enqueue_or_fail
+    from server.uploads import BodyLimits, UploadError, receive_upload
+
+    await run_in_threadpool(early_quota_check, session, user, query_fields.get("benchmark"), settings)
+    body_limits = BodyLimits(settings.upload_idle_timeout, settings.upload_max_seconds, settings.upload_min_rate,
+                             settings.upload_rate_grace)
+    try:
+        upload = await receive_upload(stream, content_type, content_length, directory=settings.incoming_dir,
+                                      max_bytes=settings.max_upload_bytes, query_fields=query_fields,
+                                      body_limits=body_limits)
+    except UploadError as exc:  # the rest of the body is not read: the connection is closed
+        raise UploadRejected(exc.status_code, exc.message, CLOSE_CONNECTION) from None
+    try:
+        outcome = await run_in_threadpool(register_upload, session, user, settings, upload)
+    finally:
+        await run_in_threadpool(upload.discard)  # no-op once renamed
+    if outcome.reused is None:
+        outcome.refused = await run_in_threadpool(enqueue_or_fail, session, [outcome.submission], enqueue)
+    return outcome

@@ -9,11 +9,17 @@ Two request shapes are accepted by ``receive_upload``:
 
 The archive never sits whole in memory. Exceeding ``max_bytes`` raises ``UploadError(413)`` as
 soon as it happens; on any error the temporary file is removed.
+
+Nothing here blocks the event loop on the disk: the body is gathered in batches of up to
+:data:`WRITE_BATCH` bytes and each batch is parsed, hashed and written in a worker thread
+(``anyio.to_thread.run_sync``), as are the file's creation, fsync and removal. Only the reading
+of the request stream (and its time limits) runs on the loop.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import hashlib
 import os
 import time
@@ -22,11 +28,14 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from anyio import to_thread
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 FILE_FIELD = "file"
 MAX_FIELD_BYTES = 64 * 1024
 MAX_FIELDS = 32
+#: bytes of request body gathered before one hand-off to a thread (parse + hash + write)
+WRITE_BATCH = 1 << 20
 RAW_TYPES = frozenset({
     "application/zip", "application/x-zip-compressed", "application/x-tar", "application/gzip",
     "application/x-gzip", "application/x-gtar", "application/octet-stream",
@@ -78,6 +87,24 @@ async def guarded_stream(stream: AsyncIterator[bytes], limits: BodyLimits) -> As
             raise UploadError(408, f"upload slower than the minimum of {limits.min_rate} bytes/s "
                                    f"({received} bytes in {elapsed:.0f} s)")
         yield chunk
+
+
+async def batched(stream: AsyncIterator[bytes], size: int = WRITE_BATCH) -> AsyncIterator[bytes]:
+    """``stream``'s bytes regrouped into pieces of at least ``size`` bytes (the last may be shorter)."""
+    buf = bytearray()
+    async for chunk in stream:
+        if chunk:
+            buf += chunk
+            if len(buf) >= size:
+                yield bytes(buf)
+                buf.clear()
+    if buf:
+        yield bytes(buf)
+
+
+async def _in_thread(fn, *args) -> None:  # type: ignore[no-untyped-def]
+    """``fn(*args)`` in a worker thread (disk writes, hashing, fsync: never on the event loop)."""
+    await to_thread.run_sync(functools.partial(fn, *args))
 
 
 @dataclass
@@ -222,33 +249,38 @@ async def receive_upload(
         state = _MultipartState(directory, max_bytes)
         try:
             parser = MultipartParser(boundary, state.callbacks())  # type: ignore[arg-type]
-            async for chunk in stream:
-                if chunk:
-                    parser.write(chunk)
-            parser.finalize()
+            async for piece in batched(stream):  # the callbacks write the file part: in a thread
+                await _in_thread(parser.write, piece)
+            await _in_thread(parser.finalize)
             if state.sink is None:
                 raise UploadError(400, "missing the 'file' part (the archive) in the multipart form")
             if not state.finished:
                 raise UploadError(400, "truncated multipart body")
-            await asyncio.to_thread(state.sink.close)  # fsync off the event loop
+            await _in_thread(state.sink.close)  # fsync off the event loop
         except UploadError:
             if state.sink is not None:
-                state.sink.abort()
+                await _in_thread(state.sink.abort)
             raise
         except Exception as exc:  # python-multipart raises its own errors on malformed bodies
             if state.sink is not None:
-                state.sink.abort()
+                await _in_thread(state.sink.abort)
             raise UploadError(400, f"malformed multipart body: {exc}") from None
+        except BaseException:  # cancelled (client gone): nothing may be awaited any more
+            if state.sink is not None:
+                state.sink.abort()
+            raise
         fields = {**(query_fields or {}), **state.fields}
         return ReceivedUpload(state.sink.path, state.sink.hash.hexdigest(), state.sink.size, state.filename, fields)
     if kind_s in RAW_TYPES:
-        sink = _Sink(directory, max_bytes)
+        sink: _Sink = await to_thread.run_sync(_Sink, directory, max_bytes)
         try:
-            async for chunk in stream:
-                if chunk:
-                    sink.write(chunk)
-            await asyncio.to_thread(sink.close)
-        except BaseException:
+            async for piece in batched(stream):
+                await _in_thread(sink.write, piece)
+            await _in_thread(sink.close)
+        except Exception:
+            await _in_thread(sink.abort)
+            raise
+        except BaseException:  # cancelled (client gone): nothing may be awaited any more
             sink.abort()
             raise
         return ReceivedUpload(sink.path, sink.hash.hexdigest(), sink.size, None, dict(query_fields or {}))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,35 +10,20 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query,
 from fastapi.responses import JSONResponse
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
-from starlette.concurrency import run_in_threadpool
 
 from server import access, audit, submissions as subs_svc
-from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_settings, get_enqueuer
-from server.archive_checks import ArchiveLimits, ArchiveRejected, check_archive
+from server.api.deps import boards_changed, errors, get_app_settings, get_enqueuer
 from server.models import TERMINAL_STATUSES, Benchmark, Submission, User, utcnow
 from server.queue import Enqueuer, enqueue_or_fail, revoke_submission, unavailable_detail
-from server.schemas import (
-    Status,
-    SubmissionCreated,
-    SubmissionList,
-    SubmissionOut,
-    SubmissionPatch,
-    check_method_name,
-    check_url,
-)
+from server.schemas import Status, SubmissionCreated, SubmissionList, SubmissionOut, SubmissionPatch
 from server.security import get_session, optional_user, require_admin, require_user
 from server.settings import Settings
-from server.states import InvalidTransition, record_created, start_rerun, transition
-from server.uploads import BodyLimits, ReceivedUpload, UploadError, receive_upload
+from server.states import InvalidTransition, start_rerun, transition
 
 log = logging.getLogger(__name__)
 MAX_ID = 2**31 - 1
 SubmissionId = Annotated[int, PathParam(ge=1, le=MAX_ID, description="submission id")]
 router = APIRouter(tags=["submissions"])
-
-CLOSE = {"Connection": "close"}  # responses sent before the request body was read in full
-TRUE_WORDS = frozenset({"1", "true", "yes", "on"})
-FALSE_WORDS = frozenset({"0", "false", "no", "off", ""})
 
 UPLOAD_BODY: dict[str, Any] = {
     "requestBody": {
@@ -78,54 +62,6 @@ def _visible_or_404(session: Session, sid: int, user: User | None) -> Submission
     return sub
 
 
-def _bool_field(value: str | None, default: bool, name: str) -> bool:
-    if value is None:
-        return default
-    v = value.strip().lower()
-    if v in TRUE_WORDS:
-        return True
-    if v in FALSE_WORDS:
-        return False
-    raise HTTPException(422, detail=f"{name}: expected true or false, got {value!r}")
-
-
-def _metadata(session: Session, fields: dict[str, str]) -> dict[str, Any]:
-    """Validate the upload's form/query fields; 404 unknown benchmark, 422 bad values."""
-    missing = [k for k in ("benchmark", "camera", "method_name") if not (fields.get(k) or "").strip()]
-    if missing:
-        raise HTTPException(422, detail=f"missing required field(s): {', '.join(missing)}")
-    bench = benchmark_or_404(session, fields["benchmark"].strip())
-    camera = fields["camera"].strip()
-    if camera not in bench.cameras:
-        raise HTTPException(422, detail=f"camera {camera!r} is not one of {', '.join(bench.cameras)} for benchmark {bench.name!r}")
-    try:
-        method_name = check_method_name(fields["method_name"])
-        paper_url = check_url(fields.get("paper_url"))
-        code_url = check_url(fields.get("code_url"))
-    except ValueError as exc:
-        raise HTTPException(422, detail=str(exc)) from None
-    description = fields.get("description") or ""
-    if len(description) > 10_000:
-        raise HTTPException(422, detail="description longer than 10000 characters")
-    splits = list(bench.splits)
-    if (fields.get("splits") or "").strip():
-        wanted = [s.strip() for s in fields["splits"].split(",") if s.strip()]
-        unknown = [s for s in wanted if s not in bench.splits]
-        if unknown:
-            raise HTTPException(422, detail=f"unknown split(s) {', '.join(unknown)}; benchmark has {', '.join(bench.splits)}")
-        splits = [s for s in bench.splits if s in wanted]
-    return {"benchmark": bench, "camera": camera, "method_name": method_name, "paper_url": paper_url,
-            "code_url": code_url, "description": description, "splits": splits,
-            "is_public": _bool_field(fields.get("is_public"), True, "is_public")}
-
-
-def _store(upload: ReceivedUpload, settings: Settings, sub_id: int, ext: str) -> Path:
-    final = settings.archives_dir / f"{sub_id:08d}-{upload.sha256[:16]}{ext}"
-    final.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(upload.path, final)  # atomic: same filesystem as the incoming dir
-    return final
-
-
 @router.post(
     "/submissions", status_code=202, response_model=SubmissionCreated, openapi_extra=UPLOAD_BODY,
     responses=errors(400, 401, 404, 408, 409, 411, 413, 415, 422, 429, 503),
@@ -149,103 +85,24 @@ async def create_submission(
 
     Send multipart/form-data (``file`` + fields) or the raw archive with metadata in the query.
     An identical archive already evaluated on the same benchmark and camera reuses that evaluation.
+    The work is :func:`server.submissions.accept_upload`'s; this route only translates its answer.
     """
     query_fields = {k: v for k, v in {
         "benchmark": benchmark, "camera": camera, "method_name": method_name, "description": description,
         "paper_url": paper_url, "code_url": code_url, "is_public": is_public, "splits": splits}.items() if v is not None}
-    if benchmark:  # refuse early (before reading the body) when the quota is already used
-        bench = session.scalar(select(Benchmark).where(Benchmark.name == benchmark))
-        if bench is not None:
-            _check_quota(session, user, bench, settings, close=True)
-    body_limits = BodyLimits(settings.upload_idle_timeout, settings.upload_max_seconds, settings.upload_min_rate,
-                             settings.upload_rate_grace)
     try:
-        upload = await receive_upload(
-            request.stream(), request.headers.get("content-type"), request.headers.get("content-length"),
-            directory=settings.incoming_dir, max_bytes=settings.max_upload_bytes, query_fields=query_fields,
-            body_limits=body_limits)
-    except UploadError as exc:  # the rest of the body is not read: the connection is closed
-        raise HTTPException(exc.status_code, detail=exc.message, headers=CLOSE) from None
-    try:  # checks and bookkeeping off the event loop (archive checks may read the whole file)
-        sub, reusable, message = await run_in_threadpool(_register_upload, session, user, settings, upload)
-    finally:
-        upload.discard()  # no-op once renamed
-    if reusable is not None:
+        outcome = await subs_svc.accept_upload(
+            session, user, settings, enqueue, request.stream(), request.headers.get("content-type"),
+            request.headers.get("content-length"), query_fields)
+    except subs_svc.UploadRejected as exc:
+        raise HTTPException(exc.status_code, detail=exc.message, headers=exc.headers or None) from None
+    sub = outcome.submission
+    if outcome.reused is not None:
         boards_changed(request)
-    if reusable is None:  # broker down: failed with the reason, archive kept for a rerun
-        refused = await run_in_threadpool(enqueue_or_fail, session, [sub], enqueue)
-        if refused is not None:
-            return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], refused)})
+    if outcome.refused is not None:
+        return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], outcome.refused)})
     return SubmissionCreated(id=sub.id, status=sub.status, reused_from=sub.reused_from_id,  # type: ignore[arg-type]
-                             message=message, url=f"/api/v1/submissions/{sub.id}")
-
-
-def _register_upload(session: Session, user: User, settings: Settings,
-                     upload: ReceivedUpload) -> tuple[Submission, Submission | None, str]:
-    """Validate metadata, quota, archive and duplicates; insert the row and store the archive.
-
-    Returns (submission, reused source or None, message). On any error nothing is left behind:
-    the transaction is rolled back and the stored archive removed (the caller drops the temp file).
-    """
-    final: Path | None = None
-    try:
-        meta = _metadata(session, upload.fields)
-        bench = meta["benchmark"]
-        _check_quota(session, user, bench, settings)  # cheap early refusal, before reading the archive
-        limits = ArchiveLimits(settings.max_archive_members, settings.max_uncompressed_bytes,
-                               settings.max_compression_ratio)
-        try:
-            info = check_archive(upload.path, limits)
-        except ArchiveRejected as exc:
-            raise HTTPException(exc.status_code, detail=exc.message) from None
-        # quota, duplicates and the insert are one transaction serialised per user (no race)
-        session.commit()  # end the read transaction: the lock must be the next one's first statement
-        subs_svc.lock_owner(session, user.id)
-        _check_quota(session, user, bench, settings)
-        dup = subs_svc.find_duplicate_of_owner(session, user, bench, meta["camera"], upload.sha256)
-        if dup is not None:
-            raise HTTPException(409, detail=(
-                f"identical archive (sha256 {upload.sha256[:12]}…) already submitted as submission {dup.id} "
-                f"({dup.status}) on {bench.name}/{meta['camera']}"))
-        reusable = subs_svc.find_reusable(session, user, bench, meta["camera"], upload.sha256)
-        if reusable is not None and sorted(reusable.splits) != sorted(meta["splits"]):
-            reusable = None
-        sub = Submission(
-            owner_id=user.id, benchmark_id=bench.id, camera=meta["camera"], splits=meta["splits"],
-            method_name=meta["method_name"], description=meta["description"], paper_url=meta["paper_url"],
-            code_url=meta["code_url"], is_public=meta["is_public"], status="uploaded", sha256=upload.sha256,
-            size_bytes=upload.size_bytes, progress_total=sum(len(bench.splits[s]) for s in meta["splits"]),
-            gt_sha256=bench.gt_sha256, submitted_at=utcnow(),
-            reused_from_id=reusable.id if reusable is not None else None,
-            archive_path=reusable.archive_path if reusable is not None else None,
-        )
-        session.add(sub)
-        session.flush()
-        record_created(session, sub, f"uploaded {info.members} files, {upload.size_bytes} bytes ({info.kind})")
-        if reusable is None:
-            final = _store(upload, settings, sub.id, info.extension)
-            sub.archive_path = str(final.resolve())
-            message = "accepted; queued for validation and scoring"
-        else:
-            subs_svc.copy_results(session, reusable, sub)
-            transition(session, sub, "finished", f"reused the evaluation of submission {reusable.id} (identical archive)")
-            message = f"identical archive already evaluated: reused the evaluation of submission {reusable.id}"
-        session.commit()
-        return sub, reusable, message
-    except BaseException:
-        session.rollback()
-        if final is not None:
-            final.unlink(missing_ok=True)
-        raise
-
-
-def _check_quota(session: Session, user: User, bench: Benchmark, settings: Settings, close: bool = False) -> None:
-    """429 with Retry-After when the quota is used; ``close``: the body was not read, close the connection."""
-    try:
-        subs_svc.check_quota(session, user, bench, settings)
-    except subs_svc.QuotaExceeded as exc:
-        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after else {}
-        raise HTTPException(429, detail=exc.message, headers={**headers, **(CLOSE if close else {})}) from None
+                             message=outcome.message, url=f"/api/v1/submissions/{sub.id}")
 
 
 @router.get("/submissions", response_model=SubmissionList, responses=errors(401))
