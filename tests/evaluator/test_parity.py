@@ -49,6 +49,8 @@ def scored(request, golden_dir):
     ds = Dataset(root / "dataset")
     mode = kernels.disabled() if path == "numpy" else contextlib.nullcontext()
     with open_submission(sub_dir) as reader, mode:
+        # each parameter really runs its own path (the two branches must not score the same way)
+        assert (kernels.active() is None) == (path == "numpy"), (path, kernels.active())
         results = [score_submission_scene(ds, reader, s, camera, views=case.views, keep_nms=True) for s in scenes]
     return root / "official" / case.name, ds, scenes, camera, results, case
 

@@ -36,7 +36,7 @@ from typing import Any
 import pytest
 from sqlalchemy import func, select
 
-from tests.fixtures.postgres import _fresh
+from tests.fixtures.postgres import PostgresServer, _fresh
 from tests.fixtures.services import REPO_ROOT, RedisServer, free_port, wait_for
 from tests.worker import helpers
 from tests.worker.checks import assert_finished_like_reference
@@ -215,7 +215,7 @@ def _check(run: Run, svc: Any, sid: int, reference: dict[str, Any], t_fault: flo
     [pytest.param(runs, id=name, marks=[pytest.mark.postgres] if any(r.db == "postgres" for r in runs) else [])
      for name, runs in GROUPS], indirect=True)
 def test_fault_recovers(cases: list[Case], worker_factory, tiny_zip_of, reference_of, matrix_redis,  # type: ignore[no-untyped-def]
-                        tiny_submission, tmp_path) -> None:
+                        tiny_submission, tmp_path, request: pytest.FixtureRequest) -> None:
     reference = reference_of(SPLITS)
     archive = tiny_zip_of(SPLITS)
     kind = cases[0].run.fault
@@ -227,7 +227,8 @@ def test_fault_recovers(cases: list[Case], worker_factory, tiny_zip_of, referenc
     elif kind in ("redis-restart", "redis-wipe"):
         _redis_runs(cases, worker_factory, archive, reference, matrix_redis)
     elif kind in ("db-locked", "db-readonly"):
-        _db_runs(cases, worker_factory, archive, reference)
+        postgres = request.getfixturevalue("postgres_server") if any(c.run.db == "postgres" for c in cases) else None
+        _db_runs(cases, worker_factory, archive, reference, postgres)
     elif kind == "validation-oom":
         _oom_runs(cases, worker_factory, archive, reference)
     else:  # pragma: no cover - a typo in GROUPS
@@ -321,32 +322,20 @@ def _sqlite_lock(url: str, seconds: float) -> subprocess.Popen[str]:
     return proc
 
 
-def _pg_admin(url: str, sql: str) -> None:
-    import psycopg2
-    from sqlalchemy.engine import make_url
-
-    u = make_url(url)
-    conn = psycopg2.connect(host=u.host, port=u.port, user=u.username, dbname="postgres")
-    try:
-        conn.autocommit = True
-        with conn.cursor() as cur:
-            cur.execute(sql)
-    finally:
-        conn.close()
-
-
-def _pg_read_only(url: str, on: bool) -> None:
-    """Every session of the database read-only (or back to normal): set, then drop the sessions."""
+def _pg_read_only(server: PostgresServer, url: str, on: bool) -> None:
+    """Every session of the database read-only (or back to normal): set, then drop the sessions
+    (through the cluster fixture's own ``execute_autocommit``)."""
     from sqlalchemy.engine import make_url
 
     name = make_url(url).database
     setting = "SET default_transaction_read_only = on" if on else "RESET default_transaction_read_only"
-    _pg_admin(url, f'ALTER DATABASE "{name}" {setting}')
-    _pg_admin(url, f"SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{name}' "
+    server.execute_autocommit(f'ALTER DATABASE "{name}" {setting}')
+    server.execute_autocommit(f"SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{name}' "
                    "AND pid <> pg_backend_pid()")
 
 
-def _db_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any]) -> None:  # type: ignore[no-untyped-def]
+def _db_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[str, Any],  # type: ignore[no-untyped-def]
+             postgres: PostgresServer | None) -> None:
     """The database locked (SQLite: another process holds an exclusive lock) or read-only
     (PostgreSQL: every session read-only, connections dropped) for 30 s mid-run. Writes wait and
     retry; lease renewals fail for a while; nothing counts as a crash."""
@@ -362,11 +351,13 @@ def _db_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[s
         if case.run.fault == "db-locked":
             locks.append(_sqlite_lock(case.url, DB_FAULT_S))
         else:
-            _pg_read_only(case.url, True)
+            assert postgres is not None
+            _pg_read_only(postgres, case.url, True)
     time.sleep(DB_FAULT_S)
     for case in cases:
         if case.run.fault == "db-readonly":
-            _pg_read_only(case.url, False)
+            assert postgres is not None
+            _pg_read_only(postgres, case.url, False)
     for proc in locks:
         proc.wait(timeout=60)
     for case in cases:
