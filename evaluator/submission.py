@@ -404,6 +404,32 @@ def _strip_dot_slash(name: str) -> str:
     return name
 
 
+#: the archive types a submission may be uploaded as, with their file extension and HTTP content type
+ARCHIVE_KINDS: dict[str, tuple[str, str]] = {
+    "zip": (".zip", "application/zip"),
+    "tar": (".tar", "application/x-tar"),
+    "tar.gz": (".tar.gz", "application/gzip"),
+}
+
+
+def archive_kind(path: str | Path) -> str | None:
+    """``"zip"``, ``"tar.gz"`` or ``"tar"`` from the file's leading bytes, else None — THE archive
+    type detection (the client picks the upload's content type with it, the server accepts only
+    what it names, the reader below opens by it). A zip starts with a local-file or an
+    end-of-archive record (an empty zip), a gzip stream with ``1f 8b``, a POSIX/GNU tar with
+    ``ustar`` at offset 257. By content, never by the name: a tar of ``.npz`` files holds zip
+    records near its end, which ``zipfile.is_zipfile`` (it looks there) would claim."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    if head[:4] in (b"PK\x03\x04", b"PK\x05\x06"):
+        return "zip"
+    if head[:2] == b"\x1f\x8b":
+        return "tar.gz"
+    if len(head) >= 262 and head[257:262] == b"ustar":
+        return "tar"
+    return None
+
+
 def open_submission(path: str | Path, limits: ArrayLimits | None = None, *,
                     max_rows: int | None = None) -> SubmissionReader:
     """Open a submission folder, ``.zip``, ``.tar``, ``.tar.gz``/``.tgz`` (detected by content).
@@ -423,12 +449,10 @@ def _open(path: Path) -> SubmissionReader:
         return FolderSubmission(path)
     if not path.is_file():
         raise SubmissionError(f"submission not found: {path}")
-    with open(path, "rb") as fh:
-        head = fh.read(4)
-    # Decide by the leading bytes first: a tar of .npz files contains zip records near its end, so
-    # zipfile.is_zipfile (which looks for the end-of-archive record) would claim it.
-    if head in (b"PK\x03\x04", b"PK\x05\x06"):
+    if archive_kind(path) == "zip":  # by the leading bytes first (see archive_kind)
         return ZipSubmission(path)
+    # tarfile checks a tar (or tar.gz) in full; offline, beyond what the server accepts, it also
+    # reads pre-POSIX and bz2/xz tars, and zipfile zips with a prefix
     try:
         if tarfile.is_tarfile(path):
             return TarSubmission(path)

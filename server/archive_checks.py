@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
-from evaluator.submission import BoundedTarInfo, TarHeaderTooLarge
+from evaluator.submission import ARCHIVE_KINDS, BoundedTarInfo, TarHeaderTooLarge, archive_kind
 
 EXAMPLES = 5  # offending member names quoted per problem
 #: members smaller than this are not judged by their own compression ratio (tiny files compress oddly)
@@ -72,20 +72,13 @@ class ArchiveInfo:
 
     @property
     def extension(self) -> str:
-        return "." + self.kind
+        return ARCHIVE_KINDS[self.kind][0]
 
 
 def detect_kind(path: Path) -> str | None:
-    """``"zip"``, ``"tar.gz"``, ``"tar"`` from the file's magic bytes, else None."""
-    with open(path, "rb") as fh:
-        head = fh.read(512)
-    if head[:4] in (b"PK\x03\x04", b"PK\x05\x06"):
-        return "zip"
-    if head[:2] == b"\x1f\x8b":
-        return "tar.gz"
-    if len(head) >= 262 and head[257:262] == b"ustar":
-        return "tar"
-    return None
+    """``"zip"``, ``"tar.gz"``, ``"tar"`` from the file's magic bytes, else None
+    (:func:`evaluator.submission.archive_kind`, the one detection)."""
+    return archive_kind(path)
 
 
 def unsafe_name_problem(name: str) -> str | None:

@@ -9,14 +9,14 @@ from sqlalchemy.orm import Session
 
 from evaluator.dataset import ground_truth_sha256, load_manifest
 from evaluator.protocol import TEST_SPLITS
-from server.models import DETAIL_LEVELS, Benchmark
+from server.models import DEFAULT_DETAIL_LEVEL, DETAIL_LEVELS, Benchmark
 
 
 class BenchmarkError(ValueError):
     pass
 
 
-def register_benchmark(session: Session, name: str, root: str | Path, detail_level: str = "per_scene",
+def register_benchmark(session: Session, name: str, root: str | Path, detail_level: str = DEFAULT_DETAIL_LEVEL,
                        update: bool = False) -> Benchmark:
     """Read ``root``'s manifest and store (or with ``update``, refresh) benchmark ``name``.
 

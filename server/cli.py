@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from server.models import DETAIL_LEVELS
+from server.models import DEFAULT_DETAIL_LEVEL, DETAIL_LEVELS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab = a_sub.add_parser("add-benchmark", help="register a dataset folder as a benchmark")
     ab.add_argument("--name", required=True)
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
-    ab.add_argument("--detail-level", default="per_scene", choices=DETAIL_LEVELS)
+    ab.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
     ab.set_defaults(func=_add_benchmark)
 

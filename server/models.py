@@ -8,7 +8,7 @@ quality thresholds 0.2, 0.4, 0.6, 0.8), exactly the evaluator's per-scene result
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, Literal, get_args
 
 from sqlalchemy import (
     JSON,
@@ -32,7 +32,11 @@ from sqlalchemy.types import TypeDecorator
 STATUSES: tuple[str, ...] = ("uploaded", "validating", "queued", "running", "finished", "failed", "cancelled")
 TERMINAL_STATUSES: frozenset[str] = frozenset({"finished", "failed", "cancelled"})
 ACTIVE_STATUSES: frozenset[str] = frozenset({"uploaded", "validating", "queued", "running"})
-DETAIL_LEVELS: tuple[str, ...] = ("none", "per_scene", "full")
+#: how much of a benchmark's per-scene results is public (the one definition: the API schemas,
+#: the admin CLI, registration and the access rules use these names)
+DetailLevel = Literal["none", "per_scene", "full"]
+DETAIL_LEVELS: tuple[str, ...] = get_args(DetailLevel)
+DEFAULT_DETAIL_LEVEL: DetailLevel = "per_scene"
 #: per-split result rows: "all" (the overall test AP) plus each test split
 RESULT_SPLITS: tuple[str, ...] = ("all", "test_seen", "test_similar", "test_novel")
 
@@ -143,7 +147,7 @@ class Benchmark(Base):
     cameras: Mapped[list[str]] = mapped_column(JSON, nullable=False)
     splits: Mapped[dict[str, list[int]]] = mapped_column(JSON, nullable=False)  # test splits only
     views_per_scene: Mapped[int] = mapped_column(Integer, nullable=False)
-    detail_level: Mapped[str] = mapped_column(String(16), default="per_scene", nullable=False)
+    detail_level: Mapped[str] = mapped_column(String(16), default=DEFAULT_DETAIL_LEVEL, nullable=False)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
 
     def scene_ids(self) -> list[int]:
@@ -284,7 +288,7 @@ class SceneAttempt(Base):
 
 
 __all__ = [
-    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "DETAIL_LEVELS",
+    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "DEFAULT_DETAIL_LEVEL", "DETAIL_LEVELS", "DetailLevel",
     "RESULT_SPLITS", "STATUSES", "SceneAttempt", "SceneResult", "SplitResult", "Submission", "SubmissionEvent",
     "TERMINAL_STATUSES", "UTCDateTime", "User", "VALIDATION_STEP", "WebSession", "utcnow",
 ]

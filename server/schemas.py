@@ -7,7 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-DetailLevel = Literal["none", "per_scene", "full"]
+from server.models import DEFAULT_DETAIL_LEVEL, DetailLevel
+
 Status = Literal["uploaded", "validating", "queued", "running", "finished", "failed", "cancelled"]
 
 
@@ -164,7 +165,7 @@ class BenchmarkRegisterIn(BaseModel):
 
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")
     root: str = Field(min_length=1, max_length=4096, description="dataset folder on the server")
-    detail_level: DetailLevel = "per_scene"
+    detail_level: DetailLevel = DEFAULT_DETAIL_LEVEL
     update: bool = False
 
 
@@ -184,6 +185,8 @@ class BenchmarkOut(BaseModel):
     gt_sha256: str | None
     detail_level: DetailLevel
     created_at: dt.datetime
+    max_rows: int = Field(description="most suction rows accepted per view file (the server's limit; clients "
+                                      "validate and pack against it)")
 
 
 class ProgressOut(BaseModel):

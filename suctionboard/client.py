@@ -104,10 +104,16 @@ class _ProgressFile:
         self.close()
 
 
-def _archive_of(dump: Path, camera: str, quiet: bool = False) -> tuple[Path, bool]:
+def _archive_of(dump: Path, camera: str, quiet: bool = False, max_rows: int = P.DEFAULT_MAX_ROWS) -> tuple[Path, bool]:
     """The dump as an archive: a folder is packed (the ground-truth-free NMS step applied, then
-    zipped, :mod:`suctionboard.pack`) into a temporary file; (path, is_temporary)."""
+    zipped, :mod:`suctionboard.pack`, each view read with the server's ``max_rows``) into a
+    temporary file; (path, is_temporary). A file must be an archive the server accepts."""
     if dump.is_file():
+        from evaluator.submission import ARCHIVE_KINDS, archive_kind
+
+        if archive_kind(dump) is None:
+            raise ClientError(f"{dump.name}: not a {', '.join(ARCHIVE_KINDS)} archive (by its content); "
+                              "the server accepts only those (or give the dump folder)")
         return dump, False
     from .pack import pack_submission
 
@@ -116,14 +122,25 @@ def _archive_of(dump: Path, camera: str, quiet: bool = False) -> tuple[Path, boo
               "unchanged, see 'suctionboard pack') and zipping ...", file=sys.stderr)
     fd, name = tempfile.mkstemp(suffix=".zip", prefix="suctionboard-")
     os.close(fd)
-    pack_submission(dump, name, camera=camera)
+    pack_submission(dump, name, camera=camera, max_rows=max_rows)
     return Path(name), True
 
 
-def _scene_views(client, benchmark: str, camera: str) -> tuple[dict[int, int], object]:
+def benchmark_info(client, benchmark: str) -> dict:
+    """``GET /benchmarks/{name}``: cameras, splits, views per scene and the server's ``max_rows``."""
+    return _check(client.get(f"{API}/benchmarks/{benchmark}"))
+
+
+def server_max_rows(info: dict) -> int:
+    """The server's row limit per view from :func:`benchmark_info` (the protocol's default from a
+    server too old to say)."""
+    return int(info.get("max_rows") or P.DEFAULT_MAX_ROWS)
+
+
+def _scene_views(client, benchmark: str, camera: str, info: dict | None = None) -> tuple[dict[int, int], object]:
     from evaluator.dataset import Manifest
 
-    info = _check(client.get(f"{API}/benchmarks/{benchmark}"))
+    info = info if info is not None else benchmark_info(client, benchmark)
     views = int(info.get("views_per_scene") or P.OFFICIAL_VIEWS)
     splits = info.get("splits") or {}
     manifest = Manifest(name=info.get("name", benchmark), splits={k: list(v) for k, v in splits.items()},
@@ -150,13 +167,15 @@ def cmd_submit(args: argparse.Namespace) -> int:
     dump = Path(args.dump)
     quiet = args.json or args.quiet
     with _client(args.server, args.token) as c:
-        scenes, manifest = _scene_views(c, args.benchmark, args.camera)
-        report = validate_submission(dump, camera=args.camera, scenes=scenes, manifest=manifest)
+        info = benchmark_info(c, args.benchmark)
+        max_rows = server_max_rows(info)  # the server's limit, not a constant of ours
+        scenes, manifest = _scene_views(c, args.benchmark, args.camera, info)
+        report = validate_submission(dump, camera=args.camera, scenes=scenes, manifest=manifest, max_rows=max_rows)
         if not report.ok:
             print(report.format_text(), file=sys.stderr)
             print("error: the submission is invalid; nothing was uploaded", file=sys.stderr)
             return 1
-        archive, temporary = _archive_of(dump, args.camera, quiet)
+        archive, temporary = _archive_of(dump, args.camera, quiet, max_rows)
         try:
             size = archive.stat().st_size
             bar = None
@@ -197,7 +216,12 @@ def upload_archive(c, archive: Path, fields: dict[str, str], *, retry_for: float
     """POST ``archive`` with the form ``fields`` to ``/submissions`` through the client ``c``; the
     created submission's JSON. Network errors are retried with backoff for ``retry_for`` seconds
     (a fresh stream per try: the server may have died mid-upload); an error answer raises
-    :class:`ClientError` with its status. ``bar``: an optional tqdm bar fed as bytes are sent."""
+    :class:`ClientError` with its status. ``bar``: an optional tqdm bar fed as bytes are sent.
+    The part's content type follows the archive's detected type (:func:`evaluator.submission.archive_kind`)."""
+    from evaluator.submission import ARCHIVE_KINDS, archive_kind
+
+    kind = archive_kind(archive)
+    content_type = ARCHIVE_KINDS[kind][1] if kind is not None else "application/octet-stream"
     tries = []
 
     def post():
@@ -205,7 +229,7 @@ def upload_archive(c, archive: Path, fields: dict[str, str], *, retry_for: float
             bar.reset()
         tries.append(1)
         with _ProgressFile(archive, bar) as fh:
-            return c.post(f"{API}/submissions", data=fields, files={"file": (archive.name, fh, "application/zip")})
+            return c.post(f"{API}/submissions", data=fields, files={"file": (archive.name, fh, content_type)})
 
     resp = with_retries(post, retry_for, what="upload", retry_statuses=())
     return _created_or_earlier_try(resp, retried=len(tries) > 1)
@@ -310,7 +334,11 @@ def cmd_pack(args: argparse.Namespace) -> int:
             bar.total = total
             bar.update(1)
 
-    figures = pack_submission(args.dump, args.out, camera=args.camera, on_file=on_file)
+    max_rows = args.max_rows
+    if args.server:  # the server's limit for this benchmark, as submit uses
+        with _client(args.server, None) as c:  # public endpoint: no token
+            max_rows = server_max_rows(benchmark_info(c, args.benchmark))
+    figures = pack_submission(args.dump, args.out, camera=args.camera, on_file=on_file, max_rows=max_rows)
     if bar is not None:
         bar.close()
     if args.root:
@@ -319,7 +347,7 @@ def cmd_pack(args: argparse.Namespace) -> int:
         for cam in cams:
             report = validate_submission(args.out, camera=cam, scenes={s: manifest.views_per_scene
                                                                         for s in manifest.test_scenes()},
-                                         manifest=manifest)
+                                         manifest=manifest, max_rows=max_rows)
             if not report.ok:
                 print(report.format_text(), file=sys.stderr)
                 return 1
@@ -375,7 +403,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--root", default=None, help="dataset (manifest) to validate the packed result against")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object (implies --quiet)")
-    p.set_defaults(func=cmd_pack)
+    p.add_argument("--max-rows", type=int, default=P.DEFAULT_MAX_ROWS,
+                   help="row limit per view file (default: the protocol's; with --server: the server's)")
+    p.add_argument("--server", default=None, help="take --max-rows from this server's benchmark (needs --benchmark)")
+    p.add_argument("--benchmark", default=None, help="the benchmark whose limit --server gives")
+    p.set_defaults(func=_pack_args_checked)
+
+
+def _pack_args_checked(args: argparse.Namespace) -> int:
+    if args.server and not args.benchmark:
+        print("error: pack --server needs --benchmark (whose row limit to use)", file=sys.stderr)
+        return 2
+    if args.server:
+        return _guard(cmd_pack)(args)
+    return cmd_pack(args)
 
 
 def _guard(fn):

@@ -30,9 +30,11 @@ def pack_view(arr: np.ndarray) -> np.ndarray:
 
 
 def pack_submission(dump: str | Path, out: str | Path, *, camera: str | None = None,
-                    on_file: Callable[[int, int], None] | None = None) -> dict:
+                    on_file: Callable[[int, int], None] | None = None, max_rows: int = P.DEFAULT_MAX_ROWS) -> dict:
     """Write ``out`` (.zip, deflated) with every view of ``dump`` packed. Returns size figures.
 
+    ``max_rows``: the row limit each view is read with (the server's, ``GET /benchmarks`` ``max_rows``,
+    when packing for an upload; a view beyond it is refused before any allocation).
     Only layout-conforming view files (of ``camera`` when given) are packed; others are dropped.
     The zip is written to a temporary name and renamed, so a failure leaves nothing behind.
     """
@@ -40,7 +42,7 @@ def pack_submission(dump: str | Path, out: str | Path, *, camera: str | None = N
     tmp = out.with_name(out.name + ".part")
     rows_in = rows_out = files = 0
     try:
-        with open_submission(dump) as reader, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        with open_submission(dump, max_rows=max_rows) as reader, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             members = [m for m in reader.members() if parse_member(m) and (camera is None or parse_member(m)[2] == camera)]
             for i, m in enumerate(members):
                 arr = reader.load(m)

@@ -129,7 +129,7 @@ def add_benchmark(
                  root=bench.root, detail_level=bench.detail_level)
     session.commit()
     boards_changed(request)
-    return benchmark_out(bench)
+    return benchmark_out(bench, get_app_settings(request))
 
 
 @router.patch("/benchmarks/{name}", response_model=BenchmarkOut, responses=errors(401, 403, 404, 422))
@@ -145,7 +145,7 @@ def patch_benchmark(
         bench.detail_level = body.detail_level
     session.commit()
     boards_changed(request)
-    return benchmark_out(bench)
+    return benchmark_out(bench, get_app_settings(request))
 
 
 @router.get("/audit", response_model=AuditList, responses=errors(401, 403))

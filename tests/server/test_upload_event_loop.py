@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from server import uploads
-from tests.fixtures.services import free_port, wait_for
-from tests.server.helpers import BENCH, make_settings, member_names, seed, tar_archive
+from tests.server.helpers import BENCH, member_names, tar_archive
+from tests.server.live import live_server
 
 STALL_LIMIT_S = 60.0  # the stalled write gives up after this long (never reached when the test passes)
 
@@ -37,27 +37,8 @@ def _big_npz(rows: int) -> bytes:
 
 @pytest.fixture
 def live(_sqlite_template: Path, tmp_path: Path):  # type: ignore[no-untyped-def]
-    import shutil
-
-    import uvicorn
-
-    from server.main import create_app
-
-    db = tmp_path / "suctionboard.db"
-    shutil.copyfile(_sqlite_template, db)  # a fresh migrated SQLite database (tests/fixtures/postgres.py)
-    settings = make_settings(f"sqlite:///{db}", tmp_path, upload_rate_grace=120.0)
-    tokens = seed(settings)
-    app = create_app(settings, include_web=False)
-    app.state.enqueuer = lambda sid, run: None
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{port}"
-    wait_for(lambda: httpx.get(f"{url}/api/v1/health", timeout=2).status_code == 200, 20, 0.1, "the server")
-    yield url, tokens
-    server.should_exit = True
-    thread.join(10)
+    with live_server(_sqlite_template, tmp_path, upload_rate_grace=120.0) as server:
+        yield server.url, server.tokens
 
 
 def test_health_answers_while_an_upload_is_stuck_in_a_disk_write(live, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
