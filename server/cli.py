@@ -38,6 +38,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
     ab.set_defaults(func=_add_benchmark)
+    bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (new token on the last line), "
+                                            "register a benchmark unless it is; safe to repeat")
+    bs.add_argument("--admin", default="admin", metavar="NAME", help="the administrator account (default: admin)")
+    bs.add_argument("--no-token", action="store_true", help="do not mint a token")
+    bs.add_argument("--benchmark", default=None, metavar="NAME", help="register this benchmark (with --root)")
+    bs.add_argument("--root", default=None, help="the benchmark's dataset folder (with benchmark.json)")
+    bs.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
+    bs.set_defaults(func=_bootstrap)
 
     serve = subparsers.add_parser("serve", help="run the HTTP server (uvicorn)")
     serve.add_argument("--host", default="127.0.0.1")
@@ -69,20 +77,16 @@ def _safe_url(url: str) -> str:
 
 
 def _create_user(args: argparse.Namespace) -> int:
-    from sqlalchemy import select
-
+    from server.bootstrap import ensure_user
     from server.db import session_scope
-    from server.models import User
     from server.security import issue_token
     from server.settings import get_settings
 
     settings = get_settings()
     with session_scope(settings) as s:
-        if s.scalar(select(User).where(User.name == args.name)) is not None:
+        user, created = ensure_user(s, args.name, admin=bool(args.admin))
+        if not created:
             return _err(f"user {args.name!r} already exists (use 'admin token {args.name}' for a new token)")
-        user = User(name=args.name, is_admin=bool(args.admin))
-        s.add(user)
-        s.flush()
         token = issue_token(s, user, settings)
     print(f"created {'admin' if args.admin else 'user'} {args.name!r}; API token (shown once):")
     print(token)
@@ -144,6 +148,27 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     except BenchmarkError as exc:
         return _err(str(exc))
     print(summary)
+    return 0
+
+
+def _bootstrap(args: argparse.Namespace) -> int:
+    from server.benchmarks import BenchmarkError
+    from server.bootstrap import bootstrap
+    from server.settings import get_settings
+
+    if (args.benchmark is None) != (args.root is None):
+        return _err("--benchmark and --root go together")
+    try:
+        done = bootstrap(get_settings(), admin=args.admin, token=not args.no_token, benchmark=args.benchmark,
+                         root=args.root, detail_level=args.detail_level)
+    except (BenchmarkError, ValueError, OSError) as exc:
+        return _err(str(exc))
+    print(f"admin {args.admin!r}: {'created' if done.admin_created else 'exists'}")
+    if done.benchmark is not None:
+        print(f"benchmark {done.benchmark!r}: {'registered' if done.benchmark_created else 'registered already'}")
+    if done.token is not None:
+        print(f"new API token for {args.admin!r} (shown once):")
+        print(done.token)
     return 0
 
 

@@ -169,16 +169,10 @@ def _benchmark_name(bench_root: Path, preset: str) -> str:
 
 
 def _admin_token(env: dict) -> str:
-    """Migrate the database, create the ``admin`` account once, and mint a fresh token for it,
-    in one child process (one interpreter start instead of three)."""
-    code = ("import sys; from suctionboard.cli import main\n"
-            "if main(['db', 'upgrade']) != 0: sys.exit(1)\n"
-            "import contextlib, io\n"
-            "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
-            "    try: main(['admin', 'create-user', 'admin', '--admin'])\n"
-            "    except SystemExit: pass\n"
-            "sys.exit(main(['admin', 'token', 'admin']))\n")
-    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True)
+    """``suctionboard admin bootstrap`` (:func:`server.bootstrap.bootstrap`: migrate, create the
+    ``admin`` account once, mint a fresh token) in one child process; the token (its last line)."""
+    out = subprocess.run([sys.executable, "-m", "suctionboard.cli", "admin", "bootstrap"], env=env, check=True,
+                         capture_output=True, text=True)
     return out.stdout.strip().splitlines()[-1]
 
 

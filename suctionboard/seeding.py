@@ -5,7 +5,7 @@ with the rest. Steps, each reported to ``<data_dir>/setup-status.json`` (:mod:`s
 shown on every page and at ``GET /api/v1/setup``):
 
 1. ``generating`` — the synthetic benchmark, if its folder has no ``benchmark.json`` yet;
-2. ``registering`` — ``suctionboard admin add-benchmark`` (once);
+2. ``registering`` — :func:`server.bootstrap.bootstrap` registers it unless it is (once);
 3. ``baselines`` — each baseline (normal-std, random, oracle × camera) computed (cached on disk)
    and uploaded through the public API as a baseline entry (once: ``<data_dir>/.seeded-<name>``);
 4. ``evaluating`` — until every seeded entry has left the queue;
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,11 +34,6 @@ TERMINAL = ("finished", "failed", "cancelled")
 GENERATE_STAGES = {"settle": "settling scenes", "objects": "writing objects", "render": "rendering scenes"}
 
 
-def _cli(*args: str) -> str:
-    out = subprocess.run([sys.executable, "-m", "suctionboard.cli", *args], check=True, capture_output=True, text=True)
-    return out.stdout
-
-
 def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cameras: list[str],
                    out_dir: Path, workers: int = 1, on_step=None) -> list[int]:
     """Run the three baselines per camera (cached on disk) and upload each as a baseline entry.
@@ -49,10 +43,12 @@ def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cam
     """
     from evaluator.baselines import run_baseline
 
-    from .client import ClientError, _client, upload_archive
+    from .client import ClientError, _client, benchmark_info, server_max_rows, upload_archive
     from .pack import pack_submission
 
     ids = []
+    with _client(server, token) as c:
+        max_rows = server_max_rows(benchmark_info(c, benchmark))  # the server's row limit per view
     jobs = [(camera, name) for camera in cameras for name in BASELINES]
     for i, (camera, name) in enumerate(jobs):
         method, description = BASELINES[name]
@@ -66,7 +62,7 @@ def seed_baselines(server: str, token: str, benchmark: str, data_root: Path, cam
             marker.write_text("ok\n")
         archive = out_dir / f"{name}-{camera}.zip"
         if not archive.is_file():
-            pack_submission(dump, archive, camera=camera)
+            pack_submission(dump, archive, camera=camera, max_rows=max_rows)
         with _client(server, token) as c:
             try:
                 sid = upload_archive(c, archive, {"benchmark": benchmark, "camera": camera, "method_name": method,
@@ -125,10 +121,10 @@ def run(args: argparse.Namespace) -> int:
 
             generate(bench_root, preset=args.preset, seed=args.seed, progress=False, on_step=gen_step)
         write_status(data_dir, "registering", name, benchmark=name)
-        try:
-            _cli("admin", "add-benchmark", "--name", name, "--root", str(bench_root))
-        except subprocess.CalledProcessError:
-            pass  # registered already
+        from server.bootstrap import bootstrap
+        from server.settings import get_settings
+
+        bootstrap(get_settings(), admin=None, benchmark=name, root=bench_root, migrate=False)  # no-op once registered
         marker = data_dir / f".seeded-{name}"
         if args.no_seed or marker.is_file():
             write_status(data_dir, "done", "ready", benchmark=name)

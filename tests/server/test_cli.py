@@ -73,3 +73,36 @@ def test_serve_is_registered() -> None:
 
     args = build_parser().parse_args(["serve", "--port", "8123", "--workers", "2"])
     assert (args.host, args.port, args.workers) == ("127.0.0.1", 8123, 2)
+
+
+def test_bootstrap_is_the_one_idempotent_start(cli_env: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``admin bootstrap`` (what ``suctionboard up`` runs) on an EMPTY database: migrates, creates the
+    admin once, mints a working token per run, registers the benchmark once; the seeding's call
+    (no admin, benchmark only) is then a no-op."""
+    from fastapi.testclient import TestClient
+    from sqlalchemy import func, select
+
+    from server.bootstrap import bootstrap
+    from server.db import session_scope
+    from server.main import create_app
+    from server.models import Benchmark, User
+
+    ds = _dataset(tmp_path, with_hash=True)
+    assert main(["admin", "bootstrap", "--benchmark", "tiny", "--root", str(ds)]) == 0
+    first = capsys.readouterr().out.strip().splitlines()
+    assert "admin 'admin': created" in first and "benchmark 'tiny': registered" in first
+    assert main(["admin", "bootstrap", "--benchmark", "tiny", "--root", str(ds)]) == 0
+    second = capsys.readouterr().out.strip().splitlines()
+    assert "admin 'admin': exists" in second and "benchmark 'tiny': registered already" in second
+    assert first[-1].startswith("sb_") and second[-1].startswith("sb_") and first[-1] != second[-1]
+    done = bootstrap(get_settings(), admin=None, benchmark="tiny", root=ds, migrate=False)
+    assert done.token is None and not done.benchmark_created
+    with session_scope(get_settings()) as s:
+        assert s.scalar(select(func.count(User.id))) == 1
+        assert s.scalar(select(func.count(Benchmark.id))) == 1
+    client = TestClient(create_app(get_settings(), include_web=False))
+    for token in (first[-1], second[-1]):
+        me = client.get("/api/v1/me", headers={"Authorization": f"Bearer {token}"}).json()
+        assert me["name"] == "admin" and me["is_admin"] is True
+    assert main(["admin", "bootstrap", "--benchmark", "t2"]) == 1  # --root missing
+    assert main(["admin", "bootstrap", "--benchmark", "t2", "--root", str(tmp_path / "missing")]) == 1
