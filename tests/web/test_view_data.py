@@ -218,3 +218,21 @@ def test_submission_suctions_scored_like_the_evaluator(client: TestClient, tiny_
     # wrong camera / benchmark for that submission
     assert client.get("/web/api/view3d/tiny-full/100/kinect/2", params={"submission": 10}, headers=alice).status_code == 400
     assert client.get("/web/api/view3d/tiny/100/realsense/2", params={"submission": 10}, headers=alice).status_code == 403
+
+
+def test_the_pages_use_the_protocol_outcome_names() -> None:
+    """The scripts' colour and label tables name exactly ``evaluator.protocol.OUTCOMES`` (+ the
+    ``missing`` count of the failure table): a renamed outcome cannot silently lose its colour."""
+    import re
+
+    from evaluator.protocol import NO_SUCTION
+
+    static = Path(__file__).resolve().parents[2] / "web" / "static" / "js"
+    view3d = (static / "view3d.js").read_text()
+    colours = re.search(r"OUTCOME_COLORS\s*=\s*\{(.*?)\}", view3d, re.S)
+    assert colours is not None
+    assert set(re.findall(r"(\w+)\s*:", colours.group(1))) == set(OUTCOMES)
+    submission = (static / "submission.js").read_text()
+    failures = re.search(r"FAILURES\s*=\s*\[(.*?)\];", submission, re.S)
+    assert failures is not None
+    assert set(re.findall(r'\[\s*"(\w+)"\s*,', failures.group(1))) == set(OUTCOMES) | {NO_SUCTION}
