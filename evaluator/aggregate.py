@@ -3,8 +3,6 @@ bootstrap confidence intervals over scenes."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from . import protocol as P
@@ -30,27 +28,6 @@ def metrics(res: np.ndarray) -> dict[str, float]:
     for ti, t in enumerate(P.THRESHOLDS):
         out[f"AP_top1_{t}"] = float(np.mean(res[..., :1, ti]))
     return {name: out[name] for name in P.METRIC_NAMES}
-
-
-def summarize(res: np.ndarray, scene_ids: Sequence[int], manifest=None) -> dict:
-    """``overall``, ``per_split`` and ``per_scene`` metrics of a (S,V,50,4) result stack.
-
-    ``manifest`` (an :class:`evaluator.dataset.Manifest`) maps scenes to splits; the official
-    ranges are used without one.
-    """
-    res = np.asarray(res, dtype=np.float64)
-    scene_ids = [int(s) for s in scene_ids]
-    split_of = manifest.split_of if manifest is not None else P.split_of_scene
-    per_split: dict[str, dict[str, float]] = {}
-    for split in P.TEST_SPLITS + ("train",):
-        idx = [i for i, s in enumerate(scene_ids) if split_of(s) == split]
-        if idx:
-            per_split[split] = metrics(res[idx])
-    return {
-        "overall": metrics(res),
-        "per_split": per_split,
-        "per_scene": {str(s): metrics(res[i]) for i, s in enumerate(scene_ids)},
-    }
 
 
 def bootstrap_ci(res: np.ndarray, n_boot: int = 1000, seed: int = 0, alpha: float = 0.05) -> dict[str, list[float]]:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import protocol as P
+from .results import ALL_SPLIT, Results
 
 
 def parse_scenes(text: str) -> list[int]:
@@ -38,14 +39,14 @@ def _scenes_arg(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"bad --scenes value {text!r}: {exc}") from exc
 
 
-def format_table(summary: dict) -> str:
-    """A plain-text table of the metrics per split and overall."""
+def format_table(results: Results) -> str:
+    """A plain-text table of the metrics per split, then over all scenes (``all``)."""
     names = list(P.METRIC_NAMES)
-    rows = [(split, m) for split, m in summary.get("per_split", {}).items()] + [("overall", summary["overall"])]
+    rows = [(k, v.metrics) for k, v in results.splits.items() if k != ALL_SPLIT] + [(ALL_SPLIT, results.splits[ALL_SPLIT].metrics)]
     head = f"{'split':<14}" + "".join(f"{n:>13}" for n in names)
     lines = [head, "-" * len(head)]
     for split, m in rows:
-        lines.append(f"{split:<14}" + "".join(f"{100 * m[n]:>13.2f}" for n in names))
+        lines.append(f"{split:<14}" + "".join(f"{'–':>13}" if m[n] is None else f"{100 * m[n]:>13.2f}" for n in names))
     lines.append("(values in %; AP = mean precision@k over k=1..50 and thresholds 0.2..0.8)")
     return "\n".join(lines)
 
@@ -99,9 +100,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.out:
         ev.write(args.out)
     if args.json:  # exactly what summary.json holds
-        print(json.dumps(ev.summary, indent=1))
+        print(ev.results.to_json())
         return 0
-    print(format_table(ev.summary))
+    print(format_table(ev.results))
     if args.out:
         print(f"wrote {Path(args.out) / 'res.npy'} and {Path(args.out) / 'summary.json'}")
     return 0

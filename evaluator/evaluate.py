@@ -3,7 +3,6 @@ processes) → aggregate. The same steps the worker runs, in one process tree.""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -11,30 +10,35 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
 from . import protocol as P
-from .aggregate import bootstrap_ci, summarize
 from .dataset import Dataset
+from .results import Results, build_results
 from .scene import SceneResult, score_scene
 from .submission import open_submission, view_member
 
 
 @dataclass
 class Evaluation:
-    """Result of :func:`evaluate`: ``res`` (S,V,50,4) in the order of ``scene_ids``."""
+    """Result of :func:`evaluate`: ``res`` (S,V,50,4) in the order of ``scene_ids``; ``results``
+    the :class:`evaluator.results.Results` of it (what ``summary.json`` holds)."""
 
     scene_ids: list[int]
     camera: str
     res: np.ndarray
-    summary: dict
+    results: Results
     scene_results: list[SceneResult] = field(default_factory=list)
 
+    @property
+    def summary(self) -> dict:
+        """``summary.json``'s content as plain JSON-able Python (``null`` for undefined metrics)."""
+        return self.results.model_dump(mode="json")
+
     def write(self, out: str | Path) -> None:
-        """``OUT/res.npy`` (float64 (S,V,50,4)) and ``OUT/summary.json``."""
+        """``OUT/res.npy`` (float64 (S,V,50,4)) and ``OUT/summary.json`` (strict JSON)."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         np.save(out / "res.npy", self.res)
-        (out / "summary.json").write_text(json.dumps(self.summary, indent=1))
+        (out / "summary.json").write_text(self.results.to_json())
 
 
 def score_submission_scene(dataset: Dataset, reader, scene_id: int, camera: str, *,
@@ -91,27 +95,8 @@ def evaluate(root: str | Path, dump: str | Path, camera: str, scenes: Sequence[i
         bar.close()
     ordered = [results[s] for s in scene_ids]
     res = np.stack([r.res for r in ordered]) if ordered else np.zeros((0, 0, P.TOP_K, len(P.THRESHOLDS)))
-    summary = build_summary(res, scene_ids, camera, dataset.manifest, n_boot=n_boot, seed=seed)
-    summary["breakdown"] = {str(r.scene_id): {"failures": r.failures(), "per_object": r.per_object(),
-                                              "exact_rechecks": r.rechecks()} for r in ordered}
-    return Evaluation(scene_ids, camera, res, summary, ordered)
-
-
-def build_summary(res: np.ndarray, scene_ids: Sequence[int], camera: str, manifest, *,
-                  n_boot: int = 1000, seed: int = 0) -> dict:
-    """The ``summary.json`` schema shared by the CLI, the worker and the API."""
-    summary = {
-        "protocol": P.PROTOCOL_ID,
-        "evaluator_version": __version__,
-        "benchmark": manifest.name,
-        "gt_sha256": manifest.gt_sha256,
-        "camera": camera,
-        "scenes": [int(s) for s in scene_ids],
-    }
-    summary.update(summarize(res, scene_ids, manifest))
-    ci = {"overall": bootstrap_ci(res, n_boot=n_boot, seed=seed)}
-    for split in summary["per_split"]:
-        idx = [i for i, s in enumerate(scene_ids) if manifest.split_of(s) == split]
-        ci[split] = bootstrap_ci(res[idx], n_boot=n_boot, seed=seed)
-    summary["ci"] = ci
-    return summary
+    breakdowns = {r.scene_id: {"failures": r.failures(), "per_object": r.per_object(),
+                               "exact_rechecks": r.rechecks()} for r in ordered}
+    out = build_results(res, scene_ids, dataset.manifest, camera=camera, n_boot=n_boot, seed=seed,
+                        breakdowns=breakdowns)
+    return Evaluation(scene_ids, camera, res, out, ordered)

@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from evaluator.results import Results
+
 DetailLevel = Literal["none", "per_scene", "full"]
 Status = Literal["uploaded", "validating", "queued", "running", "finished", "failed", "cancelled"]
 
@@ -199,26 +201,8 @@ class EventOut(BaseModel):
     at: dt.datetime
 
 
-class SplitResultOut(BaseModel):
-    metrics: dict[str, float | None]
-    ci: dict[str, list[float | None]] | None
-    curve: list[list[float | None]] | None
-    failures: dict[str, Any] | None
-    n_scenes: int
-    evaluator_version: str
-
-
-class SceneResultOut(BaseModel):
-    scene_id: int
-    split: str
-    metrics: dict[str, float | None]
-    failures: dict[str, Any] | None
-
-
-class ResultsOut(BaseModel):
-    run: int
-    splits: dict[str, SplitResultOut]
-    scenes: list[SceneResultOut] | None = Field(None, description="only when the benchmark's detail level allows")
+#: the API's ``results`` (and the list view's ``summary``): the one results model of the evaluator
+ResultsOut = Results
 
 
 class SubmissionOut(BaseModel):
@@ -271,7 +255,7 @@ class SubmissionBrief(BaseModel):
     submitted_at: dt.datetime
     finished_at: dt.datetime | None
     reused_from: int | None
-    summary: dict[str, Any] | None = None  # latest run: {"overall": {metric: value}, "per_split": {...}}
+    summary: ResultsOut | None = Field(None, description="latest finished run, without per-scene rows and curves")
 
 
 class SubmissionList(BaseModel):

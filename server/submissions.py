@@ -7,12 +7,14 @@ and only copied when an identical archive reuses an earlier evaluation.
 from __future__ import annotations
 
 import datetime as dt
-import math
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.orm import Session
 
+from evaluator.protocol import PROTOCOL_ID
+from evaluator.results import Results, SceneResults, SplitResults, split_order
 from server import access
 from server.models import (
     ACTIVE_STATUSES,
@@ -131,17 +133,6 @@ def copy_results(session: Session, source: Submission, target: Submission) -> No
     target.progress_total = source.progress_total
 
 
-def json_safe(value: Any) -> Any:
-    """``value`` with non-finite floats (NaN, inf) replaced by None, so it is valid JSON."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value
-
-
 def _progress(sub: Submission) -> dict[str, int]:
     return {"done": sub.progress_done, "total": sub.progress_total}
 
@@ -161,32 +152,47 @@ def brief(sub: Submission, user: User | None = None) -> dict[str, Any]:
         "benchmark": sub.benchmark.name, "camera": sub.camera, "owner": sub.owner.name,
         "method_name": sub.method_name, "is_public": sub.is_public, "is_baseline": sub.is_baseline,
         "hidden": sub.hidden, "run": sub.run, "submitted_at": sub.submitted_at, "finished_at": sub.finished_at,
-        "reused_from": visible_reuse_source(sub, user), "summary": json_safe(sub.summary),
+        "reused_from": visible_reuse_source(sub, user), "summary": summary_of(sub),
     }
+
+
+def summary_of(sub: Submission) -> dict[str, Any] | None:
+    """The stored list-view summary (:meth:`evaluator.results.Results.brief`) of the latest run,
+    or None (not finished, or a summary stored in the layout used before ``Results``)."""
+    if not sub.summary:
+        return None
+    try:
+        return Results.model_validate(sub.summary).model_dump(mode="json")
+    except ValidationError:
+        return None
 
 
 def results_of(session: Session, sub: Submission, with_scenes: bool) -> dict[str, Any] | None:
-    """``{"run", "splits": {split: {...}}, "scenes": [...] | None}`` of the current run, or None."""
+    """The current run's :class:`evaluator.results.Results` (JSON) read back from the worker's
+    ``SplitResult``/``SceneResult`` rows (``scenes`` None unless ``with_scenes``), or None."""
+    rows = session.scalars(select(SplitResult).where(
+        SplitResult.submission_id == sub.id, SplitResult.run == sub.run).order_by(SplitResult.id)).all()
+    by_split = {r.split: r for r in rows}
     splits = {
-        r.split: {"metrics": r.metrics, "ci": r.ci, "curve": r.curve, "failures": r.failures,
-                  "n_scenes": r.n_scenes, "evaluator_version": r.evaluator_version}
-        for r in session.scalars(select(SplitResult).where(
-            SplitResult.submission_id == sub.id, SplitResult.run == sub.run).order_by(SplitResult.id))
+        name: SplitResults(metrics=r.metrics, ci=r.ci, curve=r.curve, failures=r.failures or {}, n_scenes=r.n_scenes)
+        for name in split_order(list(by_split)) for r in [by_split[name]]
     }
     scenes = None
     if with_scenes:
-        rows = session.execute(
+        found = session.execute(
             select(SceneResult.scene_id, SceneResult.split, SceneResult.metrics, SceneResult.breakdown)
             .where(SceneResult.submission_id == sub.id, SceneResult.run == sub.run).order_by(SceneResult.scene_id)
         ).all()
-        scenes = [
-            {"scene_id": sid, "split": split, "metrics": metrics,
-             "failures": (breakdown or {}).get("failures")}
-            for sid, split, metrics, breakdown in rows
-        ]
+        scenes = [SceneResults(scene_id=sid, split=split, metrics=metrics, failures=(breakdown or {}).get("failures"))
+                  for sid, split, metrics, breakdown in found]
     if not splits and not scenes:
         return None
-    return json_safe({"run": sub.run, "splits": splits, "scenes": scenes})
+    version = next((r.evaluator_version for r in rows), None) or sub.evaluator_version
+    return Results(
+        protocol_id=sub.protocol_id or PROTOCOL_ID, evaluator_version=version,
+        benchmark=sub.benchmark.name, camera=sub.camera, gt_sha256=sub.gt_sha256, run=sub.run,
+        splits=splits, scenes=scenes,
+    ).model_dump(mode="json")
 
 
 def detail(session: Session, sub: Submission, user: User | None) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from evaluator.protocol import COL_DIR, COL_POINT, COL_SCORE, THRESHOLDS, view_name
-from server.submissions import json_safe
+from evaluator.jsonsafe import json_safe
 from web.pointcloud import sample_point_map
 
 #: bump when the cached JSON changes shape
@@ -125,7 +125,7 @@ def _round(a: np.ndarray, digits: int = 4) -> list[float]:
 
 
 def _finite_or_none(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
+    return json_safe(float(x))
 
 
 def suction_entries(rows: np.ndarray, top: int, scored: dict[str, np.ndarray] | None) -> list[dict[str, Any]]:

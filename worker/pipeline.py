@@ -2,7 +2,7 @@
 
     prepare(): uploaded -> validating -> (validator on the stored archive) -> queued | failed
     score():   queued -> running (first scene); score one scene; upsert its row; count rows
-    finish():  all scene rows present -> per-split results, bootstrap CIs -> finished
+    finish():  all scene rows present -> evaluator.results.build_results (per split, bootstrap CIs) -> finished
 
 Every step locks the submission row first (``results.lock_submission``), checks the run number
 and status, and does nothing for cancelled, finished or superseded runs. Long computations
@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import logging
-import math
 import os
 import random
 import socket
@@ -25,12 +24,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
+from evaluator.jsonsafe import json_safe
 from server.db import session_scope
 from server.models import AGGREGATION_STEP, TERMINAL_STATUSES, VALIDATION_STEP, Benchmark, SceneResult, Submission, utcnow
 from server.settings import Settings
@@ -158,24 +157,6 @@ class Job:
         return sorted(self.scenes)
 
 
-def jsonable(obj: Any) -> Any:
-    """``obj`` with numpy scalars/arrays turned into plain Python (for JSON columns)."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        value = float(obj)
-        return value if math.isfinite(value) else None
-    return obj
-
-
 def archive_path(settings: Settings, stored: str | None) -> Path:
     """Absolute path of a stored archive (relative paths are under ``settings.archives_dir``)."""
     if not stored:
@@ -295,7 +276,7 @@ def prepare(settings: Settings, submission_id: int, run: int, release: int | Non
                 attempt.release_in(s)
                 if sub is None:
                     return Plan([])
-                sub.validation_report = jsonable(report.to_dict())
+                sub.validation_report = json_safe(report.to_dict())
                 if not report.ok:
                     reason = _validation_reason(report)
                     transition(s, sub, "failed", reason)
@@ -477,21 +458,12 @@ def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarra
     except (SubmissionError, FileNotFoundError, KeyError) as exc:
         raise PermanentFailure(f"scene {scene_id}: submission file unreadable: {exc}") from exc
     res = np.asarray(result.res, dtype=np.float64)
-    return res, {k: float(v) for k, v in metrics_of(res).items()}, jsonable(result.breakdown())
+    return res, {k: float(v) for k, v in metrics_of(res).items()}, json_safe(result.breakdown())
 
 
 # --------------------------------------------------------------------------------------------
 # finish: aggregate
 # --------------------------------------------------------------------------------------------
-
-def _sum_failures(rows: list[SceneResult]) -> dict[str, int]:
-    total: dict[str, int] = {}
-    for row in rows:
-        for key, value in ((row.breakdown or {}).get("failures") or {}).items():
-            if isinstance(value, (int, float)):
-                total[key] = total.get(key, 0) + int(value)
-    return total
-
 
 def finish(settings: Settings, submission_id: int, run: int, release: int | None = None) -> bool:
     """Aggregate a run whose scene rows are all present and mark it finished (idempotent).
@@ -534,33 +506,18 @@ def finish(settings: Settings, submission_id: int, run: int, release: int | None
 
 
 def _aggregate(settings: Settings, attempt: Attempt, job: Job, rows: list[SceneResult]) -> bool:
-    from evaluator.aggregate import bootstrap_ci, summarize
     from evaluator.dataset import Manifest
-    from evaluator.protocol import PROTOCOL_ID
+    from evaluator.results import build_results
 
     submission_id, run = job.submission_id, job.run
 
-    scene_ids = [r.scene_id for r in rows]
     res = np.stack([results.decode_res(r.res) for r in rows])  # (S, V, 50, 4)
-    manifest = Manifest.from_dict(job.manifest)
-    summary = jsonable(summarize(res, scene_ids, manifest))
-    groups: dict[str, list[int]] = {"all": list(range(len(rows)))}
-    for i, r in enumerate(rows):
-        groups.setdefault(r.split, []).append(i)
-    per_split: dict[str, dict[str, Any]] = {}
-    for split, idx in groups.items():
-        sub_res = res[idx]
-        ci = (jsonable(bootstrap_ci(sub_res, n_boot=settings.bootstrap_samples, seed=0))
-              if settings.bootstrap_samples > 0 else None)
-        per_split[split] = {
-            "metrics": summary["overall"] if split == "all" else summary["per_split"][split],
-            "ci": ci,
-            "curve": jsonable(sub_res.mean(axis=(0, 1))),
-            "failures": _sum_failures([rows[i] for i in idx]),
-            "n_scenes": len(idx),
-        }
-
-    version = _evaluator_version()
+    outcome = build_results(
+        res, [r.scene_id for r in rows], Manifest.from_dict(job.manifest), splits={r.scene_id: r.split for r in rows},
+        camera=job.camera, n_boot=settings.bootstrap_samples, seed=0, gt_sha256=job.gt_sha256, run=run,
+        breakdowns={r.scene_id: {"failures": (r.breakdown or {}).get("failures")} for r in rows},
+        evaluator_version=_evaluator_version(),
+    )
 
     def write() -> bool:
         with session_scope(settings) as s:
@@ -568,12 +525,12 @@ def _aggregate(settings: Settings, attempt: Attempt, job: Job, rows: list[SceneR
             attempt.release_in(s)
             if sub is None:
                 return False
-            for split, values in per_split.items():
+            for split, values in outcome.splits.items():
                 results.upsert_split_result(s, submission_id=submission_id, run=run, split=split,
-                                            evaluator_version=version, **values)
-            sub.summary = {"overall": summary["overall"], "per_split": summary["per_split"]}
-            sub.evaluator_version = version
-            sub.protocol_id = PROTOCOL_ID
+                                            evaluator_version=outcome.evaluator_version, **values.model_dump())
+            sub.summary = outcome.brief()
+            sub.evaluator_version = outcome.evaluator_version
+            sub.protocol_id = outcome.protocol_id
             sub.gt_sha256 = job.gt_sha256
             sub.progress_done = len(rows)
             transition(s, sub, "finished")

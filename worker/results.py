@@ -18,6 +18,7 @@ from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from evaluator.jsonsafe import json_safe
 from server.models import SceneAttempt, SceneResult, SplitResult, Submission, utcnow
 
 
@@ -180,21 +181,23 @@ def upsert_scene_result(session: Session, *, submission_id: int, run: int, scene
         session, SceneResult,
         {"submission_id": submission_id, "run": run, "scene_id": int(scene_id)},
         {"split": split, "evaluator_version": evaluator_version, "res": encode_res(res),
-         "metrics": {k: float(v) for k, v in metrics.items()},
-         "breakdown": dict(breakdown) if breakdown is not None else None},
+         "metrics": json_safe(metrics),
+         "breakdown": json_safe(breakdown) if breakdown is not None else None},
     )
 
 
 def upsert_split_result(session: Session, *, submission_id: int, run: int, split: str, evaluator_version: str,
-                        metrics: Mapping[str, float], ci: Mapping[str, list[float]] | None,
-                        curve: list[list[float]] | None, failures: Mapping[str, int] | None,
+                        metrics: Mapping[str, float | None], ci: Mapping[str, list[float | None]] | None,
+                        curve: list[list[float | None]] | None, failures: Mapping[str, int] | None,
                         n_scenes: int) -> SplitResult:
-    """Write one split's aggregate (``split`` in ``server.models.RESULT_SPLITS``)."""
+    """Write one split's aggregate (``split`` in ``server.models.RESULT_SPLITS``): the fields of an
+    :class:`evaluator.results.SplitResults` (undefined values stored as null)."""
     return _upsert(
         session, SplitResult,
         {"submission_id": submission_id, "run": run, "split": split},
-        {"evaluator_version": evaluator_version, "metrics": {k: float(v) for k, v in metrics.items()},
-         "ci": {k: [float(a), float(b)] for k, (a, b) in ci.items()} if ci is not None else None,
-         "curve": curve, "failures": dict(failures) if failures is not None else None,
+        {"evaluator_version": evaluator_version, "metrics": json_safe(metrics),
+         "ci": json_safe(ci) if ci is not None else None,
+         "curve": json_safe(curve) if curve is not None else None,
+         "failures": json_safe(failures) if failures is not None else None,
          "n_scenes": int(n_scenes)},
     )

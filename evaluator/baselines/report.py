@@ -18,11 +18,13 @@ from pathlib import Path
 
 from evaluator.baselines.run import run_baseline
 from evaluator.protocol import PAPER_METRICS, TEST_SPLITS
+from evaluator.results import ALL_SPLIT
 
 
 def baseline_table(data: Path, work: Path, cameras: Sequence[str], baselines: Sequence[str], workers: int = 1,
                    progress: bool = True) -> dict:
-    """{camera: {baseline: {"per_split": {split: metrics}, "overall": metrics, "seconds": float}}}.
+    """{camera: {baseline: {"results": Results.brief() (JSON dict), "seconds": float}}}
+    (:class:`evaluator.results.Results`: ``splits`` ``all`` and each test split, each with ``metrics``).
 
     Raises ``RuntimeError`` if a submission does not validate.
     """
@@ -42,9 +44,8 @@ def baseline_table(data: Path, work: Path, cameras: Sequence[str], baselines: Se
             report = validate_submission(dump, camera=camera, scenes=scenes)
             if not report.ok or report.warnings:
                 raise RuntimeError(f"{name} {camera} submission is not clean:\n{report.format_text()}")
-            summary = evaluate(data, dump, camera, workers=workers, progress=progress, n_boot=10).summary
-            table[camera][name] = {"per_split": summary["per_split"], "overall": summary["overall"],
-                                   "seconds": seconds}
+            results = evaluate(data, dump, camera, workers=workers, progress=progress, n_boot=10).results
+            table[camera][name] = {"results": results.brief(), "seconds": seconds}
     return table
 
 
@@ -57,9 +58,10 @@ def format_markdown(table: dict, dataset_name: str = "") -> str:
         lines.append("| baseline | split | " + " | ".join(PAPER_METRICS) + " |")
         lines.append("|---|---|" + "---:|" * len(PAPER_METRICS))
         for name, result in per_baseline.items():
-            splits = [(s, result["per_split"][s]) for s in TEST_SPLITS if s in result["per_split"]]
-            for split, metrics in splits + [("all", result["overall"])]:
-                cells = " | ".join(f"{100 * metrics[m]:.2f}" for m in PAPER_METRICS)
+            splits = result["results"]["splits"]
+            for split in [s for s in TEST_SPLITS if s in splits] + [ALL_SPLIT]:
+                metrics = splits[split]["metrics"]
+                cells = " | ".join("–" if metrics[m] is None else f"{100 * metrics[m]:.2f}" for m in PAPER_METRICS)
                 lines.append(f"| {name} | {split} | {cells} |")
         lines.append("")
     return "\n".join(lines)
@@ -80,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = baseline_table(args.data, args.work, args.cameras.split(","), args.baselines.split(","),
                            workers=args.workers, progress=not args.no_progress)
     if args.json:
-        args.json.write_text(json.dumps(table, indent=1))
+        args.json.write_text(json.dumps(table, indent=1, allow_nan=False))
     print(format_markdown(table, load_manifest(args.data).name))
     return 0
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from evaluator import protocol as P
-from evaluator.aggregate import bootstrap_ci, metrics, paired_difference, summarize
+from evaluator.aggregate import bootstrap_ci, metrics, paired_difference
 from evaluator.dataset import Dataset, Manifest
 from evaluator.evaluate import evaluate
+from evaluator.results import build_results
 from evaluator.scene import score_scene
 from evaluator.submission import view_member
 from suctionboard.cli import main
@@ -58,28 +59,55 @@ def test_metrics_is_a_plain_mean_over_views_and_k():
     assert all(np.isnan(v) for v in metrics(np.zeros((0, 50, 4))).values())
 
 
-def test_summarize_splits_official_ranges():
+def test_build_results_splits_official_ranges():
     res = _random_res(5, 2, seed=2)
     ids = [100, 129, 130, 170, 12]
-    s = summarize(res, ids)
-    assert set(s) == {"overall", "per_split", "per_scene"}
-    assert list(s["per_split"]) == ["test_seen", "test_similar", "test_novel", "train"]
-    assert s["per_split"]["test_seen"] == metrics(res[[0, 1]])
-    assert s["per_split"]["test_similar"] == metrics(res[[2]])
-    assert s["per_split"]["test_novel"] == metrics(res[[3]])
-    assert s["per_split"]["train"] == metrics(res[[4]])
-    assert s["overall"] == metrics(res)
-    assert list(s["per_scene"]) == ["100", "129", "130", "170", "12"]
-    assert s["per_scene"]["130"] == metrics(res[2])
-    json.dumps(s)
+    r = build_results(res, ids, n_boot=0)
+    assert list(r.splits) == ["all", "test_seen", "test_similar", "test_novel", "train"]
+    assert r.splits["test_seen"].metrics == metrics(res[[0, 1]])
+    assert r.splits["test_similar"].metrics == metrics(res[[2]])
+    assert r.splits["test_novel"].metrics == metrics(res[[3]])
+    assert r.splits["train"].metrics == metrics(res[[4]])
+    assert r.splits["all"].metrics == metrics(res)
+    assert [r.splits[k].n_scenes for k in r.splits] == [5, 2, 1, 1, 1]
+    assert all(v.ci is None for v in r.splits.values())  # no bootstrap asked for
+    np.testing.assert_allclose(r.splits["test_seen"].curve, res[[0, 1]].mean(axis=(0, 1)), rtol=0, atol=1e-15)
+    assert [s.scene_id for s in r.scenes] == ids and [s.split for s in r.scenes][2] == "test_similar"
+    assert r.scenes[2].metrics == metrics(res[2])
+    official = r.to_official()
+    assert list(official["per_scene"]) == ["100", "129", "130", "170", "12"]
+    assert official["overall"] == metrics(res) and list(official["per_split"])[0] == "test_seen"
+    json.loads(r.to_json())
 
 
-def test_summarize_uses_the_manifest_splits():
+def test_build_results_uses_the_manifest_splits_and_sums_failures():
     res = _random_res(3, 2, seed=3)
     man = Manifest(splits={"train": [], "test_seen": [100], "test_similar": [], "test_novel": [101, 102]})
-    s = summarize(res, [100, 101, 102], man)
-    assert list(s["per_split"]) == ["test_seen", "test_novel"]
-    assert s["per_split"]["test_novel"] == metrics(res[[1, 2]])
+    fails = {100: {"failures": {"collided": 1}}, 101: {"failures": {"collided": 2, "success": 5}},
+             102: {"failures": {"success": 1}}}
+    r = build_results(res, [100, 101, 102], man, n_boot=20, breakdowns=fails)
+    assert list(r.splits) == ["all", "test_seen", "test_novel"]
+    assert r.splits["test_novel"].metrics == metrics(res[[1, 2]])
+    assert r.splits["test_novel"].failures == {"collided": 2, "success": 6}
+    assert r.splits["all"].failures == {"collided": 3, "success": 6}
+    assert r.splits["test_novel"].ci == bootstrap_ci(res[[1, 2]], n_boot=20, seed=0)
+    assert r.scenes[1].failures == {"collided": 2, "success": 5}
+
+
+def test_results_write_null_for_undefined_metrics_and_reject_wrong_names():
+    from pydantic import ValidationError
+
+    from evaluator.results import Results
+
+    r = build_results(np.zeros((0, 0, 50, 4)), [], n_boot=0)
+    text = r.to_json()
+    assert "NaN" not in text and json.loads(text)["splits"]["all"]["metrics"]["AP"] is None
+    good = {"metrics": dict.fromkeys(P.METRIC_NAMES, 0.5), "n_scenes": 1}
+    Results.model_validate({"splits": {"all": good}})
+    with pytest.raises(ValidationError, match="exactly the names"):
+        Results.model_validate({"splits": {"all": {**good, "metrics": {"AP": 0.5}}}})
+    with pytest.raises(ValidationError):
+        Results.model_validate({"splits": {"all": {**good, "extra": 1}}})
 
 
 def test_bootstrap_ci_reproducible_and_contains_estimate():
@@ -195,12 +223,13 @@ def test_evaluate_matches_score_scene_and_summary(tiny):
         ref = score_scene(ds.load_scene(s, "realsense"), {v: views[(s, v)] for v in range(2)}).res
         np.testing.assert_array_equal(ev.res[i], ref)
     assert ev.res[:, :, 0, 0].max() > 0  # some suction succeeds
-    assert ev.summary["overall"] == metrics(ev.res)
-    assert set(ev.summary["per_split"]) == {"test_seen", "test_novel"}
-    assert ev.summary["per_split"]["test_novel"] == metrics(ev.res[[1]])
-    assert set(ev.summary["ci"]) == {"overall", "test_seen", "test_novel"}
-    assert ev.summary["protocol"] == P.PROTOCOL_ID and ev.summary["camera"] == "realsense"
-    json.dumps(ev.summary)
+    assert ev.results.splits["all"].metrics == metrics(ev.res)
+    assert set(ev.results.splits) == {"all", "test_seen", "test_novel"}
+    assert ev.results.splits["test_novel"].metrics == metrics(ev.res[[1]])
+    assert all(v.ci is not None and set(v.ci) == set(P.METRIC_NAMES) for v in ev.results.splits.values())
+    assert ev.results.protocol_id == P.PROTOCOL_ID and ev.results.camera == "realsense"
+    assert ev.summary == json.loads(ev.results.to_json())
+    assert sum(ev.results.splits["all"].failures.values()) == 2 * 2 * P.TOP_K  # every top-50 slot of 2x2 views
 
 
 def test_cli_eval_then_compare(tiny, tmp_path, capsys):
@@ -209,11 +238,11 @@ def test_cli_eval_then_compare(tiny, tmp_path, capsys):
     rc = main(["eval", "--root", str(data), "--dump", str(dump), "--camera", "realsense", "--out", str(out), "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "overall" in text and "test_novel" in text
+    assert "all" in text and "test_novel" in text
     res = np.load(out / "res.npy")
     assert res.shape == (2, 2, 50, 4)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["overall"] == pytest.approx(metrics(res), abs=1e-15)
+    assert summary["splits"]["all"]["metrics"] == pytest.approx(metrics(res), abs=1e-15)
     assert main(["compare", str(out), str(out / "res.npy"), "--json", "--n-boot", "50"]) == 0
     cmp = json.loads(capsys.readouterr().out)
     assert all(v["delta"] == 0.0 for v in cmp.values())

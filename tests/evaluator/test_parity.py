@@ -17,7 +17,8 @@ import pytest
 from evaluator import kernels
 from evaluator import protocol as P
 from evaluator.dataset import Dataset
-from evaluator.evaluate import build_summary, score_submission_scene
+from evaluator.evaluate import score_submission_scene
+from evaluator.results import build_results
 from evaluator.submission import open_submission, parse_member
 from tests.golden import store
 
@@ -93,7 +94,7 @@ def test_summary_matches_official(scored):
     """The aggregation of the official ``res`` (all views) reproduces the official summary."""
     official, ds, scenes, camera, _, _ = scored
     res = np.load(official / "res.npy")
-    summary = build_summary(res, scenes, camera, ds.manifest, n_boot=50)
+    summary = build_results(res, scenes, ds.manifest, camera=camera, n_boot=50).to_official()
     expected = json.loads((official / "summary.json").read_text())
     assert expected["per_scene"] and expected["per_split"]
     pairs = [(expected["overall"], summary["overall"])]
@@ -120,14 +121,14 @@ def test_cli_eval_reproduces_first_case(golden_dir, tmp_path, capsys):
     np.testing.assert_allclose(np.load(tmp_path / "out" / "res.npy"), expected_res, rtol=0, atol=1e-12)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     ap = float(np.mean(expected_res))  # AP: mean precision over views, k and thresholds (PROTOCOL §5)
-    assert summary["overall"]["AP"] == pytest.approx(ap, abs=1e-12)
+    assert summary["splits"]["all"]["metrics"]["AP"] == pytest.approx(ap, abs=1e-12)
     out = capsys.readouterr().out
     assert f"{100 * ap:.2f}" in out
     rc = main(["eval", "--root", str(ds), "--dump", str(sub), "--camera", camera,
                "--scenes", ",".join(map(str, scenes)), "--json"])
     assert rc == 0
     printed = json.loads(capsys.readouterr().out)
-    assert printed["overall"] == summary["overall"] and printed["per_scene"] == summary["per_scene"]
+    assert printed["splits"] == summary["splits"] and printed["scenes"] == summary["scenes"]
 
 
 def test_cli_eval_rejects_invalid_edge_submission_unless_allowed(golden_dir, tmp_path):

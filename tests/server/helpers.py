@@ -19,6 +19,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from evaluator.protocol import METRIC_NAMES, PROTOCOL_ID
+from evaluator.results import Results, SplitResults
 from server.db import session_scope
 from server.main import create_app
 from server.models import Benchmark, SceneResult, SplitResult, Submission, User
@@ -195,5 +196,9 @@ def fake_finish(settings: Settings, submission_id: int, ap: float, evaluator_ver
         sub.evaluator_version = evaluator_version
         sub.protocol_id = PROTOCOL_ID
         sub.progress_done = sub.progress_total
-        sub.summary = {"overall": fake_metrics(ap), "per_split": {k: fake_metrics(ap) for k in SPLITS}}
+        sub.summary = Results(
+            evaluator_version=evaluator_version, camera=sub.camera, run=sub.run,
+            splits={k: SplitResults(metrics=fake_metrics(ap), n_scenes=len(SPLITS.get(k, ())) or 4)
+                    for k in ("all", *SPLITS)},
+        ).brief()
         transition(s, sub, "finished")

@@ -6,6 +6,7 @@ import csv
 import io
 
 from server.models import SplitResult, Submission
+from tests.fixtures.results_schema import assert_valid_results
 from tests.server.helpers import BENCH, Env, fake_finish, zip_archive
 
 
@@ -41,7 +42,9 @@ def test_submission_lifecycle_detail_and_results(env: Env) -> None:
     assert [e["to_status"] for e in d["events"]] == ["uploaded", "validating", "queued", "running", "finished"]
     assert d["started_at"] and d["finished_at"] and d["evaluator_version"] == "0.1.0"
     res = d["results"]
-    assert set(res["splits"]) == {"all", "test_seen", "test_similar", "test_novel"}
+    assert_valid_results(res)  # the same schema as the CLI's summary.json
+    assert list(res["splits"]) == ["all", "test_seen", "test_similar", "test_novel"]
+    assert res["camera"] == "realsense" and res["run"] == 1 and res["evaluator_version"] == "0.1.0"
     assert res["splits"]["all"]["ci"]["AP"] == [32.0, 34.0] and len(res["splits"]["all"]["curve"]) == 50
     assert [s["scene_id"] for s in res["scenes"]] == [100, 101, 130, 160]
     assert res["scenes"][0]["failures"]["seal_failed"] == 2

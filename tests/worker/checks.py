@@ -22,16 +22,16 @@ def assert_finished_like_reference(settings: Any, submission_id: int, reference:
     rows_of_run = [r for r in helpers.scene_rows(settings, submission_id) if r[0] == st["run"]]
     assert rows_of_run == [(st["run"], s) for s in sorted(scenes)]  # exactly one row per scene
     assert st["done"] == st["total"] == len(scenes)
-    ref = reference["summary"]
-    assert_metrics_equal(st["summary"]["overall"], ref["overall"], "overall")
-    for split, metrics in ref["per_split"].items():
-        assert_metrics_equal(st["summary"]["per_split"][split], metrics, split)
+    ref = {split: v["metrics"] for split, v in reference["summary"]["splits"].items()}  # offline Results
+    assert list(st["summary"]["splits"]) == list(ref)  # the stored list-view summary: the same model
+    for split, metrics in ref.items():
+        assert_metrics_equal(st["summary"]["splits"][split]["metrics"], metrics, f"summary {split}")
     rows = helpers.split_results(settings, submission_id)
-    assert set(rows) == {"all", *ref["per_split"]}
-    assert_metrics_equal(rows["all"]["metrics"], ref["overall"], "SplitResult all")
-    for split, metrics in ref["per_split"].items():
+    assert set(rows) == set(ref) and "all" in rows
+    for split, metrics in ref.items():
         assert_metrics_equal(rows[split]["metrics"], metrics, f"SplitResult {split}")
-        assert rows[split]["n_scenes"] == sum(1 for s in scenes if _split(reference, s) == split)
+        want = len(scenes) if split == "all" else sum(1 for s in scenes if _split(reference, s) == split)
+        assert rows[split]["n_scenes"] == want
     for row in rows.values():
         assert len(row["curve"]) == 50 and all(len(r) == 4 for r in row["curve"])
         for name, (lo, hi) in row["ci"].items():

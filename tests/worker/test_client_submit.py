@@ -32,24 +32,24 @@ def test_submit_wait_json_prints_the_evaluated_ap(sqlite_url: str, redis_url: st
         sub = json.loads(out)
         assert sub["status"] == "finished"
         got = sub["results"]["splits"]["all"]["metrics"]
-        for name, value in reference["summary"]["overall"].items():
+        for name, value in reference["summary"]["splits"]["all"]["metrics"].items():
             assert abs(got[name] - value) < 1e-12, name
 
         import httpx
 
         listed = httpx.get(f"{server.url}/api/v1/submissions", headers={"Authorization": f"Bearer {token}"}).json()
         item = next(i for i in listed["items"] if i["id"] == sub["id"])
-        assert abs(item["summary"]["overall"]["AP"] - reference["summary"]["overall"]["AP"]) < 1e-12
+        assert abs(item["summary"]["splits"]["all"]["metrics"]["AP"] - reference["summary"]["splits"]["all"]["metrics"]["AP"]) < 1e-12
 
         assert main(["status", *common, str(sub["id"])]) == 0
         text = capsys.readouterr().out
         assert f"submission {sub['id']}" in text and "finished" in text
-        assert f"{100 * reference['summary']['overall']['AP']:.2f}" in text
+        assert f"{100 * reference['summary']['splits']['all']['metrics']['AP']:.2f}" in text
 
         assert main(["leaderboard", *common, "--benchmark", "tiny", "--camera", "realsense"]) == 0
         board = capsys.readouterr().out
         assert "Normal-STD (client)" in board
-        assert f"{100 * reference['summary']['overall']['AP']:.2f}" in board
+        assert f"{100 * reference['summary']['splits']['all']['metrics']['AP']:.2f}" in board
 
 
 def test_submit_refuses_an_invalid_dump_before_uploading(sqlite_url: str, redis_url: str, service_factory,  # type: ignore[no-untyped-def]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.fixtures.results_schema import assert_valid_results
 from tests.fixtures.services import wait_for
 from tests.worker import helpers
 from tests.worker.checks import assert_finished_like_reference
@@ -43,8 +44,9 @@ def test_upload_through_the_api_two_workers_score_like_evaluate(  # type: ignore
     assert body["status"] == "finished", body
     assert body["progress"] == {"done": len(reference["scene_ids"]), "total": len(reference["scene_ids"])}
     assert_finished_like_reference(svc.settings, sid, reference)
+    assert_valid_results(body["results"])  # the worker's results, as the API serves them
     api_all = body["results"]["splits"]["all"]["metrics"]
-    for name, value in reference["summary"]["overall"].items():
+    for name, value in reference["summary"]["splits"]["all"]["metrics"].items():
         assert abs(api_all[name] - value) < 1e-12, name
 
 
