@@ -264,9 +264,10 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         ev = evaluate(dataset, folder, args.camera, workers=2, progress=progress, n_boot=10)
         offline_s = time.perf_counter() - t0
-        diff = max(abs(ev.summary["overall"][k] - runs[0]["overall"][k]) for k in ev.summary["overall"])
+        offline = ev.results.splits["all"].metrics
+        diff = max(abs(offline[k] - runs[0]["overall"][k]) for k in offline)
         identical = diff == 0.0
-        print(f"offline evaluate() (2 processes, same machine): {offline_s:.1f} s, AP {ev.summary['overall']['AP']:.6f}; "
+        print(f"offline evaluate() (2 processes, same machine): {offline_s:.1f} s, AP {offline['AP']:.6f}; "
               f"max |difference| {diff:.3g}")
         if diff > 1e-12:
             print("ERROR: the service disagrees with evaluate()", file=sys.stderr)

@@ -19,6 +19,7 @@ from fastapi.templating import Jinja2Templates
 
 from evaluator.protocol import DEFAULT_MAX_ROWS
 from web.access import may_inspect_scene, split_of
+from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
 from web.scene_view import (
@@ -50,6 +51,7 @@ def _asset_version() -> str:
 ASSET_VERSION = _asset_version()
 
 templates = Jinja2Templates(directory=str(TEMPLATES_DIR))
+templates.env.globals["sb_constants"] = page_constants()  # base.html -> window.SB (web/constants.py)
 router = APIRouter(include_in_schema=False)
 
 

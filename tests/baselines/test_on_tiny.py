@@ -38,7 +38,8 @@ def test_ap_ordering_oracle_normal_std_random_on_every_split(submissions: dict[s
     from evaluator.evaluate import evaluate
 
     ap = {
-        name: {split: s["AP"] for split, s in evaluate(tiny_dataset, dump, "realsense", n_boot=10).summary["per_split"].items()}
+        name: {split: s.metrics["AP"] for split, s in evaluate(tiny_dataset, dump, "realsense", n_boot=10).results.splits.items()
+               if split != "all"}
         for name, dump in submissions.items()
     }
     manifest = load_manifest(tiny_dataset)

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from evaluator.baselines.report import format_markdown
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
+from evaluator.results import Results
 
 
 def test_format_markdown_rows_and_percentages() -> None:
     metrics = {name: 0.1234 for name in METRIC_NAMES}
-    table = {"kinect": {"random": {"per_split": {"test_novel": metrics, "test_seen": metrics}, "overall": metrics}}}
+    block = {"metrics": metrics, "n_scenes": 1}
+    results = Results(splits={"all": block, "test_seen": block, "test_novel": block}).brief()
+    table = {"kinect": {"random": {"results": results, "seconds": 1.0}}}
     text = format_markdown(table, "tiny")
     lines = text.splitlines()
     assert lines[0] == "**kinect** (tiny)"

@@ -59,7 +59,7 @@ def test_scores_between_random_and_oracle(surface_noise: Path, random_submission
                                           tiny_dataset: Path) -> None:
     from evaluator.evaluate import evaluate
 
-    ap = {name: evaluate(tiny_dataset, sub, "realsense", n_boot=0).summary["overall"]["AP"]
+    ap = {name: evaluate(tiny_dataset, sub, "realsense", n_boot=0).results.splits["all"].metrics["AP"]
           for name, sub in (("random", random_submission), ("surface-noise", surface_noise),
                             ("oracle", oracle_submission))}
     assert ap["random"] < ap["surface-noise"] < ap["oracle"], ap

@@ -17,6 +17,7 @@ from evaluator.scene import score_scene
 from evaluator.submission import view_member
 from suctionboard.cli import main
 from tests.evaluator import helpers as H
+from tests.fixtures.results_schema import assert_valid_results
 
 
 def _structured(shape=(2, 3)) -> np.ndarray:
@@ -241,7 +242,9 @@ def test_cli_eval_then_compare(tiny, tmp_path, capsys):
     assert "all" in text and "test_novel" in text
     res = np.load(out / "res.npy")
     assert res.shape == (2, 2, 50, 4)
-    summary = json.loads((out / "summary.json").read_text())
+    text = (out / "summary.json").read_text()
+    summary = json.loads(text, parse_constant=lambda c: pytest.fail(f"summary.json holds {c}: not strict JSON"))
+    assert_valid_results(summary)  # the same schema as the API's results
     assert summary["splits"]["all"]["metrics"] == pytest.approx(metrics(res), abs=1e-15)
     assert main(["compare", str(out), str(out / "res.npy"), "--json", "--n-boot", "50"]) == 0
     cmp = json.loads(capsys.readouterr().out)

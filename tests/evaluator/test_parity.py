@@ -20,6 +20,7 @@ from evaluator.dataset import Dataset
 from evaluator.evaluate import score_submission_scene
 from evaluator.results import build_results
 from evaluator.submission import open_submission, parse_member
+from tests.fixtures.results_schema import assert_valid_results
 from tests.golden import store
 
 CASES = store.cases()
@@ -120,6 +121,7 @@ def test_cli_eval_reproduces_first_case(golden_dir, tmp_path, capsys):
     expected_res = np.load(official / "res.npy")[:, list(case.views)]
     np.testing.assert_allclose(np.load(tmp_path / "out" / "res.npy"), expected_res, rtol=0, atol=1e-12)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert_valid_results(summary)
     ap = float(np.mean(expected_res))  # AP: mean precision over views, k and thresholds (PROTOCOL §5)
     assert summary["splits"]["all"]["metrics"]["AP"] == pytest.approx(ap, abs=1e-12)
     out = capsys.readouterr().out

@@ -137,10 +137,10 @@ def test_evaluator_scores_the_tiny_benchmark(tiny_dataset, tmp_path):
     ev = evaluate(tiny_dataset, dump, "realsense", n_boot=20)
     m = json.loads((tiny_dataset / "benchmark.json").read_text())
     assert ev.res.shape == (3, m["views_per_scene"], P.TOP_K, len(P.THRESHOLDS))
-    assert ev.summary["gt_sha256"] == m["gt_sha256"]
-    per = {k: v["AP"] for k, v in ev.summary["per_split"].items()}
+    assert ev.results.gt_sha256 == m["gt_sha256"]
+    per = {k: v.metrics["AP"] for k, v in ev.results.splits.items() if k != "all"}
     assert set(per) == set(P.TEST_SPLITS)
-    assert 0.05 < ev.summary["overall"]["AP"] < 1.0
+    assert 0.05 < ev.results.splits["all"].metrics["AP"] < 1.0
     assert per["test_novel"] < per["test_seen"]
 
 

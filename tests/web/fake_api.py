@@ -20,6 +20,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS, TEST_SPLITS, THRESHOLDS
+from evaluator.results import Results
 from web.access import BenchmarkInfo, SubmissionInfo, Viewer
 from tests.web.png_writer import write_png
 from web.lookup import InvalidToken, get_lookup
@@ -52,11 +53,11 @@ def ci_of(metrics: dict[str, float]) -> dict[str, list[float]]:
     return {k: [max(0.0, v - 0.02), min(1.0, v + 0.02)] for k, v in metrics.items()}
 
 
-def split_block(strength: float) -> dict[str, Any]:
+def split_block(strength: float, n_scenes: int = 1) -> dict[str, Any]:
     curve = curve_for(strength)
     m = metrics_of(curve)
     fails = {"collided": 120, "seal_failed": 300, "wrench_failed": 80, "below_threshold": 150, "success": int(600 * strength)}
-    return {"metrics": m, "ci": ci_of(m), "curve": curve, "failures": fails}
+    return {"metrics": m, "ci": ci_of(m), "curve": curve, "failures": fails, "n_scenes": n_scenes}
 
 
 @dataclass
@@ -144,17 +145,21 @@ class FakeApi:
             "events": [{"from_status": None, "to_status": "uploaded", "reason": None, "at": sub.submitted_at}],
             "validation_report": sub.validation_report, "evaluator_version": "0.1.0", "protocol_id": "suctionnet-v1",
             "gt_sha256": "ab" * 32, "reused_from": None, "is_baseline": sub.is_baseline, "results": None,
+            "summary": None,
         }
         if status == "finished":
-            splits = {"all": split_block(sub.strength)}
+            splits = {"all": split_block(sub.strength, sum(len(v) for v in SCENES.values()))}
             for i, name in enumerate(TEST_SPLITS):
-                splits[name] = split_block(sub.strength * (1.0 - 0.15 * i))
+                splits[name] = split_block(sub.strength * (1.0 - 0.15 * i), len(SCENES.get(name, ())))
             scenes = []
             for split, ids in SCENES.items():
                 for sid in ids:
                     blk = split_block(sub.strength * (0.8 + 0.1 * (sid % 3)))
                     scenes.append({"scene_id": sid, "split": split, "metrics": blk["metrics"], "failures": blk["failures"]})
-            out["results"] = {"splits": splits, "scenes": scenes}
+            # through the one results model, as the real API serves it
+            results = Results(evaluator_version="0.1.0", benchmark=BENCHMARK, camera=sub.camera, gt_sha256="ab" * 32,
+                              run=1, splits=splits, scenes=scenes)
+            out["results"], out["summary"] = results.model_dump(mode="json"), results.brief()
         return out
 
     def leaderboard_rows(self, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:

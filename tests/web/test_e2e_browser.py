@@ -105,6 +105,8 @@ def test_upload_through_the_form_reaches_finished_with_plots(live_site, page, ti
 
     page.goto(f"{live_site.url}/my-submissions")
     page.locator(f'#mine tbody tr[data-submission="{sid}"][data-status="finished"]').wait_for()
+    ap_cell = page.locator(f'#mine tbody tr[data-submission="{sid}"] td.col-ap').inner_text()
+    assert re.fullmatch(r"\d+\.\d\d", ap_cell), ap_cell  # the API's list summary (one Results model)
     page.goto(f"{live_site.url}/view3d?benchmark=tiny&scene=0&camera=realsense&view=0")
     page.wait_for_function("Number(document.getElementById('v3-canvas').dataset.suctions || 0) > 0", timeout=30_000)
     assert page.locator("#v3-legend").inner_text().count("\n") >= 4  # outcome legend

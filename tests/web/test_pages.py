@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evaluator import protocol as P
 from tests.web.conftest import PHONE, ServerThread, screenshot
 from tests.web.fake_api import BENCHMARK, TOKEN, FakeApi, StaticLookup, build_app, write_view_images
 from web.access import BenchmarkInfo
@@ -128,6 +129,11 @@ def test_submission_page_live_progress_and_plots(site, page) -> None:  # type: i
     assert bars.count() == 4 and all(float(bars.nth(i).get_attribute("height")) > 0 for i in range(4))
     assert page.locator("#res-table tbody tr").count() == 4
     assert page.locator("#inspect-links").is_hidden()  # detail level per_scene: no 3-D view of test scenes
+    # the facts the scripts use come from Python, as window.SB
+    facts = page.evaluate("[window.SB === SB, SB.metrics, SB.thresholds, SB.terminal, SB.paperMetrics, SB.THRESHOLDS]")
+    assert facts == [True, list(P.METRIC_NAMES), list(P.THRESHOLDS), ["finished", "failed", "cancelled"],
+                     list(P.PAPER_METRICS), list(P.THRESHOLDS)]
+    assert f"threshold {P.THRESHOLDS[0]}" in page.locator("#plot-fail").locator("xpath=..").inner_text()
     screenshot(page, "submission-finished")
     # split tab filters the per-scene bars
     page.click('#res-splits button[data-split="test_seen"]')
@@ -194,6 +200,8 @@ def test_upload_form_progress_and_follow(site, page, tmp_path: Path) -> None:  #
     row = page.locator(f'#mine tbody tr[data-submission="{sid}"]')
     row.wait_for()
     assert "MyNet" in row.inner_text() and row.get_attribute("data-status") == "finished"
+    # AP from the list's summary (the Results model's "all" split), as a percentage
+    assert re.fullmatch(r"\d+\.\d\d", row.locator("td.col-ap").inner_text()), row.inner_text()
     assert page.locator("#mine tbody tr").count() >= 3  # alice's submissions only
     assert "bob" not in page.locator("#mine").inner_text()
     screenshot(page, "my-submissions")

@@ -1,11 +1,15 @@
 /* SuctionBoard shared helpers: API calls with the stored token, DOM building, formatting. */
 "use strict";
-const SB = (() => {
+// `var`, so the helpers are also `window.SB`
+var SB = (() => {
   const TOKEN_KEY = "suctionboard.token";
   const API = document.body.dataset.api || "/api/v1";
-  const PAPER_METRICS = ["AP", "AP_0.8", "AP_0.4", "AP_top1", "AP_top1_0.8", "AP_top1_0.4"];
-  const THRESHOLDS = [0.2, 0.4, 0.6, 0.8];
-  const TERMINAL = ["finished", "failed", "cancelled"];
+  /** Protocol and state facts rendered by the server (web/constants.py: evaluator.protocol,
+   *  server.models) into base.html's #sb-constants block: metrics, paperMetrics, thresholds, topK,
+   *  statuses, terminal, allSplit, testSplits, protocolId. Nothing here repeats them. */
+  const FACTS = JSON.parse((document.getElementById("sb-constants") || {}).textContent || "{}");
+  // the older names, still read by leaderboard.js
+  const PAPER_METRICS = FACTS.paperMetrics, THRESHOLDS = FACTS.thresholds, TERMINAL = FACTS.terminal;
 
   function token() { try { return localStorage.getItem(TOKEN_KEY) || ""; } catch (e) { return ""; } }
   function setToken(t) {
@@ -124,7 +128,7 @@ const SB = (() => {
   }
   document.addEventListener("DOMContentLoaded", showTokenState);
 
-  return { API, PAPER_METRICS, THRESHOLDS, TERMINAL, ApiError, token, setToken, authHeaders, csrf, csrfHeaders,
+  return { ...FACTS, API, PAPER_METRICS, THRESHOLDS, TERMINAL, ApiError, token, setToken, authHeaders, csrf, csrfHeaders,
     user, isAdmin, signedIn, presessionCsrf, logout, api, request, el,
     listOf, isNum, pct, date, dateTime, safeUrl, param, benchmarks, fillBenchmarkSelect, wireTokenForm };
 })();

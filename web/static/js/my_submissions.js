@@ -1,15 +1,15 @@
 /* My submissions page: the token owner's submissions, refreshed while any is still in progress. */
 "use strict";
 (() => {
-  const { el, api, pct, date, isNum, TERMINAL } = SB;
+  const { el, api, pct, date, isNum, terminal, allSplit } = SB;
   const $ = (id) => document.getElementById(id);
   let timer = null;
   const status = (msg, isError) => { $("mine-status").textContent = msg; $("mine-status").classList.toggle("error", !!isError); };
 
+  /** AP over all scenes of the latest finished run (the list's summary: evaluator.results.Results). */
   function overallAP(sub) {
-    const s = sub.summary || {}, r = sub.results || {};
-    const o = s.overall || (r.splits && (r.splits.all || r.splits.overall)) || sub.metrics || {};
-    return (o.metrics || o).AP;
+    const all = sub.summary && sub.summary.splits[allSplit];
+    return all ? all.metrics.AP : null;
   }
   async function load() {
     clearTimeout(timer);
@@ -31,7 +31,7 @@
       const anyAP = list.some((sub) => isNum(overallAP(sub)));
       for (const cell of document.querySelectorAll("#mine .col-ap")) cell.hidden = !anyAP;
       status(list.length ? `${list.length} submission${list.length === 1 ? "" : "s"}` : "No submissions yet.");
-      if (list.some((s) => !TERMINAL.includes(s.status))) timer = setTimeout(load, 2000);
+      if (list.some((s) => !terminal.includes(s.status))) timer = setTimeout(load, 2000);
     } catch (e) {
       body.replaceChildren();
       status(`Could not load your submissions: ${e.message}`, true);

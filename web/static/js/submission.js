@@ -1,7 +1,8 @@
 /* Submission page: live status/progress polling, validation report, per-split results and plots. */
 "use strict";
 (() => {
-  const { el, api, pct, dateTime, isNum, safeUrl, THRESHOLDS, TERMINAL, PAPER_METRICS } = SB;
+  // facts from Python (web/constants.py); results in the one layout of evaluator.results.Results
+  const { el, api, pct, dateTime, isNum, safeUrl, thresholds, terminal, paperMetrics, topK, allSplit, testSplits } = SB;
   const $ = (id) => document.getElementById(id);
   const id = $("status-card").dataset.submission;
   const POLL_MS = 1000;
@@ -16,7 +17,7 @@
     badge.textContent = sub.status; badge.dataset.status = sub.status;
     $("sub-reason").textContent = sub.status_reason || "";
     // the API tells owners/admins apart only by answering; show the button to anyone holding a token
-    $("sub-cancel").hidden = TERMINAL.includes(sub.status) || !SB.signedIn();
+    $("sub-cancel").hidden = terminal.includes(sub.status) || !SB.signedIn();
     const pr = sub.progress || {};
     const done = isNum(pr.done) ? pr.done : 0, total = isNum(pr.total) && pr.total > 0 ? pr.total : 0;
     const bar = $("sub-progress");
@@ -58,19 +59,11 @@
       ...(report.errors || []).map((f) => block(f, "error")), ...(report.warnings || []).map((f) => block(f, "warning")), counts);
   }
 
-  /** (50, 4) precision@k array, whichever way the API laid it out. */
-  function curve50x4(curve) {
-    if (!Array.isArray(curve) || !curve.length) return null;
-    if (curve.length === THRESHOLDS.length && Array.isArray(curve[0]) && curve[0].length !== THRESHOLDS.length)
-      return curve[0].map((_, k) => curve.map((row) => row[k]));
-    return curve;
-  }
-
   function splitOrder(keys) {
-    const pref = ["all", "overall", "test_seen", "test_similar", "test_novel"];
+    const pref = [allSplit, ...testSplits];
     return keys.slice().sort((a, b) => (pref.indexOf(a) + 99 * (pref.indexOf(a) < 0)) - (pref.indexOf(b) + 99 * (pref.indexOf(b) < 0)));
   }
-  const splitLabel = (k) => ({ all: "All test", overall: "All test", test_seen: "Seen", test_similar: "Similar", test_novel: "Novel" }[k] || k);
+  const splitLabel = (k) => ({ [allSplit]: "All test", test_seen: "Seen", test_similar: "Similar", test_novel: "Novel" }[k] || k);
 
   function renderResults(sub) {
     const results = sub.results || {};
@@ -87,23 +80,23 @@
     }));
     const table = $("res-table");
     table.replaceChildren(el("thead", {}, el("tr", {}, el("th", { scope: "col" }, "Split"),
-      PAPER_METRICS.map((m) => el("th", { scope: "col", class: "num" }, m)))),
+      paperMetrics.map((m) => el("th", { scope: "col", class: "num" }, m)))),
     el("tbody", {}, keys.map((k) => {
-      const s = splits[k], m = s.metrics || s, ci = s.ci || {};
-      return el("tr", { dataset: { split: k } }, el("th", { scope: "row" }, splitLabel(k)), PAPER_METRICS.map((name) =>
+      const s = splits[k], m = s.metrics, ci = s.ci || {};
+      return el("tr", { dataset: { split: k } }, el("th", { scope: "row" }, splitLabel(k)), paperMetrics.map((name) =>
         el("td", { class: "num" }, pct(m[name]), ci[name] ? el("span", { class: "ci" }, `[${pct(ci[name][0])}, ${pct(ci[name][1])}]`) : null)));
     })));
-    const cur = splits[selectedSplit], metrics = cur.metrics || cur;
-    const curve = curve50x4(cur.curve);
-    const ks = Array.from({ length: 50 }, (_, i) => i + 1);
+    const cur = splits[selectedSplit], metrics = cur.metrics;
+    const curve = Array.isArray(cur.curve) && cur.curve.length ? cur.curve : null;  // (topK, thresholds)
+    const ks = Array.from({ length: topK }, (_, i) => i + 1);
     if (curve) SBPlot.lines($("plot-pk"), { title: "precision@k", x: ks, xLabel: "k (top-k suctions per view)",
-      yLabel: "precision", xTicks: [1, 10, 20, 30, 40, 50],
-      series: THRESHOLDS.map((t, j) => ({ name: `q ≥ ${t}`, values: curve.map((r) => r[j]) })) });
+      yLabel: "precision", xTicks: [1, ...ks.filter((k) => k % 10 === 0)],
+      series: thresholds.map((t, j) => ({ name: `q ≥ ${t}`, values: curve.map((r) => r[j]) })) });
     else $("plot-pk").replaceChildren(el("p", { class: "hint" }, "No curve for this split."));
-    SBPlot.lines($("plot-ap"), { title: "AP versus threshold", x: THRESHOLDS, xTicks: THRESHOLDS, xLabel: "quality threshold t",
+    SBPlot.lines($("plot-ap"), { title: "AP versus threshold", x: thresholds, xTicks: thresholds, xLabel: "quality threshold t",
       yLabel: "AP", markers: true, series: [
-        { name: "top-50", values: THRESHOLDS.map((t) => metrics[`AP_${t}`]) },
-        { name: "top-1", values: THRESHOLDS.map((t) => metrics[`AP_top1_${t}`]) }] });
+        { name: `top-${topK}`, values: thresholds.map((t) => metrics[`AP_${t}`]) },
+        { name: "top-1", values: thresholds.map((t) => metrics[`AP_top1_${t}`]) }] });
     const fails = cur.failures || {};
     // "missing" (top-50 slots a view had no kept suction for) only when the evaluator reports some
     const shownFail = FAILURES.map((f, i) => [f, FAIL_COLORS[i]]).filter(([f]) => f[0] !== "missing" || fails.missing > 0);
@@ -111,11 +104,11 @@
     const total = counts.reduce((a, b) => a + b, 0);
     if (total > 0) SBPlot.bars($("plot-fail"), { title: "failure causes", labels: shownFail.map(([f]) => f[1]),
       colors: shownFail.map(([, c]) => c), rotate: true,
-      values: counts.map((c) => c / total), yLabel: "share of top-50 slots",
+      values: counts.map((c) => c / total), yLabel: `share of top-${topK} slots`,
       valueFmt: (v) => `${(100 * v).toFixed(1)}% (${Math.round(v * total)})` });
     else $("plot-fail").replaceChildren(el("p", { class: "hint" }, "No failure breakdown available."));
     const scenes = Array.isArray(results.scenes) ? results.scenes.slice().sort((a, b) => a.scene_id - b.scene_id) : [];
-    const shown = scenes.filter((s) => selectedSplit === "all" || selectedSplit === "overall" || s.split === selectedSplit);
+    const shown = scenes.filter((s) => selectedSplit === allSplit || s.split === selectedSplit);
     $("scenes-figure").hidden = !shown.length;
     if (shown.length) SBPlot.bars($("plot-scenes"), { title: "AP per scene", labels: shown.map((s) => String(s.scene_id)),
       values: shown.map((s) => (s.metrics || {}).AP), colors: shown.map((s) => SPLIT_COLORS[s.split] || "#1f77b4"),
@@ -167,7 +160,7 @@
       const sub = await api(`/submissions/${encodeURIComponent(id)}`);
       last = sub;
       renderStatus(sub); renderEdit(sub); renderValidation(sub.validation_report); renderResults(sub);
-      if (TERMINAL.includes(sub.status)) { timer = null; return; }
+      if (terminal.includes(sub.status)) { timer = null; return; }
     } catch (e) {
       $("sub-status").textContent = e.status === 404 ? "not found" : "error"; $("sub-status").dataset.status = "failed";
       $("sub-reason").textContent = e.status === 401 || e.status === 403 || e.status === 404
