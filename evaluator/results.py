@@ -28,7 +28,6 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
 from . import protocol as P
-from .aggregate import bootstrap_ci, metrics
 from .jsonsafe import json_safe
 
 #: key of the split that holds every scored scene
@@ -154,6 +153,7 @@ def build_results(res: np.ndarray, scene_ids: Sequence[int], manifest: Any = Non
     to this evaluator's.
     """
     from . import __version__
+    from .aggregate import bootstrap_ci, metrics  # here: the model alone (server, web) needs no aggregation
 
     res = np.asarray(res, dtype=np.float64)
     ids = [int(s) for s in scene_ids]
