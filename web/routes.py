@@ -21,6 +21,7 @@ from evaluator.protocol import DEFAULT_MAX_ROWS, PAPER_METRICS, THRESHOLDS
 from server.leaderboard import RULE as LEADERBOARD_RULE, SORT_FIELDS as LEADERBOARD_SORTS
 from server.models import RESULT_SPLITS
 from web.access import may_inspect_scene, split_of
+from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
 from server.queue import VIEW_TASK
@@ -44,6 +45,7 @@ def _asset_version() -> str:
 ASSET_VERSION = _asset_version()
 
 templates = Jinja2Templates(directory=str(TEMPLATES_DIR))
+templates.env.globals["sb_constants"] = page_constants()  # base.html -> window.SB (web/constants.py)
 router = APIRouter(include_in_schema=False)
 
 

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from evaluator.jsonsafe import json_safe
 from evaluator.protocol import COL_DIR, COL_POINT, COL_SCORE, view_name
-from server.submissions import json_safe
 from web.pointcloud import sample_point_map
 
 
@@ -49,7 +49,7 @@ def load_cloud(req: ViewRequest) -> tuple[np.ndarray, np.ndarray]:
     """``(points (N,3) float64 camera frame m, colors (N,3) uint8)`` with N <= ``req.max_points``."""
     from evaluator.baselines.depth_geometry import backproject
     from evaluator.baselines.png import read_png
-    from evaluator.baselines.views import camera_folder, load_view_images
+    from evaluator.baselines.views import load_view_images
 
     folder = require_view_images(req)
     stem = view_name(req.view)
@@ -70,7 +70,7 @@ def _round(a: np.ndarray, digits: int = 4) -> list[float]:
 
 
 def _finite_or_none(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
+    return json_safe(float(x))
 
 
 def suction_entries(rows: np.ndarray, top: int, scored: dict[str, np.ndarray] | None) -> list[dict[str, Any]]:
