@@ -1,13 +1,22 @@
-/* Compiled inner loops of the evaluator (PROTOCOL.md §4.1 NMS, §4.5 seal).
+/* Compiled inner loops of the evaluator: greedy NMS (PROTOCOL.md §4.1), nearest scene point
+ * (§4.2), cup collision (§4.4), seal rim profiles (§4.5) and the official float32 wrench centre
+ * (§4.6).
  *
  * Optional: when this extension is not built, evaluator.kernels falls back to the vectorised
  * numpy implementation of the same steps. Both are checked against each other and against the
  * golden cases in the tests.
  *
  * Arithmetic: IEEE float64 with the operation order of the numpy code, no implicit FMA contraction
- * (setup.py builds with -ffp-contract=off) and no -ffast-math; the one explicit FMA chain is the
- * rigid transform (see to_camera). Arrays arrive through the buffer
- * protocol (C-contiguous, native byte order); shapes are checked by the Python wrapper.
+ * (setup.py builds with -ffp-contract=off) and no -ffast-math. The explicit fused operations are
+ * the rigid transforms: fma() in to_camera (float64, OpenBLAS's dgemm rounding) and fmaf() in
+ * to_camera_f32 (float32, PROTOCOL §2.2); both are exact on every CPU (in hardware or in libm).
+ *
+ * Arguments: every function checks what it is given before it releases the GIL, and raises a
+ * ValueError naming the argument otherwise: each array through the buffer protocol's format
+ * (float64 'd', float32 'f', int64 'q'/'l', uint8 'B', native byte order), itemsize, ndim, shape
+ * and C-contiguity (outputs also writable); lengths consistent with each other; and, in O(n),
+ * every index array within [0, n) and every offset array starting at 0, non-decreasing and
+ * ending at the length it covers. The loops then index only within the buffers.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -18,19 +27,171 @@
 
 #define NBINS 72
 
-static int get_buf(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t itemsize, Py_ssize_t n,
-                   const char *name)
+/* buffer element kinds (struct-module format codes) */
+#define K_F64 'd'
+#define K_F32 'f'
+#define K_I64 'q'
+#define K_U8 'B'
+
+static const char *kind_name(char kind)
 {
-    int flags = PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) < 0)
-        return -1;
-    if (view->itemsize != itemsize || view->len != itemsize * n) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd items of %zd bytes, got %zd bytes", name, n,
-                     itemsize, view->len);
-        PyBuffer_Release(view);
+    switch (kind) {
+    case K_F64: return "float64";
+    case K_F32: return "float32";
+    case K_I64: return "int64";
+    default: return "uint8";
+    }
+}
+
+/* Whether a buffer format string describes one native element of `kind`. */
+static int format_is(const char *fmt, char kind)
+{
+    if (fmt == NULL)
+        fmt = "B"; /* the buffer protocol's default: unsigned bytes */
+    const int little = PY_LITTLE_ENDIAN;
+    if (*fmt == '@' || *fmt == '=')
+        fmt++;
+    else if (*fmt == '<') {
+        if (!little)
+            return 0;
+        fmt++;
+    } else if (*fmt == '>' || *fmt == '!') {
+        if (little)
+            return 0;
+        fmt++;
+    }
+    if (fmt[0] == '\0' || fmt[1] != '\0')
+        return 0;
+    if (kind == K_I64)
+        return fmt[0] == 'q' || (fmt[0] == 'l' && sizeof(long) == 8);
+    return fmt[0] == kind;
+}
+
+/* Get obj's buffer as a C-contiguous array of `kind` elements (writable when asked) with `ndim`
+ * dimensions. shape[i] >= 0 is the required extent of dimension i, -1 any extent; on return
+ * shape holds the buffer's extents. `from` (or NULL) names the argument that set shape[0] (for
+ * the message). On failure: ValueError "name: ...", view->obj NULL. */
+static int get_array(PyObject *obj, Py_buffer *view, const char *name, char kind, int writable, int ndim,
+                     Py_ssize_t *shape, const char *from)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyObject *type, *value, *tb;
+        PyErr_Fetch(&type, &value, &tb);
+        PyErr_NormalizeException(&type, &value, &tb);
+        PyErr_Format(PyExc_ValueError, "%s: expected a C-contiguous%s %s array (%S)", name,
+                     writable ? " writable" : "", kind_name(kind), value ? value : Py_None);
+        Py_XDECREF(type);
+        Py_XDECREF(value);
+        Py_XDECREF(tb);
         view->obj = NULL;
         return -1;
     }
+    Py_ssize_t itemsize = kind == K_F64 || kind == K_I64 ? 8 : (kind == K_F32 ? 4 : 1);
+    if (!format_is(view->format, kind) || view->itemsize != itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %s (format '%c', %zd bytes), got format '%s' of %zd bytes",
+                     name, kind_name(kind), kind, itemsize, view->format ? view->format : "B", view->itemsize);
+        goto fail;
+    }
+    if (!PyBuffer_IsContiguous(view, 'C')) {
+        PyErr_Format(PyExc_ValueError, "%s: expected a C-contiguous array", name);
+        goto fail;
+    }
+    if (view->ndim != ndim) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %d dimension(s), got %d", name, ndim, view->ndim);
+        goto fail;
+    }
+    Py_ssize_t count = 1;
+    for (int i = 0; i < ndim; i++) {
+        Py_ssize_t got = view->shape ? view->shape[i] : view->len / itemsize;
+        if (shape[i] >= 0 && got != shape[i]) {
+            if (i == 0 && from)
+                PyErr_Format(PyExc_ValueError, "%s: dimension 0 has length %zd, expected %zd (as %s)", name, got,
+                             shape[0], from);
+            else
+                PyErr_Format(PyExc_ValueError, "%s: dimension %d has length %zd, expected %zd", name, i, got, shape[i]);
+            goto fail;
+        }
+        shape[i] = got;
+        count *= got;
+    }
+    if (count * itemsize != view->len) {
+        PyErr_Format(PyExc_ValueError, "%s: buffer of %zd bytes does not match its shape", name, view->len);
+        goto fail;
+    }
+    return 0;
+fail:
+    PyBuffer_Release(view);
+    view->obj = NULL;
+    return -1;
+}
+
+/* get_array for a 1-D array of n elements (n = -1: any; *got its length when not NULL). */
+static int get_vec(PyObject *obj, Py_buffer *view, const char *name, char kind, int writable, Py_ssize_t n,
+                   Py_ssize_t *got, const char *from)
+{
+    Py_ssize_t shape[1] = {n};
+    if (get_array(obj, view, name, kind, writable, 1, shape, from) < 0)
+        return -1;
+    if (got)
+        *got = shape[0];
+    return 0;
+}
+
+/* get_array for an (n, m) array (n = -1: any; *got the number of rows when not NULL). */
+static int get_mat(PyObject *obj, Py_buffer *view, const char *name, char kind, int writable, Py_ssize_t n,
+                   Py_ssize_t m, Py_ssize_t *got, const char *from)
+{
+    Py_ssize_t shape[2] = {n, m};
+    if (get_array(obj, view, name, kind, writable, 2, shape, from) < 0)
+        return -1;
+    if (got)
+        *got = shape[0];
+    return 0;
+}
+
+/* Every idx[i] (i < n) in [0, bound): O(n), before the GIL is released. */
+static int check_indices(const int64_t *idx, Py_ssize_t n, Py_ssize_t bound, const char *name)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (idx[i] < 0 || idx[i] >= bound) {
+            PyErr_Format(PyExc_ValueError, "%s: %s[%zd] = %lld is out of range [0, %zd)", name, name, i,
+                         (long long)idx[i], bound);
+            return -1;
+        }
+    return 0;
+}
+
+/* off (n+1,) a CSR offset array over the `length` items of the argument `of`: off[0] = 0,
+ * non-decreasing, off[n] = length (O(n)). */
+static int check_offsets(const int64_t *off, Py_ssize_t n, Py_ssize_t length, const char *name, const char *of)
+{
+    if (off[0] != 0) {
+        PyErr_Format(PyExc_ValueError, "%s: %s[0] = %lld, expected 0", name, name, (long long)off[0]);
+        return -1;
+    }
+    for (Py_ssize_t i = 1; i <= n; i++)
+        if (off[i] < off[i - 1]) {
+            PyErr_Format(PyExc_ValueError, "%s: not non-decreasing, %s[%zd] = %lld < %s[%zd] = %lld", name, name, i,
+                         (long long)off[i], name, i - 1, (long long)off[i - 1]);
+            return -1;
+        }
+    if (off[n] != length) {
+        PyErr_Format(PyExc_ValueError, "%s: %s[%zd] = %lld, expected the number of points (as %s), %zd", name, name,
+                     n, (long long)off[n], of, length);
+        return -1;
+    }
+    return 0;
+}
+
+/* Every value finite (O(n)). */
+static int check_finite(const double *v, Py_ssize_t n, const char *name)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!isfinite(v[i])) {
+            PyErr_Format(PyExc_ValueError, "%s: value %zd is not finite", name, i);
+            return -1;
+        }
     return 0;
 }
 
@@ -286,25 +447,35 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
               b_uo = {0}, b_edges = {0}, b_par = {0}, b_h = {0}, b_fail = {0};
     Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_par, &b_h, &b_fail};
     PyObject *ret = NULL;
-    if (PyObject_GetBuffer(o_fail, &b_fail, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+    Py_ssize_t K, M, ncell = 1;
+    Py_ssize_t s_xyz[2] = {3, -1}, s_F[3] = {-1, 3, 3};
+    if (get_vec(o_fail, &b_fail, "failed", K_U8, 1, -1, &K, NULL) < 0 || get_vec(o_dims, &b_dims, "dims", K_I64, 0, 3, NULL, NULL) < 0 ||
+        get_array(o_xyz, &b_xyz, "xyz", K_F64, 0, 2, s_xyz, NULL) < 0)
         goto done;
-    Py_ssize_t K = b_fail.len;
-    if (get_buf(o_dims, &b_dims, 0, 8, 3, "dims") < 0)
-        goto done;
+    M = s_xyz[1];
     const int64_t *dims = (const int64_t *)b_dims.buf;
-    Py_ssize_t ncell = (Py_ssize_t)(dims[0] * dims[1] * dims[2]);
-    if (PyObject_GetBuffer(o_xyz, &b_xyz, PyBUF_C_CONTIGUOUS) < 0)
-        goto done;
-    Py_ssize_t M = b_xyz.len / (3 * 8);
-    if (b_xyz.itemsize != 8 || b_xyz.len != 3 * 8 * M) {
-        PyErr_SetString(PyExc_ValueError, "xyz: expected (3, M) float64");
+    for (int i = 0; i < 3; i++) {
+        if (dims[i] < 0 || (dims[i] > 0 && ncell > (PY_SSIZE_T_MAX / 8 - 1) / dims[i])) {
+            PyErr_Format(PyExc_ValueError, "dims: dims[%d] = %lld, expected a non-negative grid shape of at most 2^60 cells", i,
+                         (long long)dims[i]);
+            goto done;
+        }
+        ncell *= (Py_ssize_t)dims[i];
+    }
+    if (!(isfinite(cell) && cell > 0)) {
+        PyErr_Format(PyExc_ValueError, "cell: expected a positive finite edge (m), got %R", PyTuple_GET_ITEM(args, 3));
         goto done;
     }
-    if (get_buf(o_off, &b_off, 0, 8, ncell + 1, "offsets") < 0 || get_buf(o_lo, &b_lo, 0, 8, 3, "lo") < 0 ||
-        get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_pc, &b_pc, 0, 8, 3 * K, "p_cam") < 0 ||
-        get_buf(o_F, &b_F, 0, 8, 9 * K, "F") < 0 || get_buf(o_po, &b_po, 0, 8, 3 * K, "p_obj") < 0 ||
-        get_buf(o_uo, &b_uo, 0, 8, 3 * K, "u_obj") < 0 || get_buf(o_edges, &b_edges, 0, 8, NBINS + 1, "edges") < 0 ||
-        get_buf(o_par, &b_par, 0, 8, 10, "params") < 0 || get_buf(o_h, &b_h, 1, 8, NBINS * K, "heights") < 0)
+    s_F[0] = K;
+    if (get_vec(o_off, &b_off, "offsets", K_I64, 0, ncell + 1, NULL, "dims") < 0 || get_vec(o_lo, &b_lo, "lo", K_F64, 0, 3, NULL, NULL) < 0 ||
+        get_mat(o_T, &b_T, "T", K_F64, 0, 4, 4, NULL, NULL) < 0 || get_mat(o_pc, &b_pc, "p_cam", K_F64, 0, K, 3, NULL, "failed") < 0 ||
+        get_array(o_F, &b_F, "F", K_F64, 0, 3, s_F, "failed") < 0 || get_mat(o_po, &b_po, "p_obj", K_F64, 0, K, 3, NULL, "failed") < 0 ||
+        get_mat(o_uo, &b_uo, "u_obj", K_F64, 0, K, 3, NULL, "failed") < 0 ||
+        get_vec(o_edges, &b_edges, "edges", K_F64, 0, NBINS + 1, NULL, NULL) < 0 ||
+        get_vec(o_par, &b_par, "params", K_F64, 0, 10, NULL, NULL) < 0 ||
+        get_mat(o_h, &b_h, "heights", K_F64, 1, K, NBINS, NULL, "failed") < 0)
+        goto done;
+    if (check_offsets((const int64_t *)b_off.buf, ncell, M, "offsets", "xyz") < 0)
         goto done;
 
     const double *par = (const double *)b_par.buf;
@@ -426,18 +597,13 @@ static PyObject *center_f32(PyObject *self, PyObject *args)
     PyObject *ret = NULL;
     float *buf = NULL;
     if (block < 1) {
-        PyErr_SetString(PyExc_ValueError, "block must be positive");
+        PyErr_SetString(PyExc_ValueError, "block: expected a positive block length");
         goto done;
     }
-    if (PyObject_GetBuffer(o_xyz, &b_xyz, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t M;
+    if (get_mat(o_xyz, &b_xyz, "xyz", K_F32, 0, -1, 3, &M, NULL) < 0 || get_mat(o_T, &b_T, "T", K_F64, 0, 4, 4, NULL, NULL) < 0 ||
+        get_vec(o_out, &b_out, "out", K_F64, 1, 3, NULL, NULL) < 0)
         goto done;
-    if (b_xyz.itemsize != 4 || b_xyz.len % 12 != 0) {
-        PyErr_SetString(PyExc_ValueError, "xyz: expected (M, 3) float32");
-        goto done;
-    }
-    if (get_buf(o_T, &b_T, 0, 8, 16, "T") < 0 || get_buf(o_out, &b_out, 1, 8, 3, "out") < 0)
-        goto done;
-    Py_ssize_t M = b_xyz.len / 12;
     buf = (float *)malloc(3 * (size_t)block * sizeof(float));
     if (!buf) {
         PyErr_NoMemory();
@@ -490,10 +656,16 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
     Py_buffer *all[] = {&b_p, &b_d, &b_r};
     PyObject *ret = NULL;
     int64_t *slot_key = NULL, *head = NULL, *next = NULL, *cxyz = NULL;
-    if (PyObject_GetBuffer(o_r, &b_r, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+    Py_ssize_t N;
+    if (get_vec(o_r, &b_r, "removed", K_U8, 1, -1, &N, NULL) < 0 || get_mat(o_p, &b_p, "pts", K_F64, 0, N, 3, NULL, "removed") < 0 ||
+        get_mat(o_d, &b_d, "dirs", K_F64, 0, N, 3, NULL, "removed") < 0)
         goto done;
-    Py_ssize_t N = b_r.len;
-    if (get_buf(o_p, &b_p, 0, 8, 3 * N, "pts") < 0 || get_buf(o_d, &b_d, 0, 8, 3 * N, "dirs") < 0)
+    if (!(isfinite(cell) && cell > 0 && cell >= dist)) { /* else pairs closer than dist could be missed */
+        PyErr_Format(PyExc_ValueError, "cell: expected a finite edge >= dist > 0, got cell %R, dist %R",
+                     PyTuple_GET_ITEM(args, 2), PyTuple_GET_ITEM(args, 3));
+        goto done;
+    }
+    if (check_finite((const double *)b_p.buf, 3 * N, "pts") < 0)
         goto done;
     const double *p = (const double *)b_p.buf, *d = (const double *)b_d.buf;
     uint8_t *removed = (uint8_t *)b_r.buf;
@@ -588,31 +760,43 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
               b_ts = {0}, b_ct = {0}, b_tc = {0}, b_par = {0}, b_out = {0};
     Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_so, &b_sb, &b_t, &b_ts, &b_ct, &b_tc, &b_par, &b_out};
     PyObject *ret = NULL;
-    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
-        goto done;
-    Py_ssize_t K = b_out.len;
-    if (PyObject_GetBuffer(o_s, &b_s, PyBUF_C_CONTIGUOUS) < 0)
-        goto done;
-    Py_ssize_t N = b_s.len / 24;
-    if (PyObject_GetBuffer(o_sb, &b_sb, PyBUF_C_CONTIGUOUS) < 0)
-        goto done;
-    Py_ssize_t n_obj = b_sb.len / 32;
-    if (get_buf(o_ts, &b_ts, 0, 8, 3, "table_shape") < 0 || get_buf(o_so, &b_so, 0, 8, n_obj + 1, "scene_offsets") < 0)
+    Py_ssize_t K, N, n_obj, n_table = 1;
+    Py_ssize_t s_R[3] = {-1, 3, 3};
+    if (get_vec(o_out, &b_out, "collided", K_U8, 1, -1, &K, NULL) < 0 || get_mat(o_s, &b_s, "scene", K_F64, 0, -1, 3, &N, NULL) < 0 ||
+        get_mat(o_sb, &b_sb, "scene_spheres", K_F64, 0, -1, 4, &n_obj, NULL) < 0 ||
+        get_vec(o_ts, &b_ts, "table_shape", K_I64, 0, 3, NULL, NULL) < 0 ||
+        get_vec(o_so, &b_so, "scene_offsets", K_I64, 0, n_obj + 1, NULL, "scene_spheres") < 0)
         goto done;
     const int64_t *so = (const int64_t *)b_so.buf;
     const double *sb = (const double *)b_sb.buf;
-    if (so[0] != 0 || so[n_obj] != N) {
-        PyErr_SetString(PyExc_ValueError, "scene_offsets must cover the scene points");
+    if (check_offsets(so, n_obj, N, "scene_offsets", "scene") < 0)
         goto done;
-    }
     const int64_t *tshape = (const int64_t *)b_ts.buf;
+    for (int i = 0; i < 3; i++) {
+        if (tshape[i] < 0 || (tshape[i] > 0 && n_table > (PY_SSIZE_T_MAX / 24) / tshape[i])) {
+            PyErr_Format(PyExc_ValueError, "table_shape: table_shape[%d] = %lld, expected a non-negative grid shape", i,
+                         (long long)tshape[i]);
+            goto done;
+        }
+        n_table *= (Py_ssize_t)tshape[i];
+    }
     const int64_t nx = tshape[0], ny = tshape[1], nz = tshape[2];
-    if (get_buf(o_p, &b_p, 0, 8, 3 * K, "points") < 0 || get_buf(o_R, &b_R, 0, 8, 9 * K, "R") < 0 ||
-        get_buf(o_c, &b_c, 0, 8, 3 * K, "centers") < 0 || get_buf(o_lo, &b_lo, 0, 8, 3 * K, "box_lo") < 0 ||
-        get_buf(o_hi, &b_hi, 0, 8, 3 * K, "box_hi") < 0 || get_buf(o_t, &b_t, 0, 8, 3 * nx * ny * nz, "table") < 0 ||
-        get_buf(o_ct, &b_ct, 0, 8, 16, "T_ct") < 0 || get_buf(o_tc, &b_tc, 0, 8, 16, "T_tc") < 0 ||
-        get_buf(o_par, &b_par, 0, 8, 9, "params") < 0)
+    s_R[0] = K;
+    if (get_mat(o_p, &b_p, "points", K_F64, 0, K, 3, NULL, "collided") < 0 || get_array(o_R, &b_R, "R", K_F64, 0, 3, s_R, "collided") < 0 ||
+        get_mat(o_c, &b_c, "centers", K_F64, 0, K, 3, NULL, "collided") < 0 || get_mat(o_lo, &b_lo, "box_lo", K_F64, 0, K, 3, NULL, "collided") < 0 ||
+        get_mat(o_hi, &b_hi, "box_hi", K_F64, 0, K, 3, NULL, "collided") < 0 ||
+        get_mat(o_t, &b_t, "table", K_F64, 0, n_table, 3, NULL, "table_shape") < 0 ||
+        get_mat(o_ct, &b_ct, "T_ct", K_F64, 0, 4, 4, NULL, NULL) < 0 || get_mat(o_tc, &b_tc, "T_tc", K_F64, 0, 4, 4, NULL, NULL) < 0 ||
+        get_vec(o_par, &b_par, "params", K_F64, 0, 9, NULL, NULL) < 0)
         goto done;
+    {
+        /* the index window around each cup (w cells) is sized from bound_r / step */
+        const double *pv = (const double *)b_par.buf;
+        if (!(isfinite(pv[0]) && pv[0] >= 0 && isfinite(pv[3]) && pv[3] > 0 && 2 * pv[0] / pv[3] < 1e9)) {
+            PyErr_Format(PyExc_ValueError, "params: expected bound_r >= 0 and step > 0, finite, bound_r/step < 5e8");
+            goto done;
+        }
+    }
     const double *P = (const double *)b_p.buf, *RR = (const double *)b_R.buf, *CC = (const double *)b_c.buf;
     const double *LO = (const double *)b_lo.buf, *HI = (const double *)b_hi.buf, *S = (const double *)b_s.buf;
     const double *TB = (const double *)b_t.buf, *Tct = (const double *)b_ct.buf, *Ttc = (const double *)b_tc.buf;
@@ -735,23 +919,21 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
     Py_buffer *all[] = {&b_s, &b_ord, &b_cl, &b_q, &b_out};
     PyObject *ret = NULL;
     double *sph = NULL;
-    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0 ||
-        PyObject_GetBuffer(o_s, &b_s, PyBUF_C_CONTIGUOUS) < 0 || PyObject_GetBuffer(o_cl, &b_cl, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t Q, N, C;
+    if (get_vec(o_out, &b_out, "out", K_I64, 1, -1, &Q, NULL) < 0 || get_mat(o_s, &b_s, "scene", K_F64, 0, -1, 3, &N, NULL) < 0 ||
+        get_vec(o_cl, &b_cl, "clusters", K_I64, 0, -1, &C, NULL) < 0 || get_mat(o_q, &b_q, "queries", K_F64, 0, Q, 3, NULL, "out") < 0 ||
+        get_vec(o_ord, &b_ord, "order", K_I64, 0, N, NULL, "scene") < 0)
         goto done;
-    Py_ssize_t Q = b_out.len / 8, N = b_s.len / 24, C = b_cl.len / 8 - 1;
-    if (b_s.len != 24 * N || C < 1 || get_buf(o_q, &b_q, 0, 8, 3 * Q, "queries") < 0 ||
-        get_buf(o_ord, &b_ord, 0, 8, N, "order") < 0) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "expected scene (N,3), order (N,), clusters (C+1,)");
+    C -= 1;
+    if (C < 1) {
+        PyErr_SetString(PyExc_ValueError, "clusters: expected at least one cluster (C+1 >= 2 offsets)");
         goto done;
     }
     const double *S = (const double *)b_s.buf, *X = (const double *)b_q.buf;
     const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf;
     int64_t *out = (int64_t *)b_out.buf;
-    if (cl[0] != 0 || cl[C] != N) {
-        PyErr_SetString(PyExc_ValueError, "clusters must cover the scene points");
+    if (check_offsets(cl, C, N, "clusters", "scene") < 0 || check_indices(order, N, N, "order") < 0)
         goto done;
-    }
     sph = (double *)malloc((size_t)C * 4 * sizeof(double));
     if (!sph) {
         PyErr_NoMemory();
@@ -828,11 +1010,9 @@ static PyObject *rim_bins(PyObject *self, PyObject *args)
     Py_buffer b_x = {0}, b_y = {0}, b_e = {0}, b_out = {0};
     Py_buffer *all[] = {&b_x, &b_y, &b_e, &b_out};
     PyObject *ret = NULL;
-    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
-        goto done;
-    Py_ssize_t n = b_out.len / 8;
-    if (get_buf(o_x, &b_x, 0, 8, n, "lx") < 0 || get_buf(o_y, &b_y, 0, 8, n, "ly") < 0 ||
-        get_buf(o_e, &b_e, 0, 8, NBINS + 1, "edges") < 0)
+    Py_ssize_t n;
+    if (get_vec(o_out, &b_out, "out", K_I64, 1, -1, &n, NULL) < 0 || get_vec(o_x, &b_x, "lx", K_F64, 0, n, NULL, "out") < 0 ||
+        get_vec(o_y, &b_y, "ly", K_F64, 0, n, NULL, "out") < 0 || get_vec(o_e, &b_e, "edges", K_F64, 0, NBINS + 1, NULL, NULL) < 0)
         goto done;
     const double *x = (const double *)b_x.buf, *y = (const double *)b_y.buf, *e = (const double *)b_e.buf;
     int64_t *out = (int64_t *)b_out.buf;

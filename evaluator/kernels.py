@@ -5,6 +5,12 @@ They run the greedy NMS (PROTOCOL.md §4.1), the nearest-object search (§4.2), 
 arithmetic. When the extension is not built (no C compiler at install
 time) or ``SUCTIONBOARD_NO_KERNELS=1`` is set, the evaluator uses its vectorised numpy path
 instead: same decisions and scores, about five times slower. The tests run both and compare them.
+
+Each compiled function checks its arguments itself before it releases the GIL (buffer format,
+itemsize, shape, C-contiguity, consistent lengths, indices in range, offsets monotone): a wrong
+call raises a ``ValueError`` naming the argument (``tests/evaluator/test_kernels_checks.py``).
+The callers convert their arrays with ``np.ascontiguousarray(..., dtype=...)``; nothing here
+catches those errors or falls back to numpy on them.
 """
 
 from __future__ import annotations
