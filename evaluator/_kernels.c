@@ -10,6 +10,8 @@
  * (setup.py builds with -ffp-contract=off) and no -ffast-math. The explicit fused operations are
  * the rigid transforms: fma() in to_camera (float64, OpenBLAS's dgemm rounding) and fmaf() in
  * to_camera_f32 (float32, PROTOCOL §2.2); both are exact on every CPU (in hardware or in libm).
+ * Two functions get an FMA clone on x86-64 (same results; -DSUCTIONBOARD_NO_CLONES drops it, as
+ * the CI job without FMA, .ci/no-fma, does).
  *
  * Arguments: every function checks what it is given before it releases the GIL, and raises a
  * ValueError naming the argument otherwise: each array through the buffer protocol's format
@@ -293,7 +295,7 @@ struct seal_grid {
  * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
  * Cloned for FMA-capable CPUs (the explicit fma() calls then become single instructions; the
  * results are the same on every CPU). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
 __attribute__((target_clones("fma", "default")))
 #endif
 static int seal_one(const struct seal_grid *g, const double *p, const double *u, const double *pc,
@@ -563,7 +565,7 @@ static float pairwise_sum_f32(const float *a, Py_ssize_t n)
 }
 
 /* Transform a block of float32 points (to_camera_f32) into three column buffers. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
 __attribute__((target_clones("fma", "default")))
 #endif
 static void transform_block_f32(const float *xyz, Py_ssize_t n, const double *T, float *cx, float *cy, float *cz)
