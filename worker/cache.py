@@ -13,11 +13,11 @@ same path is never served from a stale cache.
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import Any, Generic, TypeVar
 
 import numpy as np
+from cachetools import LRUCache
 
 V = TypeVar("V")
 
@@ -59,7 +59,8 @@ def scene_nbytes(gt: Any) -> int:
 
 
 class BoundedLRU(Generic[V]):
-    """A thread-safe LRU mapping bounded by entry count and by total ``size_of(value)`` bytes.
+    """A thread-safe LRU mapping bounded by entry count and by total ``size_of(value)`` bytes
+    (a ``cachetools.LRUCache`` sized in bytes when ``max_bytes`` is given, in entries otherwise).
 
     ``get_or_load(key, loader)`` returns the cached value or calls ``loader()`` (outside the lock)
     and caches it. An entry larger than ``max_bytes`` is returned but not cached.
@@ -71,8 +72,8 @@ class BoundedLRU(Generic[V]):
             raise ValueError("max_entries must be >= 1")
         self.max_entries = max_entries
         self.max_bytes = max_bytes
-        self._size_of = size_of
-        self._data: OrderedDict[Hashable, tuple[V, int]] = OrderedDict()
+        self._data: LRUCache[Hashable, V] = (LRUCache(max_entries) if max_bytes is None
+                                               else LRUCache(max_bytes, getsizeof=size_of))
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
@@ -85,31 +86,26 @@ class BoundedLRU(Generic[V]):
 
     @property
     def total_bytes(self) -> int:
-        return sum(size for _, size in self._data.values())
+        return int(self._data.currsize) if self.max_bytes is not None else 0
 
     def get_or_load(self, key: Hashable, loader: Callable[[], V]) -> V:
         with self._lock:
-            if key in self._data:
-                self._data.move_to_end(key)
+            try:
+                value = self._data[key]  # refreshes its recency
+            except KeyError:
+                self.misses += 1
+            else:
                 self.hits += 1
-                return self._data[key][0]
-            self.misses += 1
-        value = loader()
-        size = self._size_of(value) if self.max_bytes is not None else 0
-        with self._lock:
-            if self.max_bytes is not None and size > self.max_bytes:
                 return value
-            self._data[key] = (value, size)
-            self._data.move_to_end(key)
-            self._evict()
+        value = loader()
+        with self._lock:
+            try:
+                self._data[key] = value  # evicts the least recent entries to fit its size
+            except ValueError:  # larger than max_bytes on its own
+                return value
+            while len(self._data) > self.max_entries:
+                self._data.popitem()
         return value
-
-    def _evict(self) -> None:
-        while len(self._data) > self.max_entries:
-            self._data.popitem(last=False)
-        if self.max_bytes is not None:
-            while len(self._data) > 1 and self.total_bytes > self.max_bytes:
-                self._data.popitem(last=False)
 
     def clear(self) -> None:
         with self._lock:

@@ -13,23 +13,12 @@ _MAT_HEADER = b"MATLAB 5.0 MAT-file, written by suctionboard synth"
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a 3x3 rotation matrix."""
-    m = np.asarray(R, dtype=np.float64)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a 3x3 rotation matrix (the order and sign
+    the annotation XML holds), via ``scipy.spatial.transform.Rotation`` (scalar-last, canonical)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True)
+    return np.array([w, x, y, z])
 
 
 def _fmt(values: np.ndarray) -> str:
@@ -71,28 +60,17 @@ def write_obj(path: Path, mesh: Mesh) -> None:
 
 
 def encode_png(image: np.ndarray, level: int = 2) -> bytes:
-    """PNG bytes of a uint8 (H,W) / (H,W,3) or uint16 (H,W) array (filter 0 rows, zlib; no Pillow needed)."""
-    import struct
-    import zlib
+    """PNG bytes (Pillow, zlib ``level``, no metadata) of a uint8 (H,W) / (H,W,3) or uint16 (H,W)
+    array; the same array gives the same bytes with the same Pillow version."""
+    from PIL import Image
 
     img = np.asarray(image)
-    if img.dtype == np.uint8 and img.ndim == 2:
-        colour, depth, body = 0, 8, img
-    elif img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3:
-        colour, depth, body = 2, 8, img.reshape(img.shape[0], -1)
-    elif img.dtype == np.uint16 and img.ndim == 2:
-        colour, depth, body = 0, 16, img.astype(">u2").view(np.uint8).reshape(img.shape[0], -1)
-    else:
+    grey = img.ndim == 2 and img.dtype in (np.uint8, np.uint16)
+    if not (grey or (img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3)):
         raise ValueError(f"unsupported image {img.dtype} {img.shape}")
-    h, w = img.shape[:2]
-    raw = np.hstack([np.zeros((h, 1), np.uint8), np.ascontiguousarray(body)]).tobytes()
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", w, h, depth, colour, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, level))
-            + chunk(b"IEND", b""))
+    buf = io.BytesIO()  # modes L, I;16 and RGB
+    Image.fromarray(np.ascontiguousarray(img)).save(buf, format="PNG", compress_level=level)
+    return buf.getvalue()
 
 
 def write_png(path: Path, image: np.ndarray) -> None:

@@ -1,41 +1,47 @@
-"""The fallback PNG decoder reads every filter type, 8/16-bit, grey and RGB."""
+"""``read_png`` (Pillow) reads what the official layout holds: 16-bit grey depth, 8-bit grey labels,
+8-bit RGB, whatever row filters the writer chose."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from PIL import Image
 
-from evaluator.baselines.png import decode_png, read_png
-from tests.baselines.pngwrite import encode_png
+from evaluator.baselines.png import read_png
 
 
-@pytest.mark.parametrize("filter_type", [0, 1, 2, 3, 4])
-@pytest.mark.parametrize("kind", ["u16", "u8", "rgb"])
-def test_decode_roundtrip(filter_type: int, kind: str) -> None:
-    rng = np.random.default_rng(filter_type)
+def _image(kind: str, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
     if kind == "u16":
-        image = rng.integers(0, 65536, size=(7, 9), dtype=np.uint16)
-    elif kind == "u8":
-        image = rng.integers(0, 256, size=(5, 11), dtype=np.uint8)
-    else:
-        image = rng.integers(0, 256, size=(4, 6, 3), dtype=np.uint8)
-    decoded = decode_png(encode_png(image, filter_type))
-    assert decoded.dtype == image.dtype
+        return rng.integers(0, 65536, size=(7, 9), dtype=np.uint16)
+    if kind == "u8":
+        return rng.integers(0, 256, size=(5, 11), dtype=np.uint8)
+    return rng.integers(0, 256, size=(4, 6, 3), dtype=np.uint8)
+
+
+@pytest.mark.parametrize("optimize", [False, True])  # Pillow's default filter choice, and its search
+@pytest.mark.parametrize("kind", ["u16", "u8", "rgb"])
+def test_read_round_trip(tmp_path, kind: str, optimize: bool) -> None:
+    image = _image(kind, 3)
+    path = tmp_path / "x.png"
+    Image.fromarray(image).save(path, format="PNG", optimize=optimize)
+    decoded = read_png(path)
+    assert decoded.dtype == image.dtype and decoded.shape == image.shape
     np.testing.assert_array_equal(decoded, image)
 
 
-def test_decode_mixed_row_filters() -> None:
-    image = np.random.default_rng(5).integers(0, 65536, size=(11, 13), dtype=np.uint16)
-    np.testing.assert_array_equal(decode_png(encode_png(image, [4, 0, 3, 1, 2])), image)
+def test_sixteen_bit_depth_keeps_values_above_32767(tmp_path) -> None:
+    depth = np.array([[0, 1, 32767], [32768, 65534, 65535]], dtype=np.uint16)
+    Image.fromarray(depth).save(tmp_path / "d.png")
+    out = read_png(tmp_path / "d.png")
+    assert out.dtype == np.uint16
+    np.testing.assert_array_equal(out, depth)
 
 
-def test_read_png_file(tmp_path) -> None:
-    depth = (np.arange(12, dtype=np.uint16).reshape(3, 4) * 5000)
-    path = tmp_path / "d.png"
-    path.write_bytes(encode_png(depth, 2))
-    np.testing.assert_array_equal(read_png(path), depth)
-
-
-def test_rejects_non_png() -> None:
+def test_rejects_non_png(tmp_path) -> None:
+    (tmp_path / "a.png").write_bytes(b"not a png at all")
     with pytest.raises(ValueError):
-        decode_png(b"not a png at all")
+        read_png(tmp_path / "a.png")
+    Image.fromarray(_image("u8", 0)).save(tmp_path / "b.png", format="BMP")
+    with pytest.raises(ValueError, match="not a PNG"):
+        read_png(tmp_path / "b.png")

@@ -101,6 +101,22 @@ def test_quaternion_round_trip_through_the_protocol_decoder():
         assert np.abs(pose[:3, :3] - R).max() < 5e-4
 
 
+@pytest.mark.parametrize("axis,angle,expected", [
+    ("z", 0.0, (1.0, 0.0, 0.0, 0.0)),
+    ("z", 90.0, (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5))),
+    ("x", -90.0, (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)),
+    ("y", 120.0, (0.5, 0.0, np.sqrt(0.75), 0.0)),
+    ("y", 240.0, (0.5, 0.0, -np.sqrt(0.75), 0.0)),  # w would be negative: the sign flips
+    ("x", 180.0, (0.0, 1.0, 0.0, 0.0)),
+])
+def test_quaternion_order_and_sign(axis, angle, expected):
+    """(w, x, y, z), w >= 0, for rotations written out by hand (right-handed, active)."""
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    R = {"x": [[1, 0, 0], [0, c, -s], [0, s, c]], "y": [[c, 0, s], [0, 1, 0], [-s, 0, c]],
+         "z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}[axis]
+    np.testing.assert_allclose(matrix_to_quaternion(np.array(R)), expected, atol=1e-12)
+
+
 def test_annotation_xml_matches_the_official_format(golden_dir):
     import xml.etree.ElementTree as ET
 
@@ -114,16 +130,25 @@ def test_annotation_xml_matches_the_official_format(golden_dir):
     assert ours.splitlines()[:4] == golden.splitlines()[:4]
 
 
-def test_png_encoder_round_trips():
-    import zlib
+@pytest.mark.parametrize("kind", ["u16", "u8", "rgb"])
+def test_png_encoder_round_trips(kind):
+    """encode_png (Pillow) gives a PNG of the official kind that decodes to the same array, and the
+    same bytes for the same array (the generator is byte-deterministic)."""
+    import io
 
-    img = np.random.default_rng(0).integers(0, 65535, size=(5, 7)).astype(np.uint16)
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    img = {"u16": lambda: rng.integers(0, 65536, size=(5, 7)).astype(np.uint16),
+           "u8": lambda: rng.integers(0, 256, size=(5, 7)).astype(np.uint8),
+           "rgb": lambda: rng.integers(0, 256, size=(5, 7, 3)).astype(np.uint8)}[kind]()
     data = encode_png(img)
-    assert data.startswith(b"\x89PNG")
-    idat = data[data.index(b"IDAT") + 4: data.index(b"IEND") - 8]
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(5, 1 + 14)
-    assert np.all(raw[:, 0] == 0)
-    assert np.array_equal(raw[:, 1:].copy().view(">u2").astype(np.uint16), img)
+    assert data.startswith(b"\x89PNG") and data == encode_png(img.copy())
+    with Image.open(io.BytesIO(data)) as im:
+        assert im.mode == {"u16": "I;16", "u8": "L", "rgb": "RGB"}[kind]
+        out = np.array(im)
+    assert out.dtype == img.dtype
+    np.testing.assert_array_equal(out, img)
 
 
 def test_catalogue_pools_sizes_and_nan_mesh():

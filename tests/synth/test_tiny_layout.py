@@ -157,3 +157,17 @@ def test_pools_follow_the_splits(manifest):
         for s in ids:
             for obj in manifest["extra"]["scene_objects"][P.scene_dir(s)]:
                 assert objects[f"{obj:03d}"]["pool"] == pool[split]
+
+
+def test_images_decode_to_the_arrays_the_writer_encoded(manifest, tiny_dataset):
+    """Pillow on both sides: every image of the first scene's first view decodes (``read_png``) to
+    the array whose encoding (``writers.encode_png``) is the file, byte for byte."""
+    from evaluator.synth.writers import encode_png
+
+    scene = _scenes(manifest)[0]
+    d = tiny_dataset / "scenes" / P.scene_dir(scene) / manifest["cameras"][0]
+    for sub, dtype in (("depth", np.uint16), ("rgb", np.uint8), ("label", np.uint8)):
+        path = d / sub / "0000.png"
+        image = read_png(path)
+        assert image.dtype == dtype
+        assert encode_png(image) == path.read_bytes(), sub
