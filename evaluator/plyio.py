@@ -1,4 +1,12 @@
-"""Minimal PLY reader: vertex positions only (what the protocol uses from ``nontextured.ply``)."""
+"""Minimal PLY reader: vertex positions only (what the protocol uses from ``nontextured.ply``).
+
+Kept rather than trimesh (which the generator uses for its meshes) for exact parity with the
+official loader, open3d's ``read_point_cloud``: an ASCII file's ``float`` values are parsed to
+float64 as written (trimesh rounds them to the declared float32 first: ``0.1`` becomes
+``0.10000000149011612``), an empty cloud is an empty (0,3) array (trimesh returns an empty scene),
+and every vertex is kept in file order. It also keeps the evaluator's core install at numpy and
+scipy. Binary values are widened exactly from the stored type, as both do.
+"""
 
 from __future__ import annotations
 

@@ -1,7 +1,10 @@
 """Triangle meshes as plain numpy arrays, and the small operations the generator needs on them.
 
 A :class:`Mesh` holds ``vertices`` (V,3) float64 in metres, object frame, and ``triangles`` (F,3)
-int64 vertex indices. Nothing here depends on open3d, so the maths stays testable and fast.
+int64 vertex indices. Watertightness is judged by trimesh (:func:`is_watertight`). The
+per-triangle areas and normals that drive the surface sampling stay the small numpy formulas
+below: trimesh's differ by an ulp, which would move samples and so change the generated ground
+truth (``gt_sha256``) of every object.
 """
 
 from __future__ import annotations
@@ -114,3 +117,12 @@ def read_obj(path: str) -> Mesh:
                 for k in range(1, len(idx) - 1):
                     faces.append([idx[0], idx[k], idx[k + 1]])
     return Mesh(np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+
+
+def is_watertight(mesh: Mesh) -> bool:
+    """Whether the surface is closed (every edge shared by exactly two triangles, consistently
+    wound) once coincident vertices are welded (trimesh's ``merge_vertices`` tolerance)."""
+    import trimesh
+
+    t = trimesh.Trimesh(mesh.vertices, mesh.triangles, process=True)
+    return bool(t.is_watertight and t.is_winding_consistent)

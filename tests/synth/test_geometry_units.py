@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evaluator.synth import shapes
-from evaluator.synth.mesh import Mesh, surface_area, triangle_normals
+from evaluator.synth.mesh import Mesh, is_watertight, surface_area, triangle_normals
 from evaluator.synth.sampling import DENSE_MIN_DENSITY, dense_cloud, model_cloud, orient_outward
 from evaluator.synth.writers import annotation_xml, encode_png, matrix_to_quaternion
 
@@ -68,6 +68,39 @@ def test_orient_outward_repairs_flipped_winding():
     fixed = orient_outward(flipped)
     cent = fixed.vertices[fixed.triangles].mean(axis=1)
     assert np.all((triangle_normals(fixed) * cent).sum(axis=1) > 0)
+
+
+def test_procedural_shapes_are_watertight():
+    """trimesh's judgement (welded vertices): the closed builders give closed surfaces; a punched
+    plate or a mesh missing one triangle does not."""
+    rng = np.random.default_rng(0)
+    closed = [shapes.box((0.08, 0.06, 0.04)), shapes.cylinder(0.03, 0.1), shapes.cone(0.035, 0.09),
+              shapes.cone(0.035, 0.09, top_radius=0.012), shapes.capsule(0.02, 0.1),
+              shapes.bottle(0.03, 0.012, 0.16), shapes.torus(0.04, 0.006), shapes.star_prism(0.03, 0.08, 5, 0.15)]
+    for mesh in closed:
+        assert is_watertight(mesh), mesh.extent
+    box = shapes.box((0.08, 0.06, 0.04))
+    assert not is_watertight(Mesh(box.vertices, box.triangles[1:]))
+    assert not is_watertight(shapes.perforate_box((0.1, 0.06, 0.004), rng, holes=20, hole_radius=0.004))
+
+
+def test_read_obj_triangulates_polygons_in_file_order(tmp_path):
+    """trimesh reads v/vt/vn records, quads, negative indices and groups; vertices stay in file
+    order and each polygon keeps its winding."""
+    from evaluator.synth.mesh import read_obj
+
+    (tmp_path / "q.obj").write_text(
+        "# a unit square and a triangle\no square\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n"
+        "f 1/1/1 2/1/1 3/1/1 4/1/1\no tri\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf -3 -2 -1\n")
+    mesh = read_obj(str(tmp_path / "q.obj"))
+    np.testing.assert_array_equal(mesh.vertices, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                                                  [0, 0, 1], [1, 0, 1], [0, 1, 1]])
+    assert mesh.vertices.dtype == np.float64 and mesh.triangles.dtype == np.int64
+    assert mesh.triangles.shape == (3, 3)
+    assert surface_area(mesh) == pytest.approx(1.5)
+    np.testing.assert_allclose(triangle_normals(mesh), np.tile([0.0, 0.0, 1.0], (3, 1)))
+    assert sorted(map(sorted, mesh.triangles[:2].tolist())) != [[0, 1, 2]] * 2  # two distinct halves
+    assert set(mesh.triangles[2].tolist()) == {4, 5, 6}
 
 
 def test_procedural_shapes_are_closed_and_sized():
