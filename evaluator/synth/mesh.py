@@ -1,10 +1,10 @@
 """Triangle meshes as plain numpy arrays, and the small operations the generator needs on them.
 
 A :class:`Mesh` holds ``vertices`` (V,3) float64 in metres, object frame, and ``triangles`` (F,3)
-int64 vertex indices. Watertightness is judged by trimesh (:func:`is_watertight`). The
-per-triangle areas and normals that drive the surface sampling stay the small numpy formulas
-below: trimesh's differ by an ulp, which would move samples and so change the generated ground
-truth (``gt_sha256``) of every object.
+int64 vertex indices. OBJ files are read and watertightness is judged by trimesh
+(:func:`read_obj`, :func:`is_watertight`). The per-triangle areas and normals that drive the
+surface sampling stay the small numpy formulas below: trimesh's differ by an ulp, which would
+move samples and so change the generated ground truth (``gt_sha256``) of every object.
 """
 
 from __future__ import annotations
@@ -102,21 +102,13 @@ def grid_mesh(points: np.ndarray, wrap_cols: bool = True, wrap_rows: bool = Fals
 
 
 def read_obj(path: str) -> Mesh:
-    """Read the ``v`` and ``f`` records of a Wavefront OBJ file (all groups; polygons fanned)."""
-    verts: list[list[float]] = []
-    faces: list[list[int]] = []
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for line in fh:
-            if line.startswith("v "):
-                verts.append([float(x) for x in line.split()[1:4]])
-            elif line.startswith("f "):
-                idx = []
-                for tok in line.split()[1:]:
-                    i = int(tok.split("/")[0])
-                    idx.append(i - 1 if i > 0 else len(verts) + i)
-                for k in range(1, len(idx) - 1):
-                    faces.append([idx[0], idx[k], idx[k + 1]])
-    return Mesh(np.asarray(verts, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+    """The triangles of a Wavefront OBJ file (all groups; polygons triangulated), read by trimesh
+    without processing: vertices in file order, none merged or dropped."""
+    import trimesh
+
+    loaded = trimesh.load(path, file_type="obj", force="mesh", process=False, maintain_order=True)
+    return Mesh(np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3),
+                np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3))
 
 
 def is_watertight(mesh: Mesh) -> bool:

@@ -99,7 +99,7 @@ def test_read_obj_triangulates_polygons_in_file_order(tmp_path):
     assert mesh.triangles.shape == (3, 3)
     assert surface_area(mesh) == pytest.approx(1.5)
     np.testing.assert_allclose(triangle_normals(mesh), np.tile([0.0, 0.0, 1.0], (3, 1)))
-    assert sorted(map(sorted, mesh.triangles[:2].tolist())) != [[0, 1, 2]] * 2  # two distinct halves
+    assert set(mesh.triangles[:2].ravel().tolist()) == {0, 1, 2, 3}  # the quad's two halves
     assert set(mesh.triangles[2].tolist()) == {4, 5, 6}
 
 
