@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evaluator.synth import shapes
-from evaluator.synth.mesh import Mesh, surface_area, triangle_normals
+from evaluator.synth.mesh import Mesh, is_watertight, surface_area, triangle_normals
 from evaluator.synth.sampling import DENSE_MIN_DENSITY, dense_cloud, model_cloud, orient_outward
 from evaluator.synth.writers import annotation_xml, encode_png, matrix_to_quaternion
 
@@ -70,6 +70,39 @@ def test_orient_outward_repairs_flipped_winding():
     assert np.all((triangle_normals(fixed) * cent).sum(axis=1) > 0)
 
 
+def test_procedural_shapes_are_watertight():
+    """trimesh's judgement (welded vertices): the closed builders give closed surfaces; a punched
+    plate or a mesh missing one triangle does not."""
+    rng = np.random.default_rng(0)
+    closed = [shapes.box((0.08, 0.06, 0.04)), shapes.cylinder(0.03, 0.1), shapes.cone(0.035, 0.09),
+              shapes.cone(0.035, 0.09, top_radius=0.012), shapes.capsule(0.02, 0.1),
+              shapes.bottle(0.03, 0.012, 0.16), shapes.torus(0.04, 0.006), shapes.star_prism(0.03, 0.08, 5, 0.15)]
+    for mesh in closed:
+        assert is_watertight(mesh), mesh.extent
+    box = shapes.box((0.08, 0.06, 0.04))
+    assert not is_watertight(Mesh(box.vertices, box.triangles[1:]))
+    assert not is_watertight(shapes.perforate_box((0.1, 0.06, 0.004), rng, holes=20, hole_radius=0.004))
+
+
+def test_read_obj_triangulates_polygons_in_file_order(tmp_path):
+    """trimesh reads v/vt/vn records, quads, negative indices and groups; vertices stay in file
+    order and each polygon keeps its winding."""
+    from evaluator.synth.mesh import read_obj
+
+    (tmp_path / "q.obj").write_text(
+        "# a unit square and a triangle\no square\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n"
+        "f 1/1/1 2/1/1 3/1/1 4/1/1\no tri\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf -3 -2 -1\n")
+    mesh = read_obj(str(tmp_path / "q.obj"))
+    np.testing.assert_array_equal(mesh.vertices, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                                                  [0, 0, 1], [1, 0, 1], [0, 1, 1]])
+    assert mesh.vertices.dtype == np.float64 and mesh.triangles.dtype == np.int64
+    assert mesh.triangles.shape == (3, 3)
+    assert surface_area(mesh) == pytest.approx(1.5)
+    np.testing.assert_allclose(triangle_normals(mesh), np.tile([0.0, 0.0, 1.0], (3, 1)))
+    assert set(mesh.triangles[:2].ravel().tolist()) == {0, 1, 2, 3}  # the quad's two halves
+    assert set(mesh.triangles[2].tolist()) == {4, 5, 6}
+
+
 def test_procedural_shapes_are_closed_and_sized():
     rng = np.random.default_rng(0)
     for mesh, extent in [
@@ -101,6 +134,22 @@ def test_quaternion_round_trip_through_the_protocol_decoder():
         assert np.abs(pose[:3, :3] - R).max() < 5e-4
 
 
+@pytest.mark.parametrize("axis,angle,expected", [
+    ("z", 0.0, (1.0, 0.0, 0.0, 0.0)),
+    ("z", 90.0, (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5))),
+    ("x", -90.0, (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)),
+    ("y", 120.0, (0.5, 0.0, np.sqrt(0.75), 0.0)),
+    ("y", 240.0, (0.5, 0.0, -np.sqrt(0.75), 0.0)),  # w would be negative: the sign flips
+    ("x", 180.0, (0.0, 1.0, 0.0, 0.0)),
+])
+def test_quaternion_order_and_sign(axis, angle, expected):
+    """(w, x, y, z), w >= 0, for rotations written out by hand (right-handed, active)."""
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    R = {"x": [[1, 0, 0], [0, c, -s], [0, s, c]], "y": [[c, 0, s], [0, 1, 0], [-s, 0, c]],
+         "z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}[axis]
+    np.testing.assert_allclose(matrix_to_quaternion(np.array(R)), expected, atol=1e-12)
+
+
 def test_annotation_xml_matches_the_official_format(golden_dir):
     import xml.etree.ElementTree as ET
 
@@ -114,16 +163,25 @@ def test_annotation_xml_matches_the_official_format(golden_dir):
     assert ours.splitlines()[:4] == golden.splitlines()[:4]
 
 
-def test_png_encoder_round_trips():
-    import zlib
+@pytest.mark.parametrize("kind", ["u16", "u8", "rgb"])
+def test_png_encoder_round_trips(kind):
+    """encode_png (Pillow) gives a PNG of the official kind that decodes to the same array, and the
+    same bytes for the same array (the generator is byte-deterministic)."""
+    import io
 
-    img = np.random.default_rng(0).integers(0, 65535, size=(5, 7)).astype(np.uint16)
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    img = {"u16": lambda: rng.integers(0, 65536, size=(5, 7)).astype(np.uint16),
+           "u8": lambda: rng.integers(0, 256, size=(5, 7)).astype(np.uint8),
+           "rgb": lambda: rng.integers(0, 256, size=(5, 7, 3)).astype(np.uint8)}[kind]()
     data = encode_png(img)
-    assert data.startswith(b"\x89PNG")
-    idat = data[data.index(b"IDAT") + 4: data.index(b"IEND") - 8]
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(5, 1 + 14)
-    assert np.all(raw[:, 0] == 0)
-    assert np.array_equal(raw[:, 1:].copy().view(">u2").astype(np.uint16), img)
+    assert data.startswith(b"\x89PNG") and data == encode_png(img.copy())
+    with Image.open(io.BytesIO(data)) as im:
+        assert im.mode == {"u16": "I;16", "u8": "L", "rgb": "RGB"}[kind]
+        out = np.array(im)
+    assert out.dtype == img.dtype
+    np.testing.assert_array_equal(out, img)
 
 
 def test_catalogue_pools_sizes_and_nan_mesh():
