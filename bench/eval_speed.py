@@ -4,7 +4,16 @@ Prints ms/view (wall and CPU) for both, their ratio, and each one's peak RSS (ea
 own child process). Defaults to the first golden case; ``--root/--dump/--camera/--scene`` pick
 another dataset. The literal reference is slow (seconds per view), so it scores a sample of views.
 
+``--case dense``: a kinect-like dense scene (6 objects, dense clouds of 100k–300k points, 256 views,
+a surface-noise submission of 1,024 rows per view), generated with the synth code on first use and
+cached under ``--tmp``. Its figure is ms/view INCLUDING the per-scene setup (dataset open, scene
+load, per-object indexes), measured three ways in the same run: with the on-disk index cache
+(:mod:`evaluator.index_cache`, built beforehand, the build timed apart), without it (the previous
+path: indexes built in memory per process) and on the numpy path; ``--profile`` prints a cProfile
+of the cached run.
+
     python bench/eval_speed.py [--views 256] [--ref-views 6]
+    python bench/eval_speed.py --case dense [--json] [--profile]
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ import multiprocessing as mp
 import os
 import resource
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -60,14 +70,157 @@ def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[i
            "res": np.stack(out).tolist()})
 
 
-def measure(kind: str, *args) -> dict:
+def measure(kind: str, *args, target=None) -> dict:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    p = ctx.Process(target=_run, args=(kind, *args, q))
+    p = ctx.Process(target=target or _run, args=(kind, *args, q))
     p.start()
     out = q.get()
     p.join()
     return out
+
+
+# --------------------------------------------------------------------------- dense case
+#: the dense case: one kinect scene of 6 settled catalogue objects (scene id and seed chosen so
+#: that all 6 stay on the table and each dense cloud has 100k–300k points)
+DENSE_SCENE, DENSE_SEED, DENSE_VERSION = 100, 2, 1
+DENSE_CAMERA = "kinect"
+
+
+def dense_case(tmp: Path) -> tuple[Path, Path]:
+    """(dataset, submission) of the dense case under ``tmp``, generated on first use (~1 min)."""
+    import shutil
+
+    base = tmp / f"dense-v{DENSE_VERSION}"
+    data, dump = base / "dataset", base / "submission"
+    if (base / "complete").is_file():
+        return data, dump
+    from evaluator.baselines.run import run_baseline
+    from evaluator.synth.builder import generate
+    from evaluator.synth.presets import Preset
+
+    shutil.rmtree(base, ignore_errors=True)
+    t0 = time.perf_counter()
+    preset = Preset(name="dense", splits={"test_seen": [DENSE_SCENE]}, views=256, image_size=(1280, 720),
+                    objects_per_scene=(6, 6), all_objects=False, cameras=(DENSE_CAMERA,))
+    generate(data, preset, seed=DENSE_SEED, progress=False, eval_only=True)
+    run_baseline("surface-noise", data, DENSE_CAMERA, [DENSE_SCENE], out=dump, progress=False)
+    (base / "complete").write_text(f"{time.perf_counter() - t0:.1f} s\n")
+    return data, dump
+
+
+def _run_scene(kind: str, root: str, dump: str, camera: str, scene: int, views: list[int],
+               profile: bool, q) -> None:
+    """One scene scored from a fresh process: setup (dataset, scene, every per-object index) and
+    every view, each view's rows read untimed. ``kind``: ``cached`` / ``nocache`` / ``numpy`` /
+    ``build`` (only the cache build, from nothing)."""
+    if kind == "numpy":
+        os.environ["SUCTIONBOARD_NO_KERNELS"] = "1"
+    import numpy as np
+
+    from evaluator import kernels
+    from evaluator.dataset import Dataset
+    from evaluator.scene import score_view
+    from evaluator.submission import open_submission, view_member
+
+    with open_submission(dump) as r:
+        arrays = [r.load(view_member(scene, camera, v, "test_seen")) for v in views]
+    prof = None
+    if profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+        prof.enable()
+    w0, c0 = time.perf_counter(), time.process_time()
+    ds = Dataset(root, index_cache=False if kind == "nocache" else None)
+    gt = ds.load_scene(scene, camera)
+    for o in gt.objects:  # what the first views would build lazily without the cache
+        o.dense_index, o.model_clusters  # noqa: B018
+        if kind == "numpy":
+            o.dense_index.tree  # noqa: B018
+    setup_wall, setup_cpu = time.perf_counter() - w0, time.process_time() - c0
+    out = []
+    if kind != "build":
+        for v, arr in zip(views, arrays):
+            out.append(score_view(arr, gt, v).precision)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    top = None
+    if prof is not None:
+        import io
+        import pstats
+
+        prof.disable()
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(18)
+        top = buf.getvalue()
+    n = max(len(out), 1)
+    q.put({"kind": kind, "compiled": kernels.active() is not None, "views": len(out),
+           "setup_ms": 1000 * setup_wall, "setup_cpu_ms": 1000 * setup_cpu,
+           "ms_wall": 1000 * wall / n, "ms_cpu": 1000 * cpu / n,
+           "dense_points": [int(o.dense.shape[0]) for o in gt.objects],
+           "cache_dir": str(ds.index_cache_dir), "profile": top,
+           "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+           "res": np.stack(out).tolist() if out else []})
+
+
+def main_dense(a) -> int:
+    """The dense case (see the module docstring)."""
+    import shutil
+
+    import numpy as np
+
+    tmp = Path(a.tmp)
+    data, dump = dense_case(tmp)
+    cache = tmp / f"dense-v{DENSE_VERSION}" / "index-cache"
+    os.environ["SUCTIONBOARD_INDEX_CACHE"] = str(cache)  # inherited by the spawned children
+    shutil.rmtree(cache, ignore_errors=True)
+    views = list(range(a.views))
+    common = (str(data), str(dump), DENSE_CAMERA, DENSE_SCENE, views)
+    build = measure("build", *common, False, target=_run_scene)
+    cached = measure("cached", *common, a.profile, target=_run_scene)
+    nocache = measure("nocache", *common, False, target=_run_scene)
+    numpy_path = measure("numpy", *common, False, target=_run_scene) if cached["compiled"] else None
+    identical = bool(np.array_equal(np.array(cached["res"]), np.array(nocache["res"])))
+    if numpy_path:
+        identical = identical and bool(np.array_equal(np.array(cached["res"]), np.array(numpy_path["res"])))
+    ref = None
+    if a.ref_views:
+        step = max(len(views) // a.ref_views, 1)
+        ref_views = views[::step][: a.ref_views + 1]
+        ref = measure("reference", str(data), str(dump), DENSE_CAMERA, DENSE_SCENE, ref_views)
+    report = {
+        "case": "dense", "views": cached["views"], "dense_points": cached["dense_points"],
+        "ms_per_view_incl_setup": cached["ms_wall"], "cpu_ms_per_view_incl_setup": cached["ms_cpu"],
+        "setup_ms": cached["setup_ms"], "peak_rss_mib": cached["peak_rss_mib"],
+        "cache_build_ms": build["setup_ms"],
+        "nocache_ms_per_view_incl_setup": nocache["ms_wall"], "nocache_setup_ms": nocache["setup_ms"],
+        "nocache_peak_rss_mib": nocache["peak_rss_mib"],
+        "speedup_vs_nocache": nocache["ms_wall"] / cached["ms_wall"],
+        "numpy_ms_per_view_incl_setup": numpy_path["ms_wall"] if numpy_path else None,
+        "speedup_vs_numpy": numpy_path["ms_wall"] / cached["ms_wall"] if numpy_path else None,
+        "reference_ms_per_view": ref["ms_wall"] if ref else None,
+        "speedup_vs_reference": ref["ms_wall"] / cached["ms_wall"] if ref else None,
+        "identical_results": identical, "compiled_kernels": cached["compiled"], "blas_threads": a.threads,
+    }
+    if a.profile and cached["profile"]:
+        print(cached["profile"], file=sys.stderr)
+    if a.json:
+        print(json.dumps(report))
+        return 0
+    print(f"dense scene        : {len(views)} views, dense clouds {cached['dense_points']} points")
+    print(f"cached indexes     : {cached['ms_wall']:8.2f} ms/view incl. setup ({cached['ms_cpu']:.2f} CPU); "
+          f"setup {cached['setup_ms']:.1f} ms; peak RSS {cached['peak_rss_mib']:.0f} MiB "
+          f"(cache built once in {build['setup_ms']:.0f} ms)")
+    print(f"no cache (before)  : {nocache['ms_wall']:8.2f} ms/view incl. setup; setup {nocache['setup_ms']:.1f} ms; "
+          f"peak RSS {nocache['peak_rss_mib']:.0f} MiB  -> {report['speedup_vs_nocache']:.2f}x")
+    if numpy_path:
+        print(f"numpy path         : {numpy_path['ms_wall']:8.2f} ms/view incl. setup -> "
+              f"{report['speedup_vs_numpy']:.1f}x")
+    if ref:
+        print(f"literal reference  : {ref['ms_wall']:8.1f} ms/view over {ref['views']} views -> "
+              f"{report['speedup_vs_reference']:.0f}x")
+    print(f"identical results (cached / no cache / numpy): {identical}")
+    return 0
 
 
 def main() -> int:
@@ -82,11 +235,18 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1,
                     help="BLAS threads in each measured process (default 1: a single-core comparison)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--case", choices=("golden", "dense"), default="golden",
+                    help="golden (default: the repository's tiny case, or --root/--dump) or dense")
+    ap.add_argument("--tmp", default=str(Path(tempfile.gettempdir()) / "suctionboard-bench"),
+                    help="where the dense case is generated and cached")
+    ap.add_argument("--profile", action="store_true", help="dense case: cProfile of the cached run (stderr)")
     a = ap.parse_args()
     # set before the measured (spawned) processes import numpy: the literal reference's big matrix
     # products would otherwise use several BLAS threads and inflate its CPU time
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(a.threads)
+    if a.case == "dense":
+        return main_dense(a)
     if a.root is None or a.dump is None:  # the repository's golden copy (a subset of the 256 views)
         from tests.golden import store
 

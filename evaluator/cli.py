@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -77,6 +78,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate
     from .validate import validate_submission
 
+    if args.no_index_cache:  # read by every Dataset, the worker processes' included
+        from .index_cache import ENV
+
+        os.environ[ENV] = "off"
+
     scenes, manifest = _scene_views(args.root, args.scenes, args.camera)
     report = validate_submission(args.dump, camera=args.camera, scenes=scenes, max_rows=args.max_rows,
                                  manifest=manifest)
@@ -143,6 +149,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="write OUT/res.npy and OUT/summary.json")
     p.add_argument("--workers", type=int, default=1, help="processes (parallel over scenes)")
     p.add_argument("--allow-invalid", action="store_true", help="score even if validation fails")
+    p.add_argument("--no-index-cache", action="store_true",
+                   help="do not read or write the on-disk index cache (see evaluator/index_cache.py)")
     p.add_argument("--quiet", "-q", "--no-progress", dest="quiet", action="store_true",
                    help="no progress bar (--no-progress: the older name)")
     p.add_argument("--json", action="store_true",

@@ -158,6 +158,8 @@ def read_annotation_xml(path: str | Path) -> tuple[list[int], np.ndarray]:
 # --------------------------------------------------------------------------- objects
 #: edge (m) of the cells that group an object's model points for the nearest-point search
 MODEL_CLUSTER_CELL = 0.02
+#: voxel edge (m) of an object's dense index (:class:`evaluator.spatial.VoxelIndex`)
+DENSE_INDEX_CELL = 0.004
 
 @dataclass
 class ObjectGT:
@@ -197,7 +199,7 @@ class ObjectGT:
 
             with self._lock:
                 if self._index is None:
-                    index = VoxelIndex(self.dense)
+                    index = VoxelIndex(self.dense, DENSE_INDEX_CELL)
                     # the index holds the same points in voxel order; keep one copy only
                     # (the order of a dense cloud carries no meaning in the protocol)
                     self.dense = index.points
@@ -304,12 +306,19 @@ def table_points() -> np.ndarray:
 class Dataset:
     """A benchmark folder. Per-object data is cached (bounded by ``cache_bytes``) across scenes."""
 
-    def __init__(self, root: str | Path, *, cache_bytes: int = 4 << 30) -> None:
+    def __init__(self, root: str | Path, *, cache_bytes: int = 4 << 30,
+                 index_cache: str | Path | bool | None = None) -> None:
+        """``index_cache``: where the derived per-object and per-scene data are cached on disk
+        (:func:`evaluator.index_cache.cache_dir`: ``False`` off, a folder, or ``None`` for the
+        default); the results are the same either way."""
+        from . import index_cache as _ic
+
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"dataset folder not found: {self.root}")
         self.manifest = load_manifest(self.root)
         self.cache_bytes = cache_bytes
+        self.index_cache_dir = _ic.cache_dir(self.root, index_cache)
         self._objects: OrderedDict[int, ObjectGT] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -326,7 +335,7 @@ class Dataset:
             if obj is not None:
                 self._objects.move_to_end(obj_id)
                 return obj
-        obj = load_object(self.root, obj_id)
+        obj = cached_object(self.root, obj_id, self.index_cache_dir)
         with self._lock:
             self._objects[obj_id] = obj
             total = sum(o.nbytes for o in self._objects.values())
@@ -343,27 +352,87 @@ class Dataset:
         if not d.is_dir():
             raise DatasetError(f"missing scene folder {d}")
         n_views = self.num_views(scene_id, camera) if views is None else views
-        cam_poses_f = d / "camera_poses.npy"
-        table_f = d / "cam0_wrt_table.npy"
-        for f in (cam_poses_f, table_f):
+        for f in (d / "camera_poses.npy", d / "cam0_wrt_table.npy"):
             if not f.is_file():
                 raise DatasetError(f"missing {f}")
-        camera_poses = np.load(cam_poses_f)
-        cam0_wrt_table = np.load(table_f)
-        if camera_poses.shape[0] < n_views:
-            raise DatasetError(f"{cam_poses_f}: {camera_poses.shape[0]} poses for {n_views} views")
-        obj_ids, pose0 = read_annotation_xml(d / "annotations" / "0000.xml")
-        poses = np.empty((n_views, len(obj_ids), 4, 4), dtype=np.float32)
-        poses[0] = pose0
-        for v in range(1, n_views):
-            ids_v, poses_v = read_annotation_xml(d / "annotations" / f"{P.view_name(v)}.xml")
-            if len(ids_v) != len(obj_ids):
-                raise DatasetError(
-                    f"{d / 'annotations' / P.view_name(v)}.xml: {len(ids_v)} objects, view 0000 has {len(obj_ids)}"
-                )
-            poses[v] = poses_v
-        table_to_camera = np.stack(
-            [np.linalg.inv(cam0_wrt_table @ camera_poses[v]) for v in range(n_views)]
-        )
+        obj_ids, poses, table_to_camera = cached_scene_poses(d, n_views, self.index_cache_dir)
         objects = [self.get_object(i) for i in obj_ids]
         return SceneGT(scene_id, camera, obj_ids, objects, poses, table_to_camera)
+
+
+def read_scene_poses(d: Path, n_views: int) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Object ids (XML order of view 0000), (V,n,4,4) float32 object→camera poses and (V,4,4)
+    table→camera transforms of one scene's camera folder ``d`` (PROTOCOL §2, §2.2)."""
+    cam_poses_f = d / "camera_poses.npy"
+    table_f = d / "cam0_wrt_table.npy"
+    camera_poses = np.load(cam_poses_f)
+    cam0_wrt_table = np.load(table_f)
+    if camera_poses.shape[0] < n_views:
+        raise DatasetError(f"{cam_poses_f}: {camera_poses.shape[0]} poses for {n_views} views")
+    obj_ids, pose0 = read_annotation_xml(d / "annotations" / "0000.xml")
+    poses = np.empty((n_views, len(obj_ids), 4, 4), dtype=np.float32)
+    poses[0] = pose0
+    for v in range(1, n_views):
+        ids_v, poses_v = read_annotation_xml(d / "annotations" / f"{P.view_name(v)}.xml")
+        if len(ids_v) != len(obj_ids):
+            raise DatasetError(
+                f"{d / 'annotations' / P.view_name(v)}.xml: {len(ids_v)} objects, view 0000 has {len(obj_ids)}"
+            )
+        poses[v] = poses_v
+    table_to_camera = np.stack(
+        [np.linalg.inv(cam0_wrt_table @ camera_poses[v]) for v in range(n_views)]
+    )
+    return obj_ids, poses, table_to_camera
+
+
+def cached_scene_poses(d: Path, n_views: int, cache: Path | None) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """:func:`read_scene_poses` through the on-disk cache ``cache`` (``None``: read directly);
+    keyed by the pose files and the first ``n_views`` annotation files."""
+    from . import index_cache as _ic
+
+    if cache is None:
+        return read_scene_poses(d, n_views)
+    base = str(d)  # plain strings: hundreds of paths, pathlib costs more than the stat calls
+    files = [f"{base}/camera_poses.npy", f"{base}/cam0_wrt_table.npy"]
+    files += [f"{base}/annotations/{P.view_name(v)}.xml" for v in range(n_views)]
+    key = _ic.source_key(files, "scene", n_views)
+
+    def build() -> tuple[dict[str, np.ndarray], dict]:
+        ids, poses, t2c = read_scene_poses(d, n_views)
+        return {"obj_ids": np.asarray(ids, dtype=np.int64).reshape(-1), "poses": poses, "table_to_camera": t2c}, {}
+
+    name = f"{d.parent.name}-{d.name}-{n_views}"
+    arrays, _meta = _ic.load_or_build(cache, "scene", name, key, build)
+    return [int(i) for i in arrays["obj_ids"]], arrays["poses"], arrays["table_to_camera"]
+
+
+def cached_object(root: str | Path, obj_id: int, cache: Path | None) -> ObjectGT:
+    """:func:`load_object` with its dense index and model clusters built, through the on-disk
+    cache ``cache`` (``None``: built in memory, lazily as before); keyed by the model and dense
+    files. The cached object's arrays are read-only memory maps."""
+    from . import index_cache as _ic
+    from .spatial import MAX_CELLS, VoxelIndex
+
+    if cache is None:
+        return load_object(root, obj_id)
+    root = Path(root)
+    files = [root / "models" / f"{obj_id:03d}" / "nontextured.ply", root / "dense_point_clouds" / f"{obj_id:03d}.npz"]
+    key = _ic.source_key(files, "object", obj_id, P.VOXEL_SIZE, MODEL_CLUSTER_CELL, MAX_CELLS, DENSE_INDEX_CELL)
+
+    def build() -> tuple[dict[str, np.ndarray], dict]:
+        obj = load_object(root, obj_id)
+        index_arrays, scalars = obj.dense_index.to_arrays()
+        order, offsets = obj.model_clusters
+        arrays = {f"index_{k}": v for k, v in index_arrays.items()}
+        arrays.update(model=obj.model, stored=obj.stored, dense_mean=obj.dense_mean,
+                      clusters_order=order, clusters_offsets=offsets)
+        return arrays, {"index": scalars, "dense_radius": obj.dense_radius}
+
+    arrays, meta = _ic.load_or_build(cache, "object", f"{obj_id:03d}", key, build)
+    index = VoxelIndex.from_arrays({k[6:]: v for k, v in arrays.items() if k.startswith("index_")}, meta["index"])
+    obj = ObjectGT(obj_id=obj_id, model=arrays["model"], dense=index.points,
+                   dense_mean=np.array(arrays["dense_mean"], dtype=np.float64), dense_radius=float(meta["dense_radius"]),
+                   stored=arrays["stored"])
+    obj._index = index
+    obj._clusters = (arrays["clusters_order"], arrays["clusters_offsets"])
+    return obj

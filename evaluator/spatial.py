@@ -48,6 +48,34 @@ class VoxelIndex:
         self._tree: cKDTree | None = None
         self.half_diag = cell * np.sqrt(3) / 2
 
+    #: the arrays :meth:`to_arrays` stores and :meth:`from_arrays` takes back
+    _ARRAYS = ("xyz", "starts", "counts", "cell_ids", "centres", "offsets", "lo", "dims")
+
+    def to_arrays(self) -> tuple[dict[str, np.ndarray], dict]:
+        """Flat arrays and scalars (JSON-able) that rebuild this index with :meth:`from_arrays`
+        (for :mod:`evaluator.index_cache`); the CSR ``offsets`` are built here if not yet."""
+        arrays = {name: getattr(self, name) for name in self._ARRAYS if name != "offsets"}
+        arrays["offsets"] = self.offsets
+        scalars = {"cell": self.cell, "center": self.center.tolist(), "radius": self.radius}
+        return arrays, scalars
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], scalars: dict) -> "VoxelIndex":
+        """The index :meth:`to_arrays` described, on those arrays as given (e.g. read-only
+        memory maps: nothing is copied)."""
+        self = cls.__new__(cls)
+        self.xyz = arrays["xyz"]
+        self.starts, self.counts = arrays["starts"], arrays["counts"]
+        self.cell_ids, self.centres = arrays["cell_ids"], arrays["centres"]
+        self._offsets = arrays["offsets"]
+        self.lo, self.dims = arrays["lo"], arrays["dims"]
+        self.cell = float(scalars["cell"])
+        self.center = np.asarray(scalars["center"], dtype=np.float64)
+        self.radius = float(scalars["radius"])
+        self.half_diag = self.cell * np.sqrt(3) / 2
+        self._tree = None
+        return self
+
     @property
     def tree(self) -> cKDTree:
         """KD-tree over the occupied voxels' centres (built on first use; the numpy path's)."""

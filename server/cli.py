@@ -37,6 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
     ab.add_argument("--detail-level", default="per_scene", choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
+    ab.add_argument("--build-index", action="store_true",
+                    help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
 
     serve = subparsers.add_parser("serve", help="run the HTTP server (uvicorn)")
@@ -144,6 +146,12 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     except BenchmarkError as exc:
         return _err(str(exc))
     print(summary)
+    if args.build_index:
+        from evaluator.index_cache import prebuild
+
+        built = prebuild(args.root)
+        print(f"index cache {built['dir']}: {built['objects']} objects, {built['scenes']} scene/camera pose sets "
+              f"in {built['seconds']} s")
     return 0
 
 
