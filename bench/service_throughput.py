@@ -22,7 +22,10 @@ process and its pool children, sampled) is reported, and the last line printed i
 ``null`` without ``--check``).
 
 Datasets and baseline submissions are cached under ``--cache`` (default
-``/tmp/suctionboard-bench``) keyed by preset and seed.
+``/tmp/suctionboard-bench``) keyed by preset and seed. The benchmark is registered with
+``admin add-benchmark --build-index`` (the scorer's on-disk index cache, :mod:`evaluator.index_cache`,
+built before the timed part; ``SUCTIONBOARD_INDEX_CACHE`` picks its folder, e.g. for a read-only
+dataset); ``--no-build-index`` leaves it to the first scoring, inside the timed part.
 """
 
 from __future__ import annotations
@@ -152,7 +155,7 @@ class PeakRSS:
 
 
 def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout: float,
-             keep: bool) -> dict[str, Any]:
+             keep: bool, build_index: bool = True) -> dict[str, Any]:
     """Server + ``n_workers`` worker processes in a fresh temp dir; returns timings and the summary."""
     import httpx
 
@@ -167,7 +170,10 @@ def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout:
     try:
         _cli(env, "db", "upgrade")
         token = _cli(env, "admin", "create-user", "bench").strip().splitlines()[-1].strip()
-        _cli(env, "admin", "add-benchmark", "--name", "bench", "--root", str(dataset))
+        t_add = time.perf_counter()
+        _cli(env, "admin", "add-benchmark", "--name", "bench", "--root", str(dataset),
+             *(["--build-index"] if build_index else []))
+        add_s = time.perf_counter() - t_add
         server_log = open(base / "server.log", "wb")  # noqa: SIM115
         server = subprocess.Popen([sys.executable, "-m", "suctionboard.cli", "serve", "--port", str(port),
                                    "--no-upgrade"], env=env, cwd=REPO_ROOT, stdout=server_log,
@@ -201,7 +207,7 @@ def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout:
         views = n_scenes * int(json.loads((dataset / "benchmark.json").read_text())["views_per_scene"])
         return {"workers": n_workers, "wall_s": wall, "upload_s": t_uploaded - t0, "scenes": n_scenes,
                 "views": views, "views_per_s": views / wall, "scenes_per_s": n_scenes / wall,
-                "worker_peak_rss_mib": meter.mib, "server_peak_rss_mib": server_meter.mib,
+                "worker_peak_rss_mib": meter.mib, "server_peak_rss_mib": server_meter.mib, "add_benchmark_s": add_s,
                 "overall": body["results"]["splits"]["all"]["metrics"], "dir": str(base)}
     finally:
         for w in workers:
@@ -232,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="generate the dataset without images (default for --preset full)")
     p.add_argument("--baseline", default=None,
                    help="the submission's generator (default normal-std; surface-noise for eval-only datasets)")
+    p.add_argument("--no-build-index", action="store_true",
+                   help="register the benchmark without building the index cache (the first scoring builds it; "
+                        "timed). Default: add-benchmark --build-index, untimed (an already built cache is reused)")
     args = p.parse_args(argv)
 
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -246,9 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"dataset {dataset}\nsubmission {archive} ({archive.stat().st_size / 1e6:.1f} MB)\n", flush=True)
     runs = []
     for n in [int(x) for x in args.workers.split(",") if x.strip()]:
-        r = run_once(n, dataset, archive, args.camera, args.timeout, args.keep)
+        r = run_once(n, dataset, archive, args.camera, args.timeout, args.keep, not args.no_build_index)
         runs.append(r)
-        print(f"{n} worker process(es): wall {r['wall_s']:.1f} s (upload {r['upload_s']:.1f} s), "
+        print(f"{n} worker process(es): wall {r['wall_s']:.1f} s (upload {r['upload_s']:.1f} s; add-benchmark "
+              f"{r['add_benchmark_s']:.1f} s before, untimed), "
               f"{r['views']} views, {r['scenes']} scenes -> {r['views_per_s']:.2f} views/s, "
               f"{r['scenes_per_s']:.3f} scenes/s, AP {r['overall']['AP']:.6f}; peak RSS worker "
               f"{r['worker_peak_rss_mib']:.0f} MiB, server {r['server_peak_rss_mib']:.0f} MiB", flush=True)
