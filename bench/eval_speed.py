@@ -177,7 +177,8 @@ def main_dense(a) -> int:
     views = list(range(a.views))
     common = (str(data), str(dump), DENSE_CAMERA, DENSE_SCENE, views)
     build = measure("build", *common, False, target=_run_scene)
-    cached = measure("cached", *common, a.profile, target=_run_scene)
+    cached = measure("cached", *common, False, target=_run_scene)
+    profiled = measure("cached", *common, True, target=_run_scene) if a.profile else None  # apart: cProfile slows it
     nocache = measure("nocache", *common, False, target=_run_scene)
     numpy_path = measure("numpy", *common, False, target=_run_scene) if cached["compiled"] else None
     identical = bool(np.array_equal(np.array(cached["res"]), np.array(nocache["res"])))
@@ -193,7 +194,8 @@ def main_dense(a) -> int:
         "ms_per_view_incl_setup": cached["ms_wall"], "cpu_ms_per_view_incl_setup": cached["ms_cpu"],
         "setup_ms": cached["setup_ms"], "peak_rss_mib": cached["peak_rss_mib"],
         "cache_build_ms": build["setup_ms"],
-        "nocache_ms_per_view_incl_setup": nocache["ms_wall"], "nocache_setup_ms": nocache["setup_ms"],
+        "nocache_ms_per_view_incl_setup": nocache["ms_wall"], "nocache_cpu_ms_per_view_incl_setup": nocache["ms_cpu"],
+        "nocache_setup_ms": nocache["setup_ms"], "speedup_vs_nocache_cpu": nocache["ms_cpu"] / cached["ms_cpu"],
         "nocache_peak_rss_mib": nocache["peak_rss_mib"],
         "speedup_vs_nocache": nocache["ms_wall"] / cached["ms_wall"],
         "numpy_ms_per_view_incl_setup": numpy_path["ms_wall"] if numpy_path else None,
@@ -202,8 +204,8 @@ def main_dense(a) -> int:
         "speedup_vs_reference": ref["ms_wall"] / cached["ms_wall"] if ref else None,
         "identical_results": identical, "compiled_kernels": cached["compiled"], "blas_threads": a.threads,
     }
-    if a.profile and cached["profile"]:
-        print(cached["profile"], file=sys.stderr)
+    if profiled is not None:
+        print(profiled["profile"], file=sys.stderr)
     if a.json:
         print(json.dumps(report))
         return 0
@@ -211,7 +213,8 @@ def main_dense(a) -> int:
     print(f"cached indexes     : {cached['ms_wall']:8.2f} ms/view incl. setup ({cached['ms_cpu']:.2f} CPU); "
           f"setup {cached['setup_ms']:.1f} ms; peak RSS {cached['peak_rss_mib']:.0f} MiB "
           f"(cache built once in {build['setup_ms']:.0f} ms)")
-    print(f"no cache (before)  : {nocache['ms_wall']:8.2f} ms/view incl. setup; setup {nocache['setup_ms']:.1f} ms; "
+    print(f"no cache (before)  : {nocache['ms_wall']:8.2f} ms/view incl. setup ({nocache['ms_cpu']:.2f} CPU); "
+          f"setup {nocache['setup_ms']:.1f} ms; "
           f"peak RSS {nocache['peak_rss_mib']:.0f} MiB  -> {report['speedup_vs_nocache']:.2f}x")
     if numpy_path:
         print(f"numpy path         : {numpy_path['ms_wall']:8.2f} ms/view incl. setup -> "
