@@ -214,21 +214,26 @@ def _drop_stale(directory: Path, kind: str, name: str, keep: str) -> None:
 
 def prebuild(dataset_root: str | Path, setting: str | Path | bool | None = None) -> dict:
     """Build every entry of a benchmark now (each object of its test scenes, each test scene's
-    poses for each camera) instead of on first use; returns counts, the folder and the seconds."""
+    poses for each camera) instead of on first use; returns counts, the folder and the seconds.
+    A scene that cannot be read is counted in ``unreadable`` (its scoring will report it)."""
     import time
 
-    from .dataset import Dataset
+    from .dataset import Dataset, DatasetError
 
     t0 = time.perf_counter()
     ds = Dataset(dataset_root, index_cache=setting, cache_bytes=0)  # keep nothing in memory
     if ds.index_cache_dir is None:
-        return {"dir": None, "objects": 0, "scenes": 0, "seconds": 0.0}
+        return {"dir": None, "objects": 0, "scenes": 0, "unreadable": 0, "seconds": 0.0}
     objects: set[int] = set()
-    scenes = 0
+    scenes = unreadable = 0
     for scene in ds.manifest.test_scenes():
         for camera in ds.manifest.cameras:
             if ds.scene_path(scene, camera).is_dir():
-                objects.update(ds.load_scene(scene, camera).obj_ids)
+                try:
+                    objects.update(ds.load_scene(scene, camera).obj_ids)
+                except DatasetError:
+                    unreadable += 1
+                    continue
                 scenes += 1
-    return {"dir": str(ds.index_cache_dir), "objects": len(objects), "scenes": scenes,
+    return {"dir": str(ds.index_cache_dir), "objects": len(objects), "scenes": scenes, "unreadable": unreadable,
             "seconds": round(time.perf_counter() - t0, 2)}

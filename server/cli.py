@@ -151,7 +151,7 @@ def _add_benchmark(args: argparse.Namespace) -> int:
 
         built = prebuild(args.root)
         print(f"index cache {built['dir']}: {built['objects']} objects, {built['scenes']} scene/camera pose sets "
-              f"in {built['seconds']} s")
+              f"in {built['seconds']} s" + (f"; {built['unreadable']} scene(s) unreadable" if built["unreadable"] else ""))
     return 0
 
 

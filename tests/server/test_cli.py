@@ -73,3 +73,23 @@ def test_serve_is_registered() -> None:
 
     args = build_parser().parse_args(["serve", "--port", "8123", "--workers", "2"])
     assert (args.host, args.port, args.workers) == ("127.0.0.1", 8123, 2)
+
+
+def test_add_benchmark_build_index(cli_env: str, golden_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """``--build-index`` builds the scorer's index cache at registration (every object and every
+    test scene's poses); without it nothing is built."""
+    from evaluator import index_cache
+    from tests.golden import store
+
+    case = next(c for c in store.cases() if c.case == "tiny" and c.name == "clean")
+    ds, _sub = store.renumbered_view_subset(golden_dir, case, tmp_path / "in")
+    monkeypatch.setenv(index_cache.ENV, str(tmp_path / "ic"))
+    assert main(["db", "upgrade"]) == 0
+    assert main(["admin", "add-benchmark", "--name", "plain", "--root", str(ds)]) == 0
+    assert not (tmp_path / "ic").exists() or not any((tmp_path / "ic").iterdir())
+    assert main(["admin", "add-benchmark", "--name", "g", "--root", str(ds), "--build-index"]) == 0
+    out = capsys.readouterr().out
+    assert f"index cache {tmp_path / 'ic'}" in out and "unreadable" not in out
+    names = [p.name for p in (tmp_path / "ic").iterdir()]
+    assert any(n.startswith("object-") for n in names) and any(n.startswith("scene-") for n in names)
