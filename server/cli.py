@@ -37,6 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
     ab.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
+    ab.add_argument("--build-index", action="store_true",
+                    help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
     bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (new token on the last line), "
                                             "register a benchmark unless it is; safe to repeat")
@@ -148,6 +150,12 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     except BenchmarkError as exc:
         return _err(str(exc))
     print(summary)
+    if args.build_index:
+        from evaluator.index_cache import prebuild
+
+        built = prebuild(args.root)
+        print(f"index cache {built['dir']}: {built['objects']} objects, {built['scenes']} scene/camera pose sets "
+              f"in {built['seconds']} s" + (f"; {built['unreadable']} scene(s) unreadable" if built["unreadable"] else ""))
     return 0
 
 
