@@ -224,7 +224,7 @@ def test_cli_eval_with_and_without_cache(golden_dir, tmp_path, monkeypatch, caps
     assert main(args) == 0
     on = json.loads(capsys.readouterr().out)
     assert _entries(ds / index_cache.DIR_NAME) and _entries(ds / index_cache.DIR_NAME, "scene")
-    assert on["overall"] == off["overall"] and on["per_scene"] == off["per_scene"]
+    assert on["splits"] == off["splits"] and on["scenes"] == off["scenes"] and on["scenes"]
 
 
 def test_prebuild_builds_every_entry(dataset, tmp_path):
