@@ -18,10 +18,16 @@ from typing import Any
 
 import numpy as np
 
+from evaluator.jsonsafe import json_safe
 from server.queue import VIEW_TASK
 from server.settings import Settings, get_settings
-from server.submissions import json_safe
-from server.view_cache import CACHE_VERSION, OutcomeKey, note_entry, view_cache_dir, write_cached
+from server.view_cache import (
+    CACHE_VERSION,
+    OutcomeKey,
+    note_entry,
+    view_cache_dir,
+    write_cached,
+)
 from worker.app import app
 
 log = logging.getLogger(__name__)
@@ -95,10 +101,10 @@ def compute_outcomes(root: Path, scene_id: int, camera: str, view: int, rows: np
 
 def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | None:
     """Compute and cache one view's outcomes; None when the submission is not (or no longer) finished."""
-    from evaluator.submission import SubmissionError, open_submission, view_member
-    from evaluator.validate import check_rows
     from sqlalchemy import select
 
+    from evaluator.submission import SubmissionError, open_submission, view_member
+    from evaluator.validate import check_rows
     from server.db import session_scope
     from server.models import Benchmark, Submission
 
