@@ -17,7 +17,6 @@ import gzip
 import hashlib
 import io
 import json
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from typing import Any
 from sqlalchemy import ColumnElement, and_, func, select
 from sqlalchemy.orm import Session
 
+from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
 from server import pins
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
@@ -54,19 +54,10 @@ class Rendered:
     gzip_body: bytes | None = None  # compressed once, served to clients sending Accept-Encoding: gzip
 
 
-def _finite(value: Any) -> float | None:
-    """``value`` as a finite float, else None (NaN, ±inf, missing, not a number): JSON null / an empty CSV cell."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, name: str) -> dict[str, Any]:
     interval = (ci or {}).get(name)
-    return {"value": _finite(metrics.get(name)),
-            "ci": None if not interval else [_finite(interval[0]), _finite(interval[-1])]}
+    return {"value": finite_or_none(metrics.get(name)),
+            "ci": None if not interval else [finite_or_none(interval[0]), finite_or_none(interval[-1])]}
 
 
 #: the rule of a board, in one sentence (the page and the JSON state it)
@@ -97,7 +88,7 @@ def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[in
     )
     best: dict[tuple[int, str], tuple[tuple[Any, ...], int, bool]] = {}
     for sid, owner_id, method, submitted, pinned_at, metrics in session.execute(q):
-        ap = _finite((metrics or {}).get("AP"))
+        ap = finite_or_none((metrics or {}).get("AP"))
         if pinned_at is not None:  # any pin beats every unpinned one; the latest pin wins
             preference: tuple[Any, ...] = (1, pinned_at.timestamp(), sid)
         else:  # higher AP, then earlier submission
@@ -115,7 +106,7 @@ def _sort_value(row: dict[str, Any], sort: str, split: str) -> Any:
         return row["submitted_at"]
     if sort == "method_name":
         return row["method_name"].strip().lower()
-    return _finite(row["_raw"].get(split, {}).get(sort))
+    return finite_or_none(row["_raw"].get(split, {}).get(sort))
 
 
 def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str) -> list[dict[str, Any]]:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluator.jsonsafe import nan_for_null
 from server.settings import Settings
 
 #: bump when the cached JSON changes shape (2: the worker stores each row's ``outcome``)
@@ -73,11 +74,10 @@ def scored_from_cache(entry: dict[str, Any]) -> dict[str, np.ndarray] | None:
     sc = entry.get("scored")
     if not sc:
         return None
-    nan = float("nan")
     return {
         "rows": np.asarray(sc["rows"], dtype=np.float64).reshape(-1, 7),
-        "seal": np.asarray([nan if v is None else v for v in sc["seal"]], dtype=np.float64),
-        "wrench": np.asarray([nan if v is None else v for v in sc["wrench"]], dtype=np.float64),
+        "seal": np.asarray(nan_for_null(list(sc["seal"])), dtype=np.float64),
+        "wrench": np.asarray(nan_for_null(list(sc["wrench"])), dtype=np.float64),
         "collision": np.asarray(sc["collision"], dtype=bool),
         "outcome": np.asarray([str(x) for x in sc["outcome"]], dtype=object),
     }

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from evaluator import protocol as P
+from evaluator.jsonsafe import nan_for_null
 
 API = "/api/v1"
 
@@ -22,11 +23,6 @@ class ClientError(RuntimeError):
     def __init__(self, message: str, status: int | None = None) -> None:
         super().__init__(message)
         self.status = status
-
-
-def _num(value) -> float:
-    """A metric from JSON (``null`` for non-finite values) as a float."""
-    return float("nan") if value is None else float(value)
 
 
 def _client(server: str, token: str | None):
@@ -158,7 +154,7 @@ def print_results(sub: dict) -> None:
     print(f"{'split':<14}" + "".join(f"{n:>13}" for n in names))
     for split, r in splits.items():
         m = r.get("metrics") or {}
-        print(f"{split:<14}" + "".join(f"{100 * _num(m.get(n)):>13.2f}" for n in names))
+        print(f"{split:<14}" + "".join(f"{100 * nan_for_null(m.get(n)):>13.2f}" for n in names))
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
@@ -311,7 +307,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     print(f"{'#':>3} {'method':<28}" + "".join(f"{n:>13}" for n in names))
     for r in rows:
         m = (r.get("splits") or {}).get(split) or {}
-        vals = "".join(f"{100 * _num((m.get(n) or {}).get('value')):>13.2f}" for n in names)
+        vals = "".join(f"{100 * nan_for_null((m.get(n) or {}).get('value')):>13.2f}" for n in names)
         flag = " (baseline)" if r.get("is_baseline") else ""
         print(f"{r.get('rank', ''):>3} {(r.get('method_name', '') + flag)[:28]:<28}{vals}")
     return 0

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluator.jsonsafe import json_safe
+from evaluator.jsonsafe import finite_or_none, json_safe
 from evaluator.protocol import COL_DIR, COL_POINT, COL_SCORE, view_name
 from web.pointcloud import sample_point_map
 
@@ -69,10 +69,6 @@ def _round(a: np.ndarray, digits: int = 4) -> list[float]:
     return [float(x) for x in np.round(np.asarray(a, dtype=np.float64).reshape(-1), digits)]
 
 
-def _finite_or_none(x: float) -> float | None:
-    return json_safe(float(x))
-
-
 def suction_entries(rows: np.ndarray, top: int, scored: dict[str, np.ndarray] | None) -> list[dict[str, Any]]:
     """Top ``top`` suctions by score, descending (stable), with outcomes when ``scored`` is given.
 
@@ -98,8 +94,8 @@ def suction_entries(rows: np.ndarray, top: int, scored: dict[str, np.ndarray] | 
         }
         if scored is not None:
             entry.update(
-                seal=_finite_or_none(scored["seal"][i]),
-                wrench=_finite_or_none(scored["wrench"][i]),
+                seal=finite_or_none(scored["seal"][i]),
+                wrench=finite_or_none(scored["wrench"][i]),
                 collided=bool(scored["collision"][i]),
                 outcome=str(scored["outcome"][i]),
             )
