@@ -18,7 +18,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from server.models import DETAIL_LEVELS, ApiToken, Benchmark, Submission, User
+from server.models import (
+    DETAIL_LEVELS, FULL_DETAIL, PER_SCENE_DETAIL, ApiToken, Benchmark, Submission, User, detail_at_least,
+)
 
 
 def is_owner(sub: Submission, user: User | None) -> bool:
@@ -42,7 +44,7 @@ def can_see_report(sub: Submission, user: User | None) -> bool:
 def can_see_scenes(benchmark: Benchmark, user: User | None) -> bool:
     if user is not None and user.is_admin:
         return True
-    return benchmark.detail_level in ("per_scene", "full")
+    return detail_at_least(benchmark.detail_level, PER_SCENE_DETAIL)
 
 
 ADMIN_FIELDS = frozenset({"is_baseline", "hidden"})
@@ -104,7 +106,7 @@ def may_inspect_scene(benchmark: BenchmarkInfo, scene_id: int, viewer: Viewer | 
         return True
     if split_of(benchmark, scene_id) == "train":
         return True
-    return benchmark.detail_level == "full"
+    return benchmark.detail_level == FULL_DETAIL
 
 
 __all__ = [

@@ -28,17 +28,30 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
-#: submission states, in lifecycle order
-STATUSES: tuple[str, ...] = ("uploaded", "validating", "queued", "running", "finished", "failed", "cancelled")
+from evaluator.protocol import TEST_SPLITS
+from evaluator.results import ALL_SPLIT
+
+#: submission states, in lifecycle order (the API schemas use ``Status``)
+Status = Literal["uploaded", "validating", "queued", "running", "finished", "failed", "cancelled"]
+STATUSES: tuple[str, ...] = get_args(Status)
 TERMINAL_STATUSES: frozenset[str] = frozenset({"finished", "failed", "cancelled"})
 ACTIVE_STATUSES: frozenset[str] = frozenset({"uploaded", "validating", "queued", "running"})
 #: how much of a benchmark's per-scene results is public (the one definition: the API schemas,
 #: the admin CLI, registration and the access rules use these names)
 DetailLevel = Literal["none", "per_scene", "full"]
 DETAIL_LEVELS: tuple[str, ...] = get_args(DetailLevel)
-DEFAULT_DETAIL_LEVEL: DetailLevel = "per_scene"
+#: the least level that shows per-scene metrics, and the one that also shows per-suction outcomes
+PER_SCENE_DETAIL: DetailLevel = "per_scene"
+FULL_DETAIL: DetailLevel = "full"
+DEFAULT_DETAIL_LEVEL: DetailLevel = PER_SCENE_DETAIL
 #: per-split result rows: "all" (the overall test AP) plus each test split
-RESULT_SPLITS: tuple[str, ...] = ("all", "test_seen", "test_similar", "test_novel")
+RESULT_SPLITS: tuple[str, ...] = (ALL_SPLIT, *TEST_SPLITS)
+
+
+def detail_at_least(level: str, least: DetailLevel) -> bool:
+    """Does detail level ``level`` show at least what ``least`` shows (:data:`DETAIL_LEVELS` is
+    ordered none < per_scene < full)? An unknown level shows nothing."""
+    return level in DETAIL_LEVELS and DETAIL_LEVELS.index(level) >= DETAIL_LEVELS.index(least)
 
 
 def utcnow() -> dt.datetime:
@@ -290,7 +303,8 @@ class SceneAttempt(Base):
 
 
 __all__ = [
-    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "DEFAULT_DETAIL_LEVEL", "DETAIL_LEVELS", "DetailLevel",
-    "RESULT_SPLITS", "STATUSES", "SceneAttempt", "SceneResult", "SplitResult", "Submission", "SubmissionEvent",
-    "TERMINAL_STATUSES", "UTCDateTime", "User", "VALIDATION_STEP", "WebSession", "utcnow",
+    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "DEFAULT_DETAIL_LEVEL",
+    "DETAIL_LEVELS", "DetailLevel", "FULL_DETAIL", "PER_SCENE_DETAIL", "RESULT_SPLITS", "STATUSES", "SceneAttempt",
+    "SceneResult", "SplitResult", "Status", "Submission", "SubmissionEvent", "TERMINAL_STATUSES", "UTCDateTime", "User",
+    "VALIDATION_STEP", "WebSession", "detail_at_least", "utcnow",
 ]

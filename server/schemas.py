@@ -8,9 +8,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from evaluator.results import Results
-from server.models import DEFAULT_DETAIL_LEVEL, DetailLevel
-
-Status = Literal["uploaded", "validating", "queued", "running", "finished", "failed", "cancelled"]
+from server.models import DEFAULT_DETAIL_LEVEL, DetailLevel, Status
 
 
 def check_url(value: str | None) -> str | None:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from evaluator.protocol import OUTCOMES
 from tests.security import hostile as H
 from tests.security.stack import Stack
 
@@ -365,8 +366,7 @@ def test_view3d_outcomes_come_from_the_worker(case: Stack, finished: dict[str, i
     from tests.fixtures.services import wait_for
 
     d = wait_for(ready, 90, 0.5, "the worker's outcomes")
-    assert d["suctions"] and {s["outcome"] for s in d["suctions"]} <= {
-        "success", "below_threshold", "wrench_failed", "seal_failed", "collided"}
+    assert d["suctions"] and {s["outcome"] for s in d["suctions"]} <= set(OUTCOMES)
 
 
 def test_view3d_anonymous_requests_are_rate_limited(case: Stack) -> None:
