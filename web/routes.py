@@ -19,7 +19,6 @@ from fastapi.templating import Jinja2Templates
 
 from evaluator.protocol import DEFAULT_MAX_ROWS, PAPER_METRICS, THRESHOLDS
 from server.leaderboard import RULE as LEADERBOARD_RULE, SORT_FIELDS as LEADERBOARD_SORTS
-from server.models import RESULT_SPLITS
 from web.access import may_inspect_scene, split_of
 from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
@@ -101,8 +100,7 @@ def _leaderboard(request: Request, title: str, benchmark: str) -> HTMLResponse:
     return _page(request, "leaderboard.html", title, benchmark=benchmark, nav="leaderboard",
                  metrics=[metric_label(m) for m in PAPER_METRICS], thresholds=[f"{t:g}" for t in THRESHOLDS],
                  rule=LEADERBOARD_RULE,
-                 lb_config={"metrics": list(PAPER_METRICS), "sorts": list(LEADERBOARD_SORTS),
-                            "splits": list(RESULT_SPLITS)})
+                 lb_config={"sorts": list(LEADERBOARD_SORTS)})
 
 
 @router.get("/", response_class=HTMLResponse)

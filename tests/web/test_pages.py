@@ -131,9 +131,10 @@ def test_submission_page_live_progress_and_plots(site, page) -> None:  # type: i
     assert page.locator("#res-table tbody tr").count() == 4
     assert page.locator("#inspect-links").is_hidden()  # detail level per_scene: no 3-D view of test scenes
     # the facts the scripts use come from Python, as window.SB
-    facts = page.evaluate("[window.SB === SB, SB.metrics, SB.thresholds, SB.terminal, SB.paperMetrics, SB.THRESHOLDS]")
+    facts = page.evaluate("[window.SB === SB, SB.metrics, SB.thresholds, SB.terminal, SB.paperMetrics, "
+                          "SB.failures.map((f) => f[0]), 'THRESHOLDS' in SB, 'TERMINAL' in SB, 'PAPER_METRICS' in SB]")
     assert facts == [True, list(P.METRIC_NAMES), list(P.THRESHOLDS), ["finished", "failed", "cancelled"],
-                     list(P.PAPER_METRICS), list(P.THRESHOLDS)]
+                     list(P.PAPER_METRICS), [*reversed(P.OUTCOMES), P.NO_SUCTION], False, False, False]
     assert f"threshold {P.THRESHOLDS[0]}" in page.locator("#plot-fail").locator("xpath=..").inner_text()
     screenshot(page, "submission-finished")
     # split tab filters the per-scene bars

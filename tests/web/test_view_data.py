@@ -221,8 +221,8 @@ def test_submission_suctions_scored_like_the_evaluator(client: TestClient, tiny_
 
 
 def test_the_pages_use_the_protocol_outcome_names() -> None:
-    """The scripts' colour and label tables name exactly ``evaluator.protocol.OUTCOMES`` (+ the
-    ``missing`` count of the failure table): a renamed outcome cannot silently lose its colour."""
+    """The scripts' colour tables name exactly ``evaluator.protocol.OUTCOMES`` (+ the ``missing``
+    count of the failure table): a renamed outcome cannot silently lose its colour."""
     import re
 
     from evaluator.protocol import NO_SUCTION
@@ -233,6 +233,17 @@ def test_the_pages_use_the_protocol_outcome_names() -> None:
     assert colours is not None
     assert set(re.findall(r"(\w+)\s*:", colours.group(1))) == set(OUTCOMES)
     submission = (static / "submission.js").read_text()
-    failures = re.search(r"FAILURES\s*=\s*\[(.*?)\];", submission, re.S)
-    assert failures is not None
-    assert set(re.findall(r'\[\s*"(\w+)"\s*,', failures.group(1))) == set(OUTCOMES) | {NO_SUCTION}
+    colours = re.search(r"FAIL_COLORS\s*=\s*\{(.*?)\}", submission, re.S)
+    assert colours is not None
+    assert set(re.findall(r"(\w+)\s*:", colours.group(1))) == set(OUTCOMES) | {NO_SUCTION}
+    assert "FAILURES = [" not in submission  # the labels come from Python (window.SB.failures)
+
+
+def test_the_failure_labels_served_to_the_pages() -> None:
+    from web.constants import page_constants
+
+    facts = page_constants()
+    assert facts["failures"] == [["collided", "collided"], ["seal_failed", "seal failed"],
+                                 ["wrench_failed", "wrench failed"], ["below_threshold", "below threshold"],
+                                 ["success", "success"], ["missing", "no suction"]]
+    assert facts["resultSplits"] == ["all", "test_seen", "test_similar", "test_novel"]

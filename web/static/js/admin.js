@@ -2,7 +2,7 @@
    (cookie session + X-CSRF-Token; a token pasted on other pages is not used here). */
 "use strict";
 (() => {
-  const { el, dateTime, TERMINAL } = SB;
+  const { el, dateTime, terminal } = SB;
   const $ = (id) => document.getElementById(id);
   const say = (msg, isError) => { $("admin-status").textContent = msg; $("admin-status").classList.toggle("error", !!isError); };
   const call = (path, opts = {}) => SB.request(SB.API + path, Object.assign({}, opts, {
@@ -61,7 +61,7 @@
         el("td", { class: "actions" },
           button(s.hidden ? "Unhide" : "Hide", "hide", patch(s.hidden ? "Unhide" : "Hide", { hidden: !s.hidden })),
           button(s.is_baseline ? "Unmark baseline" : "Mark baseline", "baseline", patch("Baseline flag of", { is_baseline: !s.is_baseline })),
-          TERMINAL.includes(s.status) ? button("Rerun", "rerun", post("Rerun", "rerun")) : button("Cancel", "cancel", post("Cancel", "cancel"))));
+          terminal.includes(s.status) ? button("Rerun", "rerun", post("Rerun", "rerun")) : button("Cancel", "cancel", post("Cancel", "cancel"))));
     }));
   }
 

@@ -6,10 +6,9 @@ var SB = (() => {
   const API = document.body.dataset.api || "/api/v1";
   /** Protocol and state facts rendered by the server (web/constants.py: evaluator.protocol,
    *  server.models) into base.html's #sb-constants block: metrics, paperMetrics, thresholds, topK,
-   *  statuses, terminal, allSplit, testSplits, protocolId. Nothing here repeats them. */
+   *  statuses, terminal, allSplit, testSplits, resultSplits, failures, protocolId. Nothing here
+   *  repeats them. */
   const FACTS = JSON.parse((document.getElementById("sb-constants") || {}).textContent || "{}");
-  // the older names, still read by leaderboard.js
-  const PAPER_METRICS = FACTS.paperMetrics, THRESHOLDS = FACTS.thresholds, TERMINAL = FACTS.terminal;
 
   function token() { try { return localStorage.getItem(TOKEN_KEY) || ""; } catch (e) { return ""; } }
   function setToken(t) {
@@ -128,7 +127,7 @@ var SB = (() => {
   }
   document.addEventListener("DOMContentLoaded", showTokenState);
 
-  return { ...FACTS, API, PAPER_METRICS, THRESHOLDS, TERMINAL, ApiError, token, setToken, authHeaders, csrf, csrfHeaders,
+  return { ...FACTS, API, ApiError, token, setToken, authHeaders, csrf, csrfHeaders,
     user, isAdmin, signedIn, presessionCsrf, logout, api, request, el,
     listOf, isNum, pct, date, dateTime, safeUrl, param, benchmarks, fillBenchmarkSelect, wireTokenForm };
 })();

@@ -3,13 +3,14 @@
    the page only asks for an order and shows the server's rows and ranks as they come. */
 "use strict";
 (() => {
-  const { el, api, pct, date, safeUrl } = SB;
-  // columns, sort fields and splits come from Python (web/routes.py renders them into the page)
+  // the columns (paper metrics) and splits are window.SB's facts (web/constants.py); the sort
+  // fields are this page's (web/routes.py renders them into #lb-config)
+  const { el, api, pct, date, safeUrl, paperMetrics, resultSplits, allSplit } = SB;
   const CONFIG = JSON.parse(document.getElementById("lb-config").textContent);
   const q = new URLSearchParams(location.search);
   const wanted = (value, allowed, fallback) => (allowed.includes(value) ? value : fallback);
   const state = {
-    benchmark: "", camera: q.get("camera") || "realsense", split: wanted(q.get("split"), CONFIG.splits, "all"),
+    benchmark: "", camera: q.get("camera") || "realsense", split: wanted(q.get("split"), resultSplits, allSplit),
     sort: wanted(q.get("sort"), CONFIG.sorts, "AP"), order: q.get("order") === "asc" ? "asc" : "desc", rows: [],
   };
   const $ = (id) => document.getElementById(id);
@@ -67,7 +68,7 @@
     body.replaceChildren(...rows.map((row) => {
       const tr = el("tr", { class: row.is_baseline ? "baseline" : "", dataset: { submission: row.submission_id } },
         el("td", { class: "rank" }, String(row.rank)), methodCell(row));
-      for (const name of CONFIG.metrics) {
+      for (const name of paperMetrics) {
         const c = cell(row, state.split, name);
         tr.append(el("td", { class: "num", dataset: { metric: name, value: c.value === null ? "" : c.value } }, pct(c.value),
           c.ci ? el("span", { class: "ci", title: "95% bootstrap CI" }, `[${pct(c.ci[0])}, ${pct(c.ci[1])}]`) : null));
@@ -75,7 +76,7 @@
       tr.append(el("td", {}, date(row.submitted_at)), el("td", {}, el("code", {}, row.evaluator_version || "–")));
       return tr;
     }));
-    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: CONFIG.metrics.length + 4, class: "muted" }, "No finished public submissions yet.")));
+    if (!rows.length) body.append(el("tr", {}, el("td", { colspan: paperMetrics.length + 4, class: "muted" }, "No finished public submissions yet.")));
   }
 
   let latest = 0;  // only the answer to the latest request is shown (clicks may overtake each other)
@@ -89,7 +90,7 @@
       if (mine !== latest) return;
       state.rows = body.rows;
       render();
-      status(`${state.rows.length} method${state.rows.length === 1 ? "" : "s"} · ${state.camera} · ${state.split === "all" ? "all test scenes" : state.split}`);
+      status(`${state.rows.length} method${state.rows.length === 1 ? "" : "s"} · ${state.camera} · ${state.split === allSplit ? "all test scenes" : state.split}`);
     } catch (e) {
       if (mine !== latest) return;
       state.rows = []; render();

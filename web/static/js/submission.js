@@ -2,13 +2,14 @@
 "use strict";
 (() => {
   // facts from Python (web/constants.py); results in the one layout of evaluator.results.Results
-  const { el, api, pct, dateTime, isNum, safeUrl, thresholds, terminal, paperMetrics, topK, allSplit, testSplits } = SB;
+  const { el, api, pct, dateTime, isNum, safeUrl, thresholds, terminal, paperMetrics, topK, allSplit, testSplits,
+    failures: FAILURES } = SB;
   const $ = (id) => document.getElementById(id);
   const id = $("status-card").dataset.submission;
   const POLL_MS = 1000;
-  const FAILURES = [["collided", "collided"], ["seal_failed", "seal failed"], ["wrench_failed", "wrench failed"],
-    ["below_threshold", "below threshold"], ["success", "success"], ["missing", "no suction"]];
-  const FAIL_COLORS = ["#d62728", "#ff7f0e", "#9467bd", "#8c8c8c", "#2ca02c", "#c7c7c7"];
+  // FAILURES ([name, label], worst first) come from Python; their colours are this page's
+  const FAIL_COLORS = { collided: "#d62728", seal_failed: "#ff7f0e", wrench_failed: "#9467bd",
+    below_threshold: "#8c8c8c", success: "#2ca02c", missing: "#c7c7c7" };
   const SPLIT_COLORS = { test_seen: "#1f77b4", test_similar: "#2ca02c", test_novel: "#ff7f0e" };
   let selectedSplit = null, last = null, timer = null;
 
@@ -99,7 +100,7 @@
         { name: "top-1", values: thresholds.map((t) => metrics[`AP_top1_${t}`]) }] });
     const fails = cur.failures || {};
     // "missing" (top-50 slots a view had no kept suction for) only when the evaluator reports some
-    const shownFail = FAILURES.map((f, i) => [f, FAIL_COLORS[i]]).filter(([f]) => f[0] !== "missing" || fails.missing > 0);
+    const shownFail = FAILURES.map((f) => [f, FAIL_COLORS[f[0]] || "#444"]).filter(([f]) => f[0] !== "missing" || fails.missing > 0);
     const counts = shownFail.map(([f]) => (isNum(fails[f[0]]) ? fails[f[0]] : 0));
     const total = counts.reduce((a, b) => a + b, 0);
     if (total > 0) SBPlot.bars($("plot-fail"), { title: "failure causes", labels: shownFail.map(([f]) => f[1]),
