@@ -13,12 +13,14 @@ within the TTL; changes made through the API clear the cache at once.
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import gzip
 import hashlib
 import io
 import json
 import threading
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +29,7 @@ from sqlalchemy.orm import Session
 
 from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
+from evaluator.results import ALL_SPLIT
 from server import pins
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
 
@@ -72,22 +75,22 @@ def _eligible(benchmark: Benchmark, camera: str) -> ColumnElement[bool]:
                 Submission.is_public.is_(True), Submission.hidden.is_(False))
 
 
-def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[int, bool]:
+#: one eligible submission as :func:`pick_shown` reads it: (id, owner id, method name, submitted
+#: at, pinned at or None, its metrics on split ``all`` or None)
+Candidate = tuple[int, int, str, dt.datetime, dt.datetime | None, Mapping[str, Any] | None]
+
+
+def pick_shown(candidates: Iterable[Candidate]) -> dict[int, bool]:
     """The submission each method shows, independent of any sort: ``{submission id: shown because pinned}``.
 
-    A method's row is its pinned submission (the most recently pinned one if a rename brought two
-    pins together), else its best ``AP`` on split ``all``; on equal AP the earlier submission
-    (``submitted_at``, then lower id) wins, and a submission without a finite AP loses to any with one.
+    A method (:func:`server.pins.method_key`) shows its pinned submission (the most recently pinned
+    one if a rename brought two pins together), else its best ``AP`` on split ``all``; on equal AP
+    the earlier submission (``submitted_at``, then lower id) wins, and a submission without a
+    finite AP loses to any with one. Pure: the server (:func:`choose_shown`) and the web tests'
+    fake API use it.
     """
-    q = (
-        select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
-               Submission.pinned_at, SplitResult.metrics)
-        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run,
-                                     SplitResult.split == "all"))
-        .where(_eligible(benchmark, camera))
-    )
     best: dict[tuple[int, str], tuple[tuple[Any, ...], int, bool]] = {}
-    for sid, owner_id, method, submitted, pinned_at, metrics in session.execute(q):
+    for sid, owner_id, method, submitted, pinned_at, metrics in candidates:
         ap = finite_or_none((metrics or {}).get("AP"))
         if pinned_at is not None:  # any pin beats every unpinned one; the latest pin wins
             preference: tuple[Any, ...] = (1, pinned_at.timestamp(), sid)
@@ -98,6 +101,18 @@ def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[in
         if cur is None or preference > cur[0]:
             best[key] = (preference, sid, pinned_at is not None)
     return {sid: pinned for _, sid, pinned in best.values()}
+
+
+def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[int, bool]:
+    """:func:`pick_shown` over the board's eligible submissions (finished, public, not hidden)."""
+    q = (
+        select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
+               Submission.pinned_at, SplitResult.metrics)
+        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run,
+                                     SplitResult.split == ALL_SPLIT))
+        .where(_eligible(benchmark, camera))
+    )
+    return pick_shown(tuple(row) for row in session.execute(q))  # type: ignore[misc]
 
 
 def _sort_value(row: dict[str, Any], sort: str, split: str) -> Any:

@@ -8,6 +8,7 @@ Submissions advance one state per poll (uploaded → validating → queued → r
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import io
 import threading
 from dataclasses import dataclass, field
@@ -20,7 +21,8 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS, TEST_SPLITS, THRESHOLDS
-from evaluator.results import Results
+from evaluator.results import ALL_SPLIT, Results
+from server.leaderboard import order_and_rank, pick_shown
 from web.access import BenchmarkInfo, SubmissionInfo, Viewer
 from tests.web.png_writer import write_png
 from web.lookup import InvalidToken, get_lookup
@@ -163,24 +165,35 @@ class FakeApi:
         return out
 
     def leaderboard_rows(self, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
+        """The board by the server's own rule: which submission each method shows
+        (``server.leaderboard.pick_shown``) and the order and ranks (``order_and_rank``)."""
+        finished = {sub.id: sub for sub in self.subs.values()
+                    if sub.camera == camera and self.current(sub) == "finished"}
+        blocks = {sid: self.submission_json(sub)["results"]["splits"] for sid, sub in finished.items()}
+        owner_ids = {name: i for i, name in enumerate(sorted({sub.owner for sub in self.subs.values()}), start=1)}
+        shown = pick_shown(
+            (sid, owner_ids[sub.owner], sub.method_name, _when(sub.submitted_at), None,
+             blocks[sid][ALL_SPLIT]["metrics"]) for sid, sub in finished.items())
         rows = []
-        for sub in self.subs.values():
-            if sub.camera != camera or self.current(sub) != "finished":
-                continue
-            blk = self.submission_json(sub)["results"]["splits"]
-            per_split = {}
-            for name, b in blk.items():
-                per_split[name] = {m: {"value": b["metrics"][m], "ci": b["ci"][m]} for m in PAPER_METRICS}
+        for sid, pinned in shown.items():
+            sub, blk = finished[sid], blocks[sid]
             rows.append({
                 "submission_id": sub.id, "method_name": sub.method_name, "owner": sub.owner,
                 "paper_url": sub.paper_url, "code_url": sub.code_url, "is_baseline": sub.is_baseline,
-                "submitted_at": sub.submitted_at, "evaluator_version": "0.1.0", "splits": per_split,
+                "pinned": pinned, "submitted_at": sub.submitted_at, "evaluator_version": "0.1.0",
+                "splits": {name: {m: {"value": b["metrics"][m], "ci": b["ci"][m]} for m in PAPER_METRICS}
+                           for name, b in blk.items()},
+                "_raw": {name: b["metrics"] for name, b in blk.items()},
             })
-        key = sort if sort in PAPER_METRICS else "AP"
-        rows.sort(key=lambda r: r["splits"][split][key]["value"], reverse=order != "asc")
-        for i, r in enumerate(rows, start=1):
-            r["rank"] = i
-        return rows
+        ranked = order_and_rank(rows, sort, split, order)
+        for row in ranked:
+            row.pop("_raw")
+        return ranked
+
+
+def _when(text: str) -> dt.datetime:
+    """A fake ``submitted_at`` (``...Z``) as an aware datetime."""
+    return dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
 
 
 def build_app(state: FakeApi, lookup: Any = None) -> FastAPI:
