@@ -13,20 +13,23 @@ within the TTL; changes made through the API clear the cache at once.
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import gzip
 import hashlib
 import io
 import json
-import math
 import threading
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import ColumnElement, and_, func, select
 from sqlalchemy.orm import Session
 
+from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
+from evaluator.results import ALL_SPLIT
 from server import pins
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
 
@@ -54,19 +57,10 @@ class Rendered:
     gzip_body: bytes | None = None  # compressed once, served to clients sending Accept-Encoding: gzip
 
 
-def _finite(value: Any) -> float | None:
-    """``value`` as a finite float, else None (NaN, ±inf, missing, not a number): JSON null / an empty CSV cell."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, name: str) -> dict[str, Any]:
     interval = (ci or {}).get(name)
-    return {"value": _finite(metrics.get(name)),
-            "ci": None if not interval else [_finite(interval[0]), _finite(interval[-1])]}
+    return {"value": finite_or_none(metrics.get(name)),
+            "ci": None if not interval else [finite_or_none(interval[0]), finite_or_none(interval[-1])]}
 
 
 #: the rule of a board, in one sentence (the page and the JSON state it)
@@ -81,23 +75,23 @@ def _eligible(benchmark: Benchmark, camera: str) -> ColumnElement[bool]:
                 Submission.is_public.is_(True), Submission.hidden.is_(False))
 
 
-def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[int, bool]:
+#: one eligible submission as :func:`pick_shown` reads it: (id, owner id, method name, submitted
+#: at, pinned at or None, its metrics on split ``all`` or None)
+Candidate = tuple[int, int, str, dt.datetime, dt.datetime | None, Mapping[str, Any] | None]
+
+
+def pick_shown(candidates: Iterable[Candidate]) -> dict[int, bool]:
     """The submission each method shows, independent of any sort: ``{submission id: shown because pinned}``.
 
-    A method's row is its pinned submission (the most recently pinned one if a rename brought two
-    pins together), else its best ``AP`` on split ``all``; on equal AP the earlier submission
-    (``submitted_at``, then lower id) wins, and a submission without a finite AP loses to any with one.
+    A method (:func:`server.pins.method_key`) shows its pinned submission (the most recently pinned
+    one if a rename brought two pins together), else its best ``AP`` on split ``all``; on equal AP
+    the earlier submission (``submitted_at``, then lower id) wins, and a submission without a
+    finite AP loses to any with one. Pure: the server (:func:`choose_shown`) and the web tests'
+    fake API use it.
     """
-    q = (
-        select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
-               Submission.pinned_at, SplitResult.metrics)
-        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run,
-                                     SplitResult.split == "all"))
-        .where(_eligible(benchmark, camera))
-    )
     best: dict[tuple[int, str], tuple[tuple[Any, ...], int, bool]] = {}
-    for sid, owner_id, method, submitted, pinned_at, metrics in session.execute(q):
-        ap = _finite((metrics or {}).get("AP"))
+    for sid, owner_id, method, submitted, pinned_at, metrics in candidates:
+        ap = finite_or_none((metrics or {}).get("AP"))
         if pinned_at is not None:  # any pin beats every unpinned one; the latest pin wins
             preference: tuple[Any, ...] = (1, pinned_at.timestamp(), sid)
         else:  # higher AP, then earlier submission
@@ -109,13 +103,25 @@ def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[in
     return {sid: pinned for _, sid, pinned in best.values()}
 
 
+def choose_shown(session: Session, benchmark: Benchmark, camera: str) -> dict[int, bool]:
+    """:func:`pick_shown` over the board's eligible submissions (finished, public, not hidden)."""
+    q = (
+        select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
+               Submission.pinned_at, SplitResult.metrics)
+        .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run,
+                                     SplitResult.split == ALL_SPLIT))
+        .where(_eligible(benchmark, camera))
+    )
+    return pick_shown(tuple(row) for row in session.execute(q))  # type: ignore[misc]
+
+
 def _sort_value(row: dict[str, Any], sort: str, split: str) -> Any:
     """The value ``row`` is sorted and ranked by (None: no value, sorts last)."""
     if sort == "submitted_at":
         return row["submitted_at"]
     if sort == "method_name":
         return row["method_name"].strip().lower()
-    return _finite(row["_raw"].get(split, {}).get(sort))
+    return finite_or_none(row["_raw"].get(split, {}).get(sort))
 
 
 def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str) -> list[dict[str, Any]]:
