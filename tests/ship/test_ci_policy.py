@@ -1,6 +1,9 @@
 """The CI policy plugin (``tests/fixtures/ci_policy.py``): under ``CI=true`` an unlisted skip fails
 the run, a listed one does not, an empty parameter set fails at collection, and the per-area counts
-are printed. Each case runs pytest in a child process on a small generated test file."""
+are printed. Each case runs pytest in a child process on a small generated test file: the first one
+with every installed pytest plugin (as the suite runs), the others with only the CI policy plugin
+(plugin autoload off: the installed plugins, dash's and schemathesis' above all, cost a few CPU
+seconds per pytest start and take no part in what those cases check)."""
 
 from __future__ import annotations
 
@@ -22,9 +25,13 @@ def test_skips():
 '''
 
 
-def _pytest(tmp_path: Path, source: str, ci: bool, allowlist: str | None = None) -> subprocess.CompletedProcess:
+def _pytest(tmp_path: Path, source: str, ci: bool, allowlist: str | None = None,
+            all_plugins: bool = False) -> subprocess.CompletedProcess:
     (tmp_path / "test_sample.py").write_text(source)
-    env = {k: v for k, v in os.environ.items() if k not in ("CI", "SUCTIONBOARD_SKIP_ALLOWLIST")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("CI", "SUCTIONBOARD_SKIP_ALLOWLIST", "PYTEST_DISABLE_PLUGIN_AUTOLOAD")}
+    if not all_plugins:
+        env["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"  # the policy plugin is loaded explicitly (-p) either way
     if ci:
         env["CI"] = "true"
     if allowlist is not None:
@@ -37,7 +44,7 @@ def _pytest(tmp_path: Path, source: str, ci: bool, allowlist: str | None = None)
 
 
 def test_unlisted_skip_fails_under_ci(tmp_path):
-    r = _pytest(tmp_path, SAMPLE, ci=True)
+    r = _pytest(tmp_path, SAMPLE, ci=True, all_plugins=True)  # alongside every installed plugin, as in CI
     assert r.returncode == 1, r.stdout
     assert "skips not on tests/ci_skip_allowlist.toml (a failure under CI=true)" in r.stdout
     assert "test_sample.py::test_skips: Skipped: no widget here" in r.stdout
