@@ -9,6 +9,9 @@ read), then, as a new user would, with the README's two commands as written:
    the pages show the background set-up's progress, the leaderboard fills with the seeded
    baselines, and Ctrl-C (SIGINT) stops everything.
 
+The install may use the wheelhouse that ``.ci/run`` fills (its ``PIP_FIND_LINKS``/``PIP_NO_INDEX``
+are inherited), but byte-compiles as a new user's does (``.ci/run``'s ``PIP_NO_COMPILE`` is dropped).
+
 Slow (a full ``pip install`` into a new venv): runs in CI (``CI=true``) or with
 ``SUCTIONBOARD_SMOKE=1``; skipped otherwise.
 """
@@ -45,7 +48,7 @@ def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
     assert sorted(p.name for p in empty.iterdir()) == ["clone"]  # no siblings: the clone stands alone
     env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("SUCTIONBOARD_", "PYTEST_")) and k != "VIRTUAL_ENV"}
+           if not k.startswith(("SUCTIONBOARD_", "PYTEST_")) and k not in ("VIRTUAL_ENV", "PIP_NO_COMPILE")}
     env["PYTHON"] = shutil.which("python3.11") or shutil.which("python3") or sys.executable
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
 
