@@ -10,7 +10,8 @@ read), then, as a new user would, with the README's two commands as written:
    baselines, and Ctrl-C (SIGINT) stops everything.
 
 The install may use the wheelhouse that ``.ci/run`` fills (its ``PIP_FIND_LINKS``/``PIP_NO_INDEX``
-are inherited), but byte-compiles as a new user's does (``.ci/run``'s ``PIP_NO_COMPILE`` is dropped).
+are inherited), but always byte-compiles as a new user's does (``PIP_NO_COMPILE`` is dropped: without
+the ``.pyc`` files the service's background set-up writes its first status late).
 
 Slow (a full ``pip install`` into a new venv): runs in CI (``CI=true``) or with
 ``SUCTIONBOARD_SMOKE=1``; skipped otherwise.
