@@ -122,6 +122,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
         # the benchmark, its registration and the baseline entries: in the background, with the
         # progress on every page (server.setup_status); its output goes to the console and setup.log
+        from suctionboard.seeding import write_first_stage
+
+        write_first_stage(data_dir, bench_root, name)  # before the URL is printed: no "none" on the first page
         seed_env = dict(env, SUCTIONBOARD_SEED_TOKEN=token)
         cmd = [sys.executable, "-m", "suctionboard.seeding", "--data-dir", str(data_dir),
                "--benchmark-root", str(bench_root), "--benchmark", name, "--preset", args.preset,

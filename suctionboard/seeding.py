@@ -104,23 +104,35 @@ def wait_evaluated(server: str, token: str, ids: list[int], on_step=None, timeou
     return final
 
 
+def write_first_stage(data_dir: Path, bench_root: Path, name: str) -> None:
+    """Record the set-up's first stage: ``generating`` when the benchmark is missing, else ``registering``.
+
+    ``suctionboard up`` calls this before it prints the URL, so the first page already shows the
+    set-up (never the ``none`` of a deployment without one, nor a previous run's final stage).
+    """
+    if (bench_root / "benchmark.json").is_file():
+        write_status(data_dir, "registering", name, benchmark=name)
+    else:
+        write_status(data_dir, "generating", "starting", benchmark=name)
+
+
 def run(args: argparse.Namespace) -> int:
     data_dir = Path(args.data_dir)
     token = os.environ["SUCTIONBOARD_SEED_TOKEN"]
     bench_root = Path(args.benchmark_root)
     name = args.benchmark
     try:
+        write_first_stage(data_dir, bench_root, name)
         if not (bench_root / "benchmark.json").is_file():
             from evaluator.synth import generate
 
             print(f"generating the synthetic '{args.preset}' benchmark in {bench_root} (first run only) ...", flush=True)
-            write_status(data_dir, "generating", "starting", benchmark=name)
 
             def gen_step(stage: str, done: int, total: int) -> None:
                 write_status(data_dir, "generating", GENERATE_STAGES.get(stage, stage), done, total, benchmark=name)
 
             generate(bench_root, preset=args.preset, seed=args.seed, progress=False, on_step=gen_step)
-        write_status(data_dir, "registering", name, benchmark=name)
+            write_status(data_dir, "registering", name, benchmark=name)
         from server.bootstrap import bootstrap
         from server.settings import get_settings
 
