@@ -24,6 +24,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from cachetools import LRUCache
 from sqlalchemy import ColumnElement, and_, func, select
 from sqlalchemy.orm import Session
 
@@ -241,11 +242,13 @@ class LeaderboardCache:
     ``get(session, ...)`` re-validates an older body against the board's stamp and rebuilds it
     only when the stamp changed (so the worker's writes in another process are picked up within
     ``ttl_seconds``). ``clear()`` drops everything (called on changes made through the API).
+    At most ``max_entries`` bodies and as many aliases are kept (cachetools LRU: the least
+    recently used goes first). ``ttl_seconds`` stays a plain attribute, read at every lookup.
     """
 
     def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512) -> None:
-        self._data: dict[Query, tuple[tuple[Any, ...], float, Rendered]] = {}
-        self._aliases: dict[Query, tuple[float, Rendered]] = {}
+        self._data: LRUCache[Query, tuple[tuple[Any, ...], float, Rendered]] = LRUCache(maxsize=max_entries)
+        self._aliases: LRUCache[Query, tuple[float, Rendered]] = LRUCache(maxsize=max_entries)
         self._lock = threading.Lock()
         self.ttl_seconds = ttl_seconds
         self.max_entries = max_entries
@@ -261,11 +264,12 @@ class LeaderboardCache:
         if self.ttl_seconds <= 0:
             return None
         now = time.monotonic()
-        entry = self._data.get(query)
+        with self._lock:  # an LRU lookup reorders the cache
+            entry = self._data.get(query)
+            alias = self._aliases.get(query)
         if entry is not None and now - entry[1] < self.ttl_seconds:
             self.hits += 1
             return entry[2]
-        alias = self._aliases.get(query)
         if alias is not None and now - alias[0] < self.ttl_seconds:
             self.hits += 1
             return alias[1]
@@ -279,7 +283,8 @@ class LeaderboardCache:
     def get(self, session: Session, benchmark: Benchmark, query: Query) -> Rendered:
         """Re-validated or rebuilt body of ``query`` (reads the database)."""
         now = time.monotonic()
-        entry = self._data.get(query)
+        with self._lock:
+            entry = self._data.get(query)
         current = stamp(session, benchmark, query.camera)
         if entry is not None and entry[0] == current:
             self.revalidated += 1
@@ -295,8 +300,5 @@ class LeaderboardCache:
         rendered = Rendered(body, media, '"' + hashlib.sha256(body).hexdigest()[:32] + '"',
                             gzip.compress(body, compresslevel=6, mtime=0) if len(body) >= GZIP_MIN_BYTES else None)
         with self._lock:
-            if len(self._data) >= self.max_entries:
-                self._data.clear()
-                self._aliases.clear()
             self._data[query] = (current, now, rendered)
         return rendered

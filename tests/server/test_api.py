@@ -208,3 +208,24 @@ def test_non_finite_metrics_are_served_as_null(env: Env, database_url: str) -> N
     assert cell == {"value": None, "ci": [None, None]}
     d = env.client.get(f"/api/v1/submissions/{sid}", headers=env.auth("alice"))
     assert d.status_code == 200 and d.json()["results"]["splits"]["test_novel"]["metrics"]["AP"] is None
+
+
+def test_leaderboard_cache_evicts_the_least_recently_used_board(env: Env) -> None:
+    """A full cache drops only its least recently used body (cachetools LRU), not everything."""
+    from server.leaderboard import LeaderboardCache
+
+    cache = LeaderboardCache(ttl_seconds=3600, max_entries=2)
+    env.client.app.state.leaderboard_cache = cache  # type: ignore[attr-defined]
+    # an explicit camera: no default-camera alias (a TTL'd spelling of its own) is involved
+    boards = [{"sort": s, "camera": "realsense"} for s in ("AP", "AP_0.2", "AP_0.4")]
+    for params in boards[:2]:
+        assert env.client.get(f"/api/v1/leaderboards/{BENCH}", params=params).status_code == 200
+    assert cache.misses == 2
+    env.client.get(f"/api/v1/leaderboards/{BENCH}", params=boards[0])  # AP is now the most recent
+    assert (cache.hits, cache.misses) == (1, 2)
+    env.client.get(f"/api/v1/leaderboards/{BENCH}", params=boards[2])  # full: AP_0.2 goes
+    assert cache.misses == 3
+    env.client.get(f"/api/v1/leaderboards/{BENCH}", params=boards[0])
+    assert (cache.hits, cache.misses) == (2, 3)  # kept
+    env.client.get(f"/api/v1/leaderboards/{BENCH}", params=boards[1])
+    assert cache.misses == 4  # evicted, rebuilt
