@@ -92,7 +92,9 @@ def test_dataset_keeps_stored_dtypes(golden_dir, case):
     for o in gt.objects:
         assert o.stored.dtype == dtype and o.dense.dtype == np.float64
         assert o.float32_cloud == (case == "tiny-f32")
-        np.testing.assert_array_equal(o.stored.astype(np.float64), o.dense)  # before the index reorders it
+        # the same points: ``dense`` may already be in the index's voxel order (from the index cache)
+        widened = o.stored.astype(np.float64)
+        np.testing.assert_array_equal(widened[np.lexsort(widened.T)], o.dense[np.lexsort(o.dense.T)])
         raw = np.load(golden_dir / case / "dataset" / "dense_point_clouds" / f"{o.obj_id:03d}.npz")["points"]
         np.testing.assert_array_equal(o.stored, raw)
 
