@@ -1,17 +1,22 @@
 """Triangle meshes as plain numpy arrays, and the small operations the generator needs on them.
 
 A :class:`Mesh` holds ``vertices`` (V,3) float64 in metres, object frame, and ``triangles`` (F,3)
-int64 vertex indices. OBJ files are read and watertightness is judged by trimesh
-(:func:`read_obj`, :func:`is_watertight`). The per-triangle areas and normals that drive the
-surface sampling stay the small numpy formulas below: trimesh's differ by an ulp, which would
-move samples and so change the generated ground truth (``gt_sha256``) of every object.
+int64 vertex indices. The geometry is trimesh's, on an unprocessed ``trimesh.Trimesh`` view of the
+arrays (:func:`as_trimesh`: no vertex merged, dropped or reordered): per-triangle areas and normals,
+surface area, cleaning, merging, OBJ loading and watertightness. (Moving the areas/normals from
+numpy formulas to trimesh changed values by an ulp and so the generated ``gt_sha256``; recorded in
+the synth README.)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 @dataclass(frozen=True)
@@ -35,42 +40,47 @@ class Mesh:
         return self.vertices.max(axis=0) - self.vertices.min(axis=0)
 
 
+def as_trimesh(mesh: Mesh) -> "trimesh.Trimesh":
+    """The mesh as an unprocessed ``trimesh.Trimesh`` (same vertices and triangles, same order)."""
+    import trimesh
+
+    return trimesh.Trimesh(mesh.vertices, mesh.triangles, process=False)
+
+
+def _from_trimesh(t: "trimesh.Trimesh") -> Mesh:
+    return Mesh(np.asarray(t.vertices, dtype=np.float64).reshape(-1, 3),
+                np.asarray(t.faces, dtype=np.int64).reshape(-1, 3))
+
+
 def triangle_areas(mesh: Mesh) -> np.ndarray:
-    """Area of every triangle (F,), square metres."""
-    v = mesh.vertices[mesh.triangles]
-    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    """Area of every triangle (F,), square metres (trimesh ``area_faces``)."""
+    return np.asarray(as_trimesh(mesh).area_faces, dtype=np.float64)
 
 
 def triangle_normals(mesh: Mesh) -> np.ndarray:
-    """Unit normal of every triangle (F,3) from the winding (v1-v0) x (v2-v0); zero for degenerate ones."""
-    v = mesh.vertices[mesh.triangles]
-    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+    """Unit normal of every triangle (F,3) from the winding (v1-v0) x (v2-v0); zero for degenerate
+    ones (trimesh ``face_normals``)."""
+    return np.asarray(as_trimesh(mesh).face_normals, dtype=np.float64)
 
 
 def surface_area(mesh: Mesh) -> float:
-    """Total surface area, square metres."""
-    return float(triangle_areas(mesh).sum())
+    """Total surface area, square metres (trimesh ``area``)."""
+    return float(as_trimesh(mesh).area)
 
 
 def clean(mesh: Mesh, min_area: float = 1e-12) -> Mesh:
-    """Drop degenerate triangles and unreferenced vertices (keeps vertex order otherwise)."""
-    tri = mesh.triangles[triangle_areas(mesh) > min_area]
-    used = np.unique(tri)
-    remap = np.full(len(mesh.vertices), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    return Mesh(mesh.vertices[used].copy(), remap[tri])
+    """Drop triangles of area <= ``min_area`` (m^2) and unreferenced vertices (keeps vertex order)."""
+    t = as_trimesh(mesh)
+    t.update_faces(t.area_faces > min_area)
+    t.remove_unreferenced_vertices()
+    return _from_trimesh(t)
 
 
 def merge(meshes: list[Mesh]) -> Mesh:
-    """Concatenate meshes into one."""
-    verts, tris, offset = [], [], 0
-    for m in meshes:
-        verts.append(m.vertices)
-        tris.append(m.triangles + offset)
-        offset += len(m.vertices)
-    return Mesh(np.concatenate(verts), np.concatenate(tris).astype(np.int64))
+    """Concatenate meshes into one (trimesh ``util.concatenate``)."""
+    import trimesh
+
+    return _from_trimesh(trimesh.util.concatenate([as_trimesh(m) for m in meshes]))
 
 
 def centered(mesh: Mesh) -> Mesh:
@@ -106,9 +116,8 @@ def read_obj(path: str) -> Mesh:
     without processing: vertices in file order, none merged or dropped."""
     import trimesh
 
-    loaded = trimesh.load(path, file_type="obj", force="mesh", process=False, maintain_order=True)
-    return Mesh(np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3),
-                np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3))
+    return _from_trimesh(trimesh.load(path, file_type="obj", force="mesh", process=False,
+                                      maintain_order=True))
 
 
 def is_watertight(mesh: Mesh) -> bool:
