@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluator.synth.mesh import Mesh, triangle_areas, triangle_normals
+from evaluator.synth.mesh import Mesh, as_trimesh, surface_area, triangle_normals
 
 #: minimum dense-cloud density on any face, points per square millimetre (PROTOCOL seal ring needs ~6)
 DENSE_MIN_DENSITY = 6.0
@@ -56,17 +56,14 @@ def orient_outward(mesh: Mesh) -> Mesh:
 def sample_uniform(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``count`` points uniform over the surface area, with their triangle's unit normal.
 
+    trimesh's ``sample.sample_surface``, seeded by one integer drawn from ``rng``.
     Returns ``(points (count,3), normals (count,3))``, metres, object frame.
     """
-    areas = triangle_areas(mesh)
-    cdf = np.cumsum(areas)
-    tri = np.minimum(np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right"), len(areas) - 1)
-    u, v = rng.random(count), rng.random(count)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    corners = mesh.vertices[mesh.triangles[tri]]
-    points = corners[:, 0] + u[:, None] * (corners[:, 1] - corners[:, 0]) + v[:, None] * (corners[:, 2] - corners[:, 0])
-    return points, triangle_normals(mesh)[tri]
+    import trimesh
+
+    t = as_trimesh(mesh)
+    points, tri = trimesh.sample.sample_surface(t, count, seed=int(rng.integers(0, 2**63 - 1)))
+    return np.asarray(points, dtype=np.float64), np.asarray(t.face_normals, dtype=np.float64)[tri]
 
 
 def thin_to_voxels(points: np.ndarray, cell: float) -> np.ndarray:
@@ -84,7 +81,7 @@ def dense_cloud(mesh: Mesh, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
     Uniform over-sampling at :data:`OVERSAMPLE_DENSITY`, then one random point per
     :data:`DENSE_CELL` voxel (the points are in random order, so "first" is a random pick).
     """
-    area_mm2 = float(triangle_areas(mesh).sum()) * 1e6
+    area_mm2 = surface_area(mesh) * 1e6
     points, normals = sample_uniform(mesh, int(np.ceil(area_mm2 * OVERSAMPLE_DENSITY)), rng)
     keep = thin_to_voxels(points, DENSE_CELL)
     return points[keep], normals[keep]
