@@ -22,32 +22,20 @@ MODEL_SPACING = 0.002
 
 
 def orient_outward(mesh: Mesh) -> Mesh:
-    """Flip triangles whose winding points into the object (ray parity votes, open3d ray casting).
+    """Wind every triangle outward: trimesh's ``repair.fix_normals`` (consistent winding per
+    connected body, each closed body inverted if its signed volume is negative) on a vertex-welded
+    copy; the whole mesh is inverted if its signed volume is still negative (open surfaces).
 
-    For each triangle two rays leave its centroid: along the normal from just outside (an outward
-    normal sees an even number of hits) and against it from just inside (odd). A tie is broken by
-    the direction from the mesh centre.
+    Only the winding changes: vertices and triangle order stay as given.
     """
-    import open3d as o3d
+    import trimesh
 
-    normals = triangle_normals(mesh)
-    cent = mesh.vertices[mesh.triangles].mean(axis=1)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
-    jitter = np.array([1.3e-3, -0.7e-3, 0.9e-3])
-    d_out = normals + jitter
-    eps = 2e-5
-    rays = np.concatenate([
-        np.hstack([cent + eps * normals, d_out]),
-        np.hstack([cent - eps * normals, -d_out]),
-    ]).astype(np.float32)
-    counts = scene.count_intersections(o3d.core.Tensor(rays)).numpy().astype(np.int64)
-    f = len(cent)
-    vote = np.where(counts[:f] % 2 == 0, 1, -1) + np.where(counts[f:] % 2 == 1, 1, -1)
-    centre = 0.5 * (mesh.vertices.max(axis=0) + mesh.vertices.min(axis=0))
-    tie = np.where(((cent - centre) * normals).sum(axis=1) >= 0, 1, -1)
-    flip = (vote < 0) | ((vote == 0) & (tie < 0))
+    t = as_trimesh(mesh)
+    t.merge_vertices()
+    trimesh.repair.fix_normals(t, multibody=True)
+    if t.volume < 0:
+        t.invert()
+    flip = (np.asarray(t.face_normals) * triangle_normals(mesh)).sum(axis=1) < 0
     tri = mesh.triangles.copy()
     tri[flip] = tri[flip][:, [0, 2, 1]]
     return Mesh(mesh.vertices, tri)

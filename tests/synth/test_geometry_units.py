@@ -203,3 +203,21 @@ def test_catalogue_pools_sizes_and_nan_mesh():
         assert C.MIN_EXTENT - 1e-3 <= ext.max() <= C.MAX_EXTENT + 1e-9, (cat[obj_id].name, ext)
         assert surface_area(mesh) <= C.MAX_AREA + 1e-9
         assert np.abs(0.5 * (mesh.vertices.max(0) + mesh.vertices.min(0))).max() < 1e-9  # bbox-centred
+
+
+def test_catalogue_meshes_wind_outward():
+    """Every closed catalogue mesh (welded) has positive signed volume and consistent winding after
+    ``build_mesh`` (which orients outward); the open ones still enclose a positive signed volume."""
+    import trimesh
+
+    from evaluator.synth.catalogue import build_mesh, catalogue
+
+    closed = 0
+    for obj_id in range(len(catalogue())):
+        mesh = build_mesh(obj_id)
+        t = trimesh.Trimesh(mesh.vertices, mesh.triangles, process=True)
+        assert t.volume > 0, obj_id
+        if t.is_watertight:
+            closed += 1
+            assert t.is_winding_consistent, obj_id
+    assert closed >= 55  # 61 of the 75 are closed today
