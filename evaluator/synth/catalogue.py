@@ -144,7 +144,7 @@ def _specs() -> list[ObjectSpec]:
         ObjectSpec("dowel", N, P, None, _proc(shapes.cylinder, 0.007, 0.12, segments=32)),
         ObjectSpec("pencil", N, P, None, _proc(shapes.star_prism, 0.006, 0.16, 6, 0.12)),
         ObjectSpec("thin_tube", N, P, None, _proc(shapes.capsule, 0.008, 0.10, segments=32)),
-        ObjectSpec("card", N, P, None, _proc(shapes.box, (0.09, 0.055, 0.002), cell=0.005)),
+        ObjectSpec("card", N, P, None, _proc(shapes.box, (0.09, 0.055, 0.002))),
         ObjectSpec("sponge_block", N, P, None, _proc(shapes.perforate_box, (0.08, 0.06, 0.035), holes=70, hole_radius=0.0045)),
         ObjectSpec("mesh_plate", N, P, None, _proc(shapes.perforate_box, (0.11, 0.08, 0.004), holes=90, hole_radius=0.005)),
         ObjectSpec("grate", N, P, None, _proc(shapes.perforate_box, (0.09, 0.09, 0.012), holes=80, hole_radius=0.004)),
@@ -156,7 +156,7 @@ def _specs() -> list[ObjectSpec]:
         ObjectSpec("ring", N, P, None, _proc(shapes.torus, 0.04, 0.006)),
         ObjectSpec("bangle", N, P, None, _proc(shapes.torus, 0.03, 0.005)),
         ObjectSpec("small_nut", N, P, None, _proc(shapes.blob, 0.02, amplitude=0.3, max_order=5, harmonics=8)),
-        ObjectSpec("tiny_cube", N, P, None, _proc(shapes.box, (0.04, 0.035, 0.03), cell=0.005)),
+        ObjectSpec("tiny_cube", N, P, None, _proc(shapes.box, (0.04, 0.035, 0.03))),
         ObjectSpec("small_cone", N, P, None, _proc(shapes.cone, 0.016, 0.045)),
     ]
     return specs

@@ -1,7 +1,10 @@
-"""Procedural object shapes (pure numpy), all in metres, object frame centred near the origin.
+"""Procedural object shapes, all in metres, object frame centred near the origin.
 
 Every builder returns a :class:`~evaluator.synth.mesh.Mesh` with outward winding. Sizes are the
 real sizes of the object (no later normalisation is needed, though the catalogue may rescale).
+Boxes, cylinders, pointed cones and capsules are ``trimesh.creation`` primitives; the shapes trimesh
+has no primitive for (truncated cones, bottles, blobs, tori, star sections, the finely gridded box a
+perforation needs) are numpy grids.
 """
 
 from __future__ import annotations
@@ -10,6 +13,10 @@ import numpy as np
 
 from evaluator.synth.mesh import Mesh, clean, grid_mesh, merge
 
+
+def _primitive(t: "trimesh.Trimesh") -> Mesh:  # noqa: F821 (trimesh imported lazily)
+    return Mesh(np.asarray(t.vertices, dtype=np.float64), np.asarray(t.faces, dtype=np.int64))
+
 _FACES = (  # (normal axis, sign, column axis, row axis) with column x row = outward normal
     (0, +1, 1, 2), (0, -1, 2, 1),
     (1, +1, 2, 0), (1, -1, 0, 2),
@@ -17,8 +24,16 @@ _FACES = (  # (normal axis, sign, column axis, row axis) with column x row = out
 )
 
 
-def box(size: tuple[float, float, float], cell: float = 0.01) -> Mesh:
-    """Axis-aligned box of edge lengths ``size`` (m), faces gridded at about ``cell`` metres."""
+def box(size: tuple[float, float, float]) -> Mesh:
+    """Axis-aligned box of edge lengths ``size`` (m), 12 triangles (``trimesh.creation.box``)."""
+    import trimesh
+
+    return _primitive(trimesh.creation.box(extents=np.asarray(size, dtype=np.float64)))
+
+
+def grid_box(size: tuple[float, float, float], cell: float = 0.01) -> Mesh:
+    """Axis-aligned box of edge lengths ``size`` (m), faces gridded at about ``cell`` metres (for
+    :func:`perforate`, which removes whole triangles)."""
     half = np.asarray(size, dtype=np.float64) / 2
     faces = []
     for axis, sign, ca, ra in _FACES:
@@ -63,7 +78,13 @@ def _disc(radius: float, z: float, cell: float, up: bool) -> tuple[np.ndarray, n
 
 def cylinder(radius: float, height: float, segments: int = 64, cell: float = 0.01,
              radial: np.ndarray | None = None) -> Mesh:
-    """Closed cylinder along z, centred at the origin."""
+    """Closed cylinder along z, centred at the origin: ``trimesh.creation.cylinder`` with
+    ``segments`` sections, or a revolved grid (rings about ``cell`` m apart) when ``radial`` shapes
+    the section."""
+    if radial is None:
+        import trimesh
+
+        return _primitive(trimesh.creation.cylinder(radius=radius, height=height, sections=segments))
     h = height / 2
     rb, zb = _disc(radius, -h, cell, up=False)
     rs, zs = _side(radius, -h, h, cell)
@@ -72,8 +93,15 @@ def cylinder(radius: float, height: float, segments: int = 64, cell: float = 0.0
 
 
 def cone(radius: float, height: float, top_radius: float = 0.0, segments: int = 64, cell: float = 0.01) -> Mesh:
-    """Closed (truncated) cone along z, base at -height/2."""
+    """Closed (truncated) cone along z, base at -height/2: ``trimesh.creation.cone`` when pointed,
+    a revolved grid when truncated (``top_radius`` > 0)."""
     h = height / 2
+    if top_radius <= 0:
+        import trimesh
+
+        tip = trimesh.creation.cone(radius=radius, height=height, sections=segments)
+        tip.apply_translation([0.0, 0.0, -h])
+        return _primitive(tip)
     rb, zb = _disc(radius, -h, cell, up=False)
     n = max(2, int(np.ceil(height / cell)) + 1)
     rs, zs = np.linspace(radius, top_radius, n), np.linspace(-h, h, n)
@@ -86,12 +114,11 @@ def cone(radius: float, height: float, top_radius: float = 0.0, segments: int = 
 
 
 def capsule(radius: float, length: float, segments: int = 48, rings: int = 12) -> Mesh:
-    """Capsule along z: cylinder of ``length`` (m, without the caps) with hemispherical ends."""
-    phi = np.linspace(-np.pi / 2, 0, rings)
-    rb, zb = radius * np.cos(phi), -length / 2 + radius * np.sin(phi)
-    rt, zt = radius * np.cos(-phi[::-1]), length / 2 + radius * np.sin(-phi[::-1])
-    rs, zs = _side(radius, -length / 2, length / 2, 0.01)
-    return revolve(np.concatenate([rb, rs[1:-1], rt]), np.concatenate([zb, zs[1:-1], zt]), segments)
+    """Capsule along z: cylinder of ``length`` (m, without the caps) with hemispherical ends
+    (``trimesh.creation.capsule``, ``segments`` around, ``rings`` per hemisphere)."""
+    import trimesh
+
+    return _primitive(trimesh.creation.capsule(height=length, radius=radius, count=[segments, rings]))
 
 
 def bottle(body_radius: float, neck_radius: float, height: float, shoulder: float = 0.7,
@@ -165,4 +192,4 @@ def perforate_box(size: tuple[float, float, float], rng: np.random.Generator, ho
                   hole_radius: float) -> Mesh:
     """A porous block or plate: a finely gridded box with ``holes`` through its smallest axis."""
     axis = int(np.argmin(size))
-    return perforate(box(size, cell=0.0015), rng, hole_radius, holes, axis=axis)
+    return perforate(grid_box(size, cell=0.0015), rng, hole_radius, holes, axis=axis)

@@ -114,7 +114,7 @@ def test_procedural_shapes_are_closed_and_sized():
         assert np.allclose(mesh.extent, extent, atol=2e-3), (mesh.extent, extent)
         assert np.isfinite(mesh.vertices).all()
     holes = shapes.perforate_box((0.1, 0.06, 0.004), rng, holes=20, hole_radius=0.004)
-    assert surface_area(holes) < surface_area(shapes.box((0.1, 0.06, 0.004), cell=0.0015)) - 20 * 0.5 * np.pi * 0.004**2
+    assert surface_area(holes) < surface_area(shapes.grid_box((0.1, 0.06, 0.004), cell=0.0015)) - 20 * 0.5 * np.pi * 0.004**2
 
 
 def test_quaternion_round_trip_through_the_protocol_decoder():
