@@ -31,7 +31,7 @@ from evaluator.synth.presets import Preset, benchmark_name, get_preset, pool_of_
 from evaluator.synth.render import SceneRenderer
 from evaluator.synth.sampling import dense_cloud, drop_points_inside_other_hulls, model_cloud
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"  # 2: trimesh geometry (areas, sampling, winding, primitives)
 MIN_OBJECTS_KEPT = 3
 
 
