@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluator.synth.mesh import Mesh, triangle_areas, triangle_normals
+from evaluator.synth.mesh import Mesh, as_trimesh, surface_area, triangle_normals
 
 #: minimum dense-cloud density on any face, points per square millimetre (PROTOCOL seal ring needs ~6)
 DENSE_MIN_DENSITY = 6.0
@@ -22,32 +22,20 @@ MODEL_SPACING = 0.002
 
 
 def orient_outward(mesh: Mesh) -> Mesh:
-    """Flip triangles whose winding points into the object (ray parity votes, open3d ray casting).
+    """Wind every triangle outward: trimesh's ``repair.fix_normals`` (consistent winding per
+    connected body, each closed body inverted if its signed volume is negative) on a vertex-welded
+    copy; the whole mesh is inverted if its signed volume is still negative (open surfaces).
 
-    For each triangle two rays leave its centroid: along the normal from just outside (an outward
-    normal sees an even number of hits) and against it from just inside (odd). A tie is broken by
-    the direction from the mesh centre.
+    Only the winding changes: vertices and triangle order stay as given.
     """
-    import open3d as o3d
+    import trimesh
 
-    normals = triangle_normals(mesh)
-    cent = mesh.vertices[mesh.triangles].mean(axis=1)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
-    jitter = np.array([1.3e-3, -0.7e-3, 0.9e-3])
-    d_out = normals + jitter
-    eps = 2e-5
-    rays = np.concatenate([
-        np.hstack([cent + eps * normals, d_out]),
-        np.hstack([cent - eps * normals, -d_out]),
-    ]).astype(np.float32)
-    counts = scene.count_intersections(o3d.core.Tensor(rays)).numpy().astype(np.int64)
-    f = len(cent)
-    vote = np.where(counts[:f] % 2 == 0, 1, -1) + np.where(counts[f:] % 2 == 1, 1, -1)
-    centre = 0.5 * (mesh.vertices.max(axis=0) + mesh.vertices.min(axis=0))
-    tie = np.where(((cent - centre) * normals).sum(axis=1) >= 0, 1, -1)
-    flip = (vote < 0) | ((vote == 0) & (tie < 0))
+    t = as_trimesh(mesh)
+    t.merge_vertices()
+    trimesh.repair.fix_normals(t, multibody=True)
+    if t.volume < 0:
+        t.invert()
+    flip = (np.asarray(t.face_normals) * triangle_normals(mesh)).sum(axis=1) < 0
     tri = mesh.triangles.copy()
     tri[flip] = tri[flip][:, [0, 2, 1]]
     return Mesh(mesh.vertices, tri)
@@ -56,17 +44,14 @@ def orient_outward(mesh: Mesh) -> Mesh:
 def sample_uniform(mesh: Mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``count`` points uniform over the surface area, with their triangle's unit normal.
 
+    trimesh's ``sample.sample_surface``, seeded by one integer drawn from ``rng``.
     Returns ``(points (count,3), normals (count,3))``, metres, object frame.
     """
-    areas = triangle_areas(mesh)
-    cdf = np.cumsum(areas)
-    tri = np.minimum(np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right"), len(areas) - 1)
-    u, v = rng.random(count), rng.random(count)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    corners = mesh.vertices[mesh.triangles[tri]]
-    points = corners[:, 0] + u[:, None] * (corners[:, 1] - corners[:, 0]) + v[:, None] * (corners[:, 2] - corners[:, 0])
-    return points, triangle_normals(mesh)[tri]
+    import trimesh
+
+    t = as_trimesh(mesh)
+    points, tri = trimesh.sample.sample_surface(t, count, seed=int(rng.integers(0, 2**63 - 1)))
+    return np.asarray(points, dtype=np.float64), np.asarray(t.face_normals, dtype=np.float64)[tri]
 
 
 def thin_to_voxels(points: np.ndarray, cell: float) -> np.ndarray:
@@ -84,7 +69,7 @@ def dense_cloud(mesh: Mesh, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
     Uniform over-sampling at :data:`OVERSAMPLE_DENSITY`, then one random point per
     :data:`DENSE_CELL` voxel (the points are in random order, so "first" is a random pick).
     """
-    area_mm2 = float(triangle_areas(mesh).sum()) * 1e6
+    area_mm2 = surface_area(mesh) * 1e6
     points, normals = sample_uniform(mesh, int(np.ceil(area_mm2 * OVERSAMPLE_DENSITY)), rng)
     keep = thin_to_voxels(points, DENSE_CELL)
     return points[keep], normals[keep]

@@ -114,7 +114,7 @@ def test_procedural_shapes_are_closed_and_sized():
         assert np.allclose(mesh.extent, extent, atol=2e-3), (mesh.extent, extent)
         assert np.isfinite(mesh.vertices).all()
     holes = shapes.perforate_box((0.1, 0.06, 0.004), rng, holes=20, hole_radius=0.004)
-    assert surface_area(holes) < surface_area(shapes.box((0.1, 0.06, 0.004), cell=0.0015)) - 20 * 0.5 * np.pi * 0.004**2
+    assert surface_area(holes) < surface_area(shapes.grid_box((0.1, 0.06, 0.004), cell=0.0015)) - 20 * 0.5 * np.pi * 0.004**2
 
 
 def test_quaternion_round_trip_through_the_protocol_decoder():
@@ -203,3 +203,21 @@ def test_catalogue_pools_sizes_and_nan_mesh():
         assert C.MIN_EXTENT - 1e-3 <= ext.max() <= C.MAX_EXTENT + 1e-9, (cat[obj_id].name, ext)
         assert surface_area(mesh) <= C.MAX_AREA + 1e-9
         assert np.abs(0.5 * (mesh.vertices.max(0) + mesh.vertices.min(0))).max() < 1e-9  # bbox-centred
+
+
+def test_catalogue_meshes_wind_outward():
+    """Every closed catalogue mesh (welded) has positive signed volume and consistent winding after
+    ``build_mesh`` (which orients outward); the open ones still enclose a positive signed volume."""
+    import trimesh
+
+    from evaluator.synth.catalogue import build_mesh, catalogue
+
+    closed = 0
+    for obj_id in range(len(catalogue())):
+        mesh = build_mesh(obj_id)
+        t = trimesh.Trimesh(mesh.vertices, mesh.triangles, process=True)
+        assert t.volume > 0, obj_id
+        if t.is_watertight:
+            closed += 1
+            assert t.is_winding_consistent, obj_id
+    assert closed >= 55  # 61 of the 75 are closed today
