@@ -71,6 +71,39 @@ def holder_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"[:200]
 
 
+def holder_alive(holder: str) -> bool:
+    """Whether the process a ``host:pid`` holder names may still be running its attempt.
+
+    On this host the pid is checked: gone, a zombie, or this very process (which is not running
+    the step: it is about to begin it) count as dead. Another host's holder, or a holder that
+    cannot be parsed, is trusted while its lease lasts (the sweep re-queues it once it runs out)."""
+    host, _, pid_text = holder.rpartition(":")
+    if host != socket.gethostname() or not pid_text.isdigit():
+        return True
+    pid = int(pid_text)
+    if pid == os.getpid() or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    try:  # a killed process not yet reaped by its parent still answers kill(0)
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rpartition(")")[2].split()[:1] != ["Z"]
+
+
+def held_elsewhere(session: Any, submission_id: int, run: int, step: int) -> str | None:
+    """The holder of a live attempt at this step by another live process (:func:`holder_alive`),
+    else None. A duplicate message for such a step (a re-queue by the reaper, a re-delivery) must
+    not start a second attempt: each open attempt counts as a possible crash."""
+    holder = results.live_holder(session, submission_id, run, step, utcnow())
+    return holder if holder is not None and holder_alive(holder) else None
+
+
 def lease_deadline(settings: Settings) -> dt.datetime:
     """End of a lease taken or renewed now (UTC)."""
     return utcnow() + dt.timedelta(seconds=settings.lease_seconds)
@@ -245,6 +278,11 @@ def prepare(settings: Settings, submission_id: int, run: int, release: int | Non
                 done = results.scene_ids_done(s, submission_id, run)
                 missing = [sid for sid in job.scene_ids if sid not in done]
                 return Plan(missing, aggregate=not missing and sub.status == "running")
+            holder = held_elsewhere(s, submission_id, run, VALIDATION_STEP)
+            if holder is not None:
+                log.info("submission %s run %s: validation already running in %s; duplicate message dropped",
+                         submission_id, run, holder)
+                return Plan([])
             crashes = results.attempts_unfinished(s, submission_id, run, VALIDATION_STEP)
             if crashes >= settings.max_validation_crashes:
                 reason = _interrupted("validation was", crashes)
@@ -328,7 +366,8 @@ def score(settings: Settings, submission_id: int, run: int, scene_id: int, relea
     attempts left behind are worker deaths. At ``settings.max_scene_crashes`` of them the scene
     is not tried again: the submission fails with that reason (:class:`SubmissionFailed`).
     ``release`` is a step whose previous attempt ended but could not be recorded (a retry after
-    a database hiccup): it is taken back first.
+    a database hiccup): it is taken back first. A scene another live process is scoring
+    (:func:`held_elsewhere`) is left to it: the duplicate message returns False at once.
     """
     attempt = Attempt(settings, submission_id, run, scene_id)
 
@@ -344,6 +383,11 @@ def score(settings: Settings, submission_id: int, run: int, scene_id: int, relea
                 return None
             already = scene_id in results.scene_ids_done(s, submission_id, run)
             if not already:
+                holder = held_elsewhere(s, submission_id, run, scene_id)
+                if holder is not None:
+                    log.info("submission %s run %s: scene %s already being scored by %s; duplicate message dropped",
+                             submission_id, run, scene_id, holder)
+                    return None
                 crashes = results.attempts_unfinished(s, submission_id, run, scene_id)
                 if crashes >= settings.max_scene_crashes:
                     reason = _interrupted(f"scene {scene_id}: scoring was", crashes)
@@ -484,6 +528,11 @@ def finish(settings: Settings, submission_id: int, run: int, release: int | None
             job = _job(settings, s, sub)
             rows = results.scene_results(s, submission_id, run)
             if {r.scene_id for r in rows} != set(job.scenes):
+                return None
+            holder = held_elsewhere(s, submission_id, run, AGGREGATION_STEP)
+            if holder is not None:
+                log.info("submission %s run %s: aggregation already running in %s; duplicate message dropped",
+                         submission_id, run, holder)
                 return None
             crashes = results.attempts_unfinished(s, submission_id, run, AGGREGATION_STEP)
             if crashes >= settings.max_scene_crashes:

@@ -114,6 +114,17 @@ def live_leases(session: Session, submission_id: int, run: int, now: dt.datetime
     ).scalars()}
 
 
+def live_holder(session: Session, submission_id: int, run: int, step: int, now: dt.datetime) -> str | None:
+    """``host:pid`` of the process holding this step's open attempt while its lease has not run out
+    (``""`` if it recorded none); None when no attempt holds a live lease."""
+    row = session.execute(
+        select(SceneAttempt.holder).where(
+            SceneAttempt.submission_id == submission_id, SceneAttempt.run == run, SceneAttempt.scene_id == step,
+            SceneAttempt.unfinished > 0, SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until >= now)
+    ).first()
+    return None if row is None else (row[0] or "")
+
+
 def claim_expired_lease(session: Session, submission_id: int, run: int, step: int, now: dt.datetime) -> bool:
     """Clear an expired lease; True for exactly one caller (two sweepers never both re-queue it)."""
     result = session.execute(

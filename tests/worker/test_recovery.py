@@ -6,8 +6,12 @@ the one enqueue guard (503 + failed), the client's retries, and the sweep in eve
 from __future__ import annotations
 
 import datetime as dt
+import os
+import socket
 import sqlite3
+import subprocess
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +61,7 @@ def svc(service_factory, database_url: str):  # type: ignore[no-untyped-def]
                            db_retry_seconds=0.0, stuck_after_seconds=1800)
 
 
-def _running_with_lease(svc: Any, tiny_zip: Path, lease_until: dt.datetime) -> tuple[int, int]:
+def _running_with_lease(svc: Any, tiny_zip: Path, lease_until: dt.datetime, holder: str = "gone:1") -> tuple[int, int]:
     sid = helpers.create_submission(svc.settings, svc.benchmark_id, tiny_zip)
     plan = pipeline.prepare(svc.settings, sid, 1)
     scene = plan.scenes[0]
@@ -66,7 +70,7 @@ def _running_with_lease(svc: Any, tiny_zip: Path, lease_until: dt.datetime) -> t
         from server.states import transition
 
         transition(s, sub, "running")
-        results.begin_attempt(s, sid, 1, scene, lease_until=lease_until, holder="gone:1")
+        results.begin_attempt(s, sid, 1, scene, lease_until=lease_until, holder=holder)
     return sid, scene
 
 
@@ -90,6 +94,51 @@ def test_expired_lease_is_requeued_once_even_by_two_sweepers(svc, tiny_zip: Path
     reasons = [e[2] or "" for e in helpers.events(svc.settings, sid)]
     assert sum(r.startswith("sweep: lease expired for scene") for r in reasons) == 1
     assert [e for e in helpers.events(svc.settings, live) if (e[2] or "").startswith("sweep:")] == []
+
+
+def test_holder_alive_tells_live_processes_from_dead_ones() -> None:
+    host = socket.gethostname()
+    live = subprocess.Popen(["sleep", "60"])
+    zombie = subprocess.Popen(["true"])
+    reaped = subprocess.Popen(["true"])
+    reaped.wait()
+    try:
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{zombie.pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z":
+            assert time.monotonic() < deadline, "the child never exited"
+            time.sleep(0.01)
+        assert pipeline.holder_alive(f"{host}:{live.pid}") is True
+        assert pipeline.holder_alive(f"{host}:{zombie.pid}") is False  # exited, not yet reaped
+        assert pipeline.holder_alive(f"{host}:{reaped.pid}") is False
+        assert pipeline.holder_alive(f"{host}:{os.getpid()}") is False  # this process is not running it
+        assert pipeline.holder_alive(f"elsewhere-{host}:{reaped.pid}") is True  # another host: the lease decides
+        assert pipeline.holder_alive("") is True
+    finally:
+        live.kill()
+        live.wait()
+        zombie.wait()
+
+
+def test_a_duplicate_message_never_starts_a_second_attempt_beside_a_live_one(svc, tiny_zip: Path) -> None:  # type: ignore[no-untyped-def]
+    """A scene whose live attempt is held by a live process (here: a live pid on this host) is not
+    scored again by a duplicate message (a reaper re-queue, a re-delivery): a second open attempt
+    would count as a crash when either ends badly. Once the holder is dead, the scene is scored
+    and only that one death is counted."""
+    holder = subprocess.Popen(["sleep", "60"])
+    try:
+        sid, scene = _running_with_lease(svc, tiny_zip, utcnow() + dt.timedelta(seconds=60),
+                                         holder=f"{socket.gethostname()}:{holder.pid}")
+        assert pipeline.score(svc.settings, sid, 1, scene) is False
+        with session_scope(svc.settings) as s:
+            assert results.attempts_unfinished(s, sid, 1, scene) == 1
+            assert scene not in results.scene_ids_done(s, sid, 1)
+    finally:
+        holder.kill()
+        holder.wait()
+    pipeline.score(svc.settings, sid, 1, scene)
+    with session_scope(svc.settings) as s:
+        assert scene in results.scene_ids_done(s, sid, 1)
+        assert results.attempts_unfinished(s, sid, 1, scene) == 1  # the dead holder's attempt only
 
 
 def test_the_lease_is_renewed_while_the_attempt_runs(svc, tiny_zip: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
