@@ -10,11 +10,8 @@
  * (setup.py builds with -ffp-contract=off) and no -ffast-math. The explicit fused operations are
  * the rigid transforms: fma() in to_camera (float64, OpenBLAS's dgemm rounding) and fmaf() in
  * to_camera_f32 (float32, PROTOCOL §2.2); both are exact on every CPU (in hardware or in libm).
- * Three functions get an FMA clone on x86-64 (same results; -DSUCTIONBOARD_NO_CLONES drops it, as
- * the CI job without FMA, .ci/no-fma, does). The seal kernel's pre-selection and local coordinates
- * also have AVX2 versions (four points at a time, the same operations in the same order, so the same
- * values bit for bit), chosen once at import where the CPU has AVX2 and FMA; SUCTIONBOARD_NO_SIMD=1
- * or -DSUCTIONBOARD_NO_CLONES keeps the scalar loops, and the module's SIMD string tells which runs.
+ * Two functions get an FMA clone on x86-64 (same results; -DSUCTIONBOARD_NO_CLONES drops it, as
+ * the CI job without FMA, .ci/no-fma, does).
  *
  * Arguments: every function checks what it is given before it releases the GIL, and raises a
  * ValueError naming the argument otherwise: each array through the buffer protocol's format
