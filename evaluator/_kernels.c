@@ -349,9 +349,6 @@ struct local_out {
     int *bin;
 };
 
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
-__attribute__((target_clones("fma", "default")))
-#endif
 static void local_scalar(const double *X, const double *Y, const double *Z, const int32_t *sel, int n, const double *T,
                          const double *pc, const double *F, const double *edges, const struct local_out *o, int f32)
 {
@@ -485,67 +482,6 @@ struct seal_grid {
     int float32; /* float32 cloud and pose: to_camera_f32 */
 };
 
-/* Scan nc cells (point ranges [cj0[k], cj1[k]) of the grid) for one suction: pre-select, then the
- * exact test of each selected point; raises the rim heights h and the count of filled bins; returns
- * 1 as soon as a point lies high inside the cup (the seal failed). The next cell's points are
- * prefetched while one is scanned (the clouds are far larger than the caches). Cells are
- * independent: the order they are scanned in changes nothing but when a failure is found. */
-#define CELL_BATCH 64
-static inline void prefetch_run(const double *v, int64_t j0, int64_t j1)
-{
-    for (int64_t j = j0; j < j1; j += 8)
-        __builtin_prefetch(v + j, 0, 0);
-}
-
-static int scan_cells(const struct seal_grid *g, const struct line_sel *line, const double *pc, const double *F,
-                      const int64_t *cj0, const int64_t *cj1, int nc, double *h, int *filled_io)
-{
-    const double *X = g->X, *Y = g->Y, *Z = g->Z, *T = g->T;
-    const double z_off = g->z_off, inside_h = g->inside_h, radius = g->radius, ring_in = g->ring_in, ring_out = g->ring_out;
-    int filled = *filled_io, failed = 0;
-    for (int k = 0; k < nc && !failed; k++) {
-        if (k + 1 < nc) {
-            prefetch_run(X, cj0[k + 1], cj1[k + 1]);
-            prefetch_run(Y, cj0[k + 1], cj1[k + 1]);
-            prefetch_run(Z, cj0[k + 1], cj1[k + 1]);
-        }
-        /* in chunks: pre-selection, then the exact local coordinates of the selected points (both
-         * branch-free, so that independent points overlap in the pipeline), then the decisions */
-        for (int64_t c0 = cj0[k]; c0 < cj1[k] && !failed; c0 += CHUNK) {
-            int64_t c1 = c0 + CHUNK < cj1[k] ? c0 + CHUNK : cj1[k];
-            int32_t sel[CHUNK + 4];
-            int n = preselect(X + c0, Y + c0, Z + c0, (int)(c1 - c0), line, sel); /* object frame */
-            double LX[CHUNK + 4], LY[CHUNK + 4], LZ[CHUNK + 4], RR[CHUNK + 4];
-            int BIN[CHUNK + 4];
-            struct local_out out = {LX, LY, LZ, RR, BIN};
-            if (g->float32)
-                local_f32(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &out);
-            else
-                local_f64(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &out);
-            for (int i = 0; i < n; i++) {
-                double r = RR[i], lz = LZ[i];
-                if (lz > inside_h && r < radius) {
-                    failed = 1;
-                    break;
-                }
-                if (r > ring_in && r < ring_out) {
-                    int bin = BIN[i];
-                    if (bin == -2)
-                        bin = bin_of(atan2(LY[i], LX[i]), g->edges);
-                    double hz = lz - z_off;
-                    if (bin >= 0 && hz > h[bin]) {
-                        if (h[bin] == -INFINITY)
-                            filled++;
-                        h[bin] = hz;
-                    }
-                }
-            }
-        }
-    }
-    *filled_io = filled;
-    return failed;
-}
-
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
  * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
  * Cloned for FMA-capable CPUs (the explicit fma() calls then become single instructions; the
@@ -556,11 +492,12 @@ __attribute__((target_clones("fma", "default")))
 static int seal_one(const struct seal_grid *g, const double *p, const double *u, const double *pc,
                     const double *F, double *h)
 {
-    const double *lo = g->lo;
+    const double *X = g->X, *Y = g->Y, *Z = g->Z, *lo = g->lo, *T = g->T;
     const int64_t *off = g->off, *dims = g->dims;
     const double cell = g->cell, half_diag = g->half_diag, r_vox2 = g->r_vox2;
     const double rho = g->rho, rho2 = g->rho2, ring_min = g->ring_min, ring_min2 = g->ring_min2;
-    const double above = g->above, margin = g->margin, z_off = g->z_off;
+    const double above = g->above, margin = g->margin, z_off = g->z_off, inside_h = g->inside_h;
+    const double radius = g->radius, ring_in = g->ring_in, ring_out = g->ring_out;
     const double u0 = u[0], u1 = u[1], u2 = u[2], p0 = p[0], p1 = p[1], p2 = p[2];
     const struct line_sel line = {p0, p1, p2, u0, u1, u2, rho2, ring_min2, above};
     int filled = 0;
@@ -589,8 +526,6 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
         fc1 = fc1 < (double)(dims[cx] - 1) ? fc1 : (double)(dims[cx] - 1);
         if (!(fb0 <= fb1 && fc0 <= fc1))
             continue;
-        int64_t cj0[CELL_BATCH], cj1[CELL_BATCH];
-        int nc = 0; /* the slice's cells to scan, collected first so that the next one's points are prefetched */
         for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1; ib++) {
             for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
                 int64_t idx3[3];
@@ -611,17 +546,38 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 /* the whole cell well inside the ring and low: nothing in it can matter */
                 if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
                     continue;
-                cj0[nc] = j0;
-                cj1[nc] = j1;
-                if (++nc == CELL_BATCH) {
-                    if (scan_cells(g, &line, pc, F, cj0, cj1, nc, h, &filled))
-                        return 1;
-                    nc = 0;
+                /* in chunks, three branch-free passes (so that independent points overlap in the
+                 * pipeline) and one pass of decisions */
+                for (int64_t c0 = j0; c0 < j1; c0 += CHUNK) {
+                    int64_t c1 = c0 + CHUNK < j1 ? c0 + CHUNK : j1;
+                    int32_t sel[CHUNK + 4];
+                    int n = preselect(X + c0, Y + c0, Z + c0, (int)(c1 - c0), &line, sel); /* object frame */
+                    double LX[CHUNK + 4], LY[CHUNK + 4], LZ[CHUNK + 4], RR[CHUNK + 4];
+                    int BIN[CHUNK + 4];
+                    struct local_out lo_ = {LX, LY, LZ, RR, BIN};
+                    if (g->float32)
+                        local_f32(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &lo_);
+                    else
+                        local_f64(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &lo_);
+                    for (int i = 0; i < n; i++) {
+                        double r = RR[i], lz = LZ[i];
+                        if (lz > inside_h && r < radius)
+                            return 1;
+                        if (r > ring_in && r < ring_out) {
+                            int bin = BIN[i];
+                            if (bin == -2)
+                                bin = bin_of(atan2(LY[i], LX[i]), g->edges);
+                            double hz = lz - z_off;
+                            if (bin >= 0 && hz > h[bin]) {
+                                if (h[bin] == -INFINITY)
+                                    filled++;
+                                h[bin] = hz;
+                            }
+                        }
+                    }
                 }
             }
         }
-        if (nc && scan_cells(g, &line, pc, F, cj0, cj1, nc, h, &filled))
-            return 1;
         /* can the remaining slices still matter? (bound on t of their points within rho) */
         if (step + 1 < n_a && filled == NBINS) {
             double t_rem = ua > 0 ? (lo[a] + s * cell - p[a] + rho) / ua : (lo[a] + (s + 1) * cell - p[a] - rho) / ua;
