@@ -278,197 +278,6 @@ static inline int fast_bin(double lx, double ly, const double *edges)
     return (t - edges[b] > ATAN_GUARD && edges[b + 1] - t > ATAN_GUARD) ? b : -2;
 }
 
-/* The object-frame pre-selection of one run of points (X, Y, Z: m contiguous coordinates): writes
- * the positions i (0 ≤ i < m) of the points within rho of the line (p, u) and either beyond
- * ring_min of it or more than `above` ahead along it, in increasing order, into sel; returns how
- * many. The same float64 operations in the same order in both versions, no FMA (so the same
- * selection, bit for bit): ((qx·u0 + qy·u1) + qz·u2) and (((qx² + qy²) + qz²) − along²). */
-struct line_sel {
-    double p0, p1, p2, u0, u1, u2, rho2, ring_min2, above;
-};
-
-static int preselect_scalar(const double *X, const double *Y, const double *Z, int m, const struct line_sel *L,
-                            int32_t *sel)
-{
-    int n = 0;
-    for (int j = 0; j < m; j++) {
-        double qx = X[j] - L->p0, qy = Y[j] - L->p1, qz = Z[j] - L->p2;
-        double along = qx * L->u0 + qy * L->u1 + qz * L->u2;
-        double d2 = qx * qx + qy * qy + qz * qz - along * along;
-        sel[n] = (int32_t)j;
-        n += (d2 < L->rho2) & ((d2 > L->ring_min2) | (along > L->above));
-    }
-    return n;
-}
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
-#define SB_AVX2 1
-#include <immintrin.h>
-/* Four points at a time with AVX2 (no FMA: target avx2 only, and -ffp-contract=off). */
-__attribute__((target("avx2"))) static int preselect_avx2(const double *X, const double *Y, const double *Z, int m,
-                                                          const struct line_sel *L, int32_t *sel)
-{
-    const __m256d P0 = _mm256_set1_pd(L->p0), P1 = _mm256_set1_pd(L->p1), P2 = _mm256_set1_pd(L->p2);
-    const __m256d U0 = _mm256_set1_pd(L->u0), U1 = _mm256_set1_pd(L->u1), U2 = _mm256_set1_pd(L->u2);
-    const __m256d RHO2 = _mm256_set1_pd(L->rho2), RMIN2 = _mm256_set1_pd(L->ring_min2), ABOVE = _mm256_set1_pd(L->above);
-    int n = 0, j = 0;
-    for (; j + 4 <= m; j += 4) {
-        __m256d qx = _mm256_sub_pd(_mm256_loadu_pd(X + j), P0);
-        __m256d qy = _mm256_sub_pd(_mm256_loadu_pd(Y + j), P1);
-        __m256d qz = _mm256_sub_pd(_mm256_loadu_pd(Z + j), P2);
-        __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, U0), _mm256_mul_pd(qy, U1)), _mm256_mul_pd(qz, U2));
-        __m256d d2 = _mm256_sub_pd(
-            _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, qx), _mm256_mul_pd(qy, qy)), _mm256_mul_pd(qz, qz)),
-            _mm256_mul_pd(along, along));
-        __m256d ok = _mm256_and_pd(_mm256_cmp_pd(d2, RHO2, _CMP_LT_OQ),
-                                   _mm256_or_pd(_mm256_cmp_pd(d2, RMIN2, _CMP_GT_OQ), _mm256_cmp_pd(along, ABOVE, _CMP_GT_OQ)));
-        unsigned mask = (unsigned)_mm256_movemask_pd(ok);
-        while (mask) {
-            sel[n++] = (int32_t)(j + __builtin_ctz(mask));
-            mask &= mask - 1;
-        }
-    }
-    if (j < m) { /* the last 1-3 points */
-        int t = preselect_scalar(X + j, Y + j, Z + j, m - j, L, sel + n);
-        for (int i = 0; i < t; i++)
-            sel[n + i] += (int32_t)j;
-        n += t;
-    }
-    return n;
-}
-#endif
-
-typedef int (*preselect_fn)(const double *, const double *, const double *, int, const struct line_sel *, int32_t *);
-static preselect_fn preselect = preselect_scalar;
-
-/* The exact part of the seal test for the n pre-selected points sel[0..n) of a run (X, Y, Z):
- * camera-frame point [q, 1] @ T.T (to_camera / to_camera_f32), then local coordinates
- * (q_cam − p) @ F, their in-plane radius, and fast_bin's rim bin (−2: decide with atan2). */
-struct local_out {
-    double *lx, *ly, *lz, *rr;
-    int *bin;
-};
-
-static void local_scalar(const double *X, const double *Y, const double *Z, const int32_t *sel, int n, const double *T,
-                         const double *pc, const double *F, const double *edges, const struct local_out *o, int f32)
-{
-    for (int i = 0; i < n; i++) {
-        int32_t j = sel[i];
-        double qc[3];
-        if (f32)
-            to_camera_f32(T, X[j], Y[j], Z[j], qc);
-        else
-            to_camera(T, X[j], Y[j], Z[j], qc);
-        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
-        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
-        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
-        o->lx[i] = lx;
-        o->ly[i] = ly;
-        o->lz[i] = (rx * F[2] + ry * F[5]) + rz * F[8];
-        o->rr[i] = sqrt(lx * lx + ly * ly);
-    }
-    for (int i = 0; i < n; i++)
-        o->bin[i] = fast_bin(o->lx[i], o->ly[i], edges);
-}
-
-static void local_f32_scalar(const double *X, const double *Y, const double *Z, const int32_t *sel, int n,
-                             const double *T, const double *pc, const double *F, const double *edges,
-                             const struct local_out *o)
-{
-    local_scalar(X, Y, Z, sel, n, T, pc, F, edges, o, 1);
-}
-
-static void local_f64_scalar(const double *X, const double *Y, const double *Z, const int32_t *sel, int n,
-                             const double *T, const double *pc, const double *F, const double *edges,
-                             const struct local_out *o)
-{
-    local_scalar(X, Y, Z, sel, n, T, pc, F, edges, o, 0);
-}
-
-#ifdef SB_AVX2
-/* Four points at a time (float64 cloud): the transform's FMA chain with vfmadd (= fma(), exact),
- * the frame products and the radius with separate multiplies and adds in the scalar order, so every
- * value equals local_scalar's bit for bit. The bin estimate is fast_bin's polynomial (its rounding
- * may differ in the last bits: it only has to land more than ATAN_GUARD inside a bin, else −2). */
-__attribute__((target("avx2,fma"))) static void local_f64_avx2(const double *X, const double *Y, const double *Z,
-                                                                const int32_t *sel, int n, const double *T,
-                                                                const double *pc, const double *F,
-                                                                const double *edges, const struct local_out *o)
-{
-    int32_t *s = (int32_t *)sel; /* padded to a multiple of 4 with a valid index (0) */
-    for (int i = n; i < ((n + 3) & ~3); i++)
-        s[i] = 0;
-    const __m256d PI = _mm256_set1_pd(M_PI), HALF_PI = _mm256_set1_pd(M_PI / 2), ZERO = _mm256_setzero_pd();
-    const __m256d SCALE = _mm256_set1_pd((double)NBINS / (2 * M_PI)), GUARD = _mm256_set1_pd(ATAN_GUARD);
-    const __m256d TOP = _mm256_set1_pd((double)(NBINS - 1)), INF = _mm256_set1_pd(INFINITY);
-    const __m256d SIGN = _mm256_set1_pd(-0.0);
-    for (int i = 0; i < n; i += 4) {
-        __m128i idx = _mm_loadu_si128((const __m128i *)(sel + i));
-        __m256d x = _mm256_i32gather_pd(X, idx, 8), y = _mm256_i32gather_pd(Y, idx, 8), z = _mm256_i32gather_pd(Z, idx, 8);
-        __m256d q[3];
-        for (int r = 0; r < 3; r++) {
-            __m256d acc = _mm256_mul_pd(x, _mm256_set1_pd(T[4 * r]));
-            acc = _mm256_fmadd_pd(y, _mm256_set1_pd(T[4 * r + 1]), acc);
-            acc = _mm256_fmadd_pd(z, _mm256_set1_pd(T[4 * r + 2]), acc);
-            q[r] = _mm256_sub_pd(_mm256_add_pd(acc, _mm256_set1_pd(T[4 * r + 3])), _mm256_set1_pd(pc[r]));
-        }
-        __m256d l[3];
-        for (int c = 0; c < 3; c++)
-            l[c] = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(q[0], _mm256_set1_pd(F[c])), _mm256_mul_pd(q[1], _mm256_set1_pd(F[3 + c]))),
-                                 _mm256_mul_pd(q[2], _mm256_set1_pd(F[6 + c])));
-        _mm256_storeu_pd(o->lx + i, l[0]);
-        _mm256_storeu_pd(o->ly + i, l[1]);
-        _mm256_storeu_pd(o->lz + i, l[2]);
-        _mm256_storeu_pd(o->rr + i, _mm256_sqrt_pd(_mm256_add_pd(_mm256_mul_pd(l[0], l[0]), _mm256_mul_pd(l[1], l[1]))));
-        /* fast_bin */
-        __m256d ax = _mm256_andnot_pd(SIGN, l[0]), ay = _mm256_andnot_pd(SIGN, l[1]);
-        __m256d mx = _mm256_max_pd(ax, ay), mn = _mm256_min_pd(ax, ay);
-        __m256d ok = _mm256_and_pd(_mm256_cmp_pd(mx, ZERO, _CMP_GT_OQ), _mm256_cmp_pd(mx, INF, _CMP_LT_OQ));
-        __m256d a = _mm256_div_pd(mn, mx), a2 = _mm256_mul_pd(a, a);
-        __m256d t = _mm256_set1_pd(ATAN_C[7]);
-        for (int k = 6; k >= 0; k--)
-            t = _mm256_add_pd(_mm256_mul_pd(t, a2), _mm256_set1_pd(ATAN_C[k]));
-        t = _mm256_mul_pd(t, a);
-        t = _mm256_blendv_pd(t, _mm256_sub_pd(HALF_PI, t), _mm256_cmp_pd(ay, ax, _CMP_GT_OQ));
-        t = _mm256_blendv_pd(t, _mm256_sub_pd(PI, t), _mm256_cmp_pd(l[0], ZERO, _CMP_LT_OQ));
-        t = _mm256_blendv_pd(t, _mm256_xor_pd(t, SIGN), _mm256_cmp_pd(l[1], ZERO, _CMP_LT_OQ));
-        __m256d est = _mm256_floor_pd(_mm256_mul_pd(_mm256_add_pd(t, PI), SCALE));
-        ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(est, ZERO, _CMP_GE_OQ), _mm256_cmp_pd(est, TOP, _CMP_LE_OQ)));
-        est = _mm256_blendv_pd(ZERO, est, ok); /* a valid index for the gathers */
-        __m128i b = _mm256_cvttpd_epi32(est);
-        __m256d e0 = _mm256_i32gather_pd(edges, b, 8);
-        __m256d e1 = _mm256_i32gather_pd(edges + 1, b, 8);
-        ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(_mm256_sub_pd(t, e0), GUARD, _CMP_GT_OQ),
-                                             _mm256_cmp_pd(_mm256_sub_pd(e1, t), GUARD, _CMP_GT_OQ)));
-        int32_t bb[4];
-        _mm_storeu_si128((__m128i *)bb, b);
-        int mask = _mm256_movemask_pd(ok);
-        for (int k = 0; k < 4; k++)
-            o->bin[i + k] = (mask >> k) & 1 ? bb[k] : -2;
-    }
-}
-#endif
-
-typedef void (*local_fn)(const double *, const double *, const double *, const int32_t *, int, const double *,
-                         const double *, const double *, const double *, const struct local_out *);
-static local_fn local_f32 = local_f32_scalar, local_f64 = local_f64_scalar;
-
-/* chosen once at import (init_simd): AVX2 where the CPU has it (with FMA for the transform), unless
- * SUCTIONBOARD_NO_SIMD is set; the results are the same either way */
-static const char *init_simd(void)
-{
-#ifdef SB_AVX2
-    const char *off = getenv("SUCTIONBOARD_NO_SIMD");
-    __builtin_cpu_init();
-    if (!(off && *off && strcmp(off, "0") != 0) && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
-        preselect = preselect_avx2;
-        local_f64 = local_f64_avx2;
-        return "avx2";
-    }
-#endif
-    return "scalar";
-}
-
 struct seal_grid {
     const double *X, *Y, *Z; /* object-frame points, cell by cell */
     const int64_t *off;      /* CSR over the regular grid */
@@ -499,7 +308,6 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     const double above = g->above, margin = g->margin, z_off = g->z_off, inside_h = g->inside_h;
     const double radius = g->radius, ring_in = g->ring_in, ring_out = g->ring_out;
     const double u0 = u[0], u1 = u[1], u2 = u[2], p0 = p[0], p1 = p[1], p2 = p[2];
-    const struct line_sel line = {p0, p1, p2, u0, u1, u2, rho2, ring_min2, above};
     int filled = 0;
     for (int b = 0; b < NBINS; b++)
         filled += h[b] > -INFINITY;
@@ -550,15 +358,34 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                  * pipeline) and one pass of decisions */
                 for (int64_t c0 = j0; c0 < j1; c0 += CHUNK) {
                     int64_t c1 = c0 + CHUNK < j1 ? c0 + CHUNK : j1;
-                    int32_t sel[CHUNK + 4];
-                    int n = preselect(X + c0, Y + c0, Z + c0, (int)(c1 - c0), &line, sel); /* object frame */
-                    double LX[CHUNK + 4], LY[CHUNK + 4], LZ[CHUNK + 4], RR[CHUNK + 4];
-                    int BIN[CHUNK + 4];
-                    struct local_out lo_ = {LX, LY, LZ, RR, BIN};
-                    if (g->float32)
-                        local_f32(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &lo_);
-                    else
-                        local_f64(X + c0, Y + c0, Z + c0, sel, n, T, pc, F, g->edges, &lo_);
+                    int n = 0;
+                    int32_t sel[CHUNK];
+                    for (int64_t j = c0; j < c1; j++) { /* object-frame pre-selection */
+                        double qx = X[j] - p0, qy = Y[j] - p1, qz = Z[j] - p2;
+                        double along = qx * u0 + qy * u1 + qz * u2;
+                        double d2 = qx * qx + qy * qy + qz * qz - along * along;
+                        sel[n] = (int32_t)(j - c0);
+                        n += (d2 < rho2) & ((d2 > ring_min2) | (along > above));
+                    }
+                    double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
+                    for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
+                        int64_t j = c0 + sel[i];
+                        double qc[3];
+                        if (g->float32)
+                            to_camera_f32(T, X[j], Y[j], Z[j], qc);
+                        else
+                            to_camera(T, X[j], Y[j], Z[j], qc);
+                        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
+                        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
+                        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
+                        LX[i] = lx;
+                        LY[i] = ly;
+                        LZ[i] = (rx * F[2] + ry * F[5]) + rz * F[8];
+                        RR[i] = sqrt(lx * lx + ly * ly);
+                    }
+                    int BIN[CHUNK];
+                    for (int i = 0; i < n; i++)
+                        BIN[i] = fast_bin(LX[i], LY[i], g->edges);
                     for (int i = 0; i < n; i++) {
                         double r = RR[i], lz = LZ[i];
                         if (lz > inside_h && r < radius)
@@ -1214,13 +1041,4 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "evaluator._kernels", "Compiled evaluator loops.", -1, methods};
 
-PyMODINIT_FUNC PyInit__kernels(void)
-{
-    PyObject *mod = PyModule_Create(&module);
-    /* which pre-selection the seal kernel uses ("avx2" or "scalar"; same results): for tests and benches */
-    if (mod != NULL && PyModule_AddStringConstant(mod, "SIMD", init_simd()) < 0) {
-        Py_DECREF(mod);
-        return NULL;
-    }
-    return mod;
-}
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

@@ -261,57 +261,6 @@ def test_seal_kernel_equals_brute_force_profile(obj, seed):
     assert f_ref.sum() >= 5 and complete.sum() >= 30  # both outcomes well exercised
 
 
-def _profiles_of_dense_lines(seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's rim heights and failures for :func:`_lines` on both objects of :func:`dense_scene`."""
-    gt, shapes = dense_scene()
-    hs, fs = [], []
-    for obj in (0, 1):
-        p, d, p_o, u_o, pose = _lines(gt, shapes[obj], obj, seed % 2, 150, seed)
-        index = gt.objects[obj].dense_index
-        m = frame_margin(pose_deviation(pose[None])[0], p_o, index)
-        h, f = rim_heights_object(index, pose, p, seal_frames(d), p_o, u_o, kernels.active(),
-                                  rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
-                                  above=P.SEAL_INSIDE_HEIGHT - m, margin=m)
-        hs.append(h)
-        fs.append(f)
-    return np.concatenate(hs), np.concatenate(fs)
-
-
-_SCALAR_CHILD = """
-import sys
-import numpy as np
-from evaluator import kernels
-from tests.evaluator.test_kernels import _profiles_of_dense_lines
-assert kernels.active().SIMD == "scalar", kernels.active().SIMD
-h, f = _profiles_of_dense_lines(int(sys.argv[1]))
-np.savez(sys.argv[2], h=h, f=f)
-"""
-
-
-@needs_kernels
-@pytest.mark.parametrize("seed", [0, 1])
-def test_seal_kernel_simd_path_equals_the_scalar_path(seed, tmp_path):
-    """The AVX2 pre-selection and local coordinates (chosen at import where the CPU has AVX2 and
-    FMA) give the scalar loops' rim profiles bit for bit; ``SUCTIONBOARD_NO_SIMD=1`` selects the
-    scalar loops (a child process: the choice is made once, at import)."""
-    import subprocess
-    import sys
-
-    K = kernels.active()
-    flags = open("/proc/cpuinfo").read() if os.path.exists("/proc/cpuinfo") else ""
-    if " avx2" in flags and " fma" in flags and os.uname().machine == "x86_64":
-        assert K.SIMD == "avx2"  # so that this test compares two different paths here
-    out = tmp_path / "scalar.npz"
-    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    subprocess.run([sys.executable, "-c", _SCALAR_CHILD, str(seed), str(out)], check=True, cwd=repo,
-                   env={**os.environ, "SUCTIONBOARD_NO_SIMD": "1", "PYTHONPATH": repo})
-    h, f = _profiles_of_dense_lines(seed)
-    ref = np.load(out)
-    assert h.tobytes() == ref["h"].tobytes()
-    np.testing.assert_array_equal(f, ref["f"])
-    assert np.isfinite(h).sum() > 1000 and f.sum() >= 5
-
-
 # ----------------------------------------------------------------------------- whole views
 @needs_kernels
 @settings(max_examples=30, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
