@@ -70,10 +70,33 @@ def _run(kind: str, root: str, dump: str, camera: str, scene: int, views: list[i
            "res": np.stack(out).tolist()})
 
 
+#: ``--pin``: how the measured processes were isolated (set by main, inherited by measure's children)
+_PIN: dict = {"on": False}
+
+
+def isolate() -> str:
+    """Pin this process to the machine's last CPU and, where permitted, run it under SCHED_FIFO
+    (priority 50), so that other load on a shared machine hardly disturbs its figures (the other
+    processes move to the other CPUs). Returns what was done."""
+    cpu = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return f"cpu {cpu}, SCHED_FIFO 50"
+    except (PermissionError, OSError):
+        return f"cpu {cpu} (SCHED_FIFO not permitted)"
+
+
+def _child(fn, pin: bool, args: tuple) -> None:
+    if pin:
+        isolate()
+    fn(*args)
+
+
 def measure(kind: str, *args, target=None) -> dict:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    p = ctx.Process(target=target or _run, args=(kind, *args, q))
+    p = ctx.Process(target=_child, args=(target or _run, _PIN["on"], (kind, *args, q)))
     p.start()
     out = q.get()
     p.join()
@@ -203,13 +226,15 @@ def main_dense(a) -> int:
         "reference_ms_per_view": ref["ms_wall"] if ref else None,
         "speedup_vs_reference": ref["ms_wall"] / cached["ms_wall"] if ref else None,
         "identical_results": identical, "compiled_kernels": cached["compiled"], "blas_threads": a.threads,
+        "pinned": a.pin,
     }
     if profiled is not None:
         print(profiled["profile"], file=sys.stderr)
     if a.json:
         print(json.dumps(report))
         return 0
-    print(f"dense scene        : {len(views)} views, dense clouds {cached['dense_points']} points")
+    print(f"dense scene        : {len(views)} views, dense clouds {cached['dense_points']} points"
+          + ("; each measured process pinned (--pin)" if a.pin else ""))
     print(f"cached indexes     : {cached['ms_wall']:8.2f} ms/view incl. setup ({cached['ms_cpu']:.2f} CPU); "
           f"setup {cached['setup_ms']:.1f} ms; peak RSS {cached['peak_rss_mib']:.0f} MiB "
           f"(cache built once in {build['setup_ms']:.0f} ms)")
@@ -243,7 +268,11 @@ def main() -> int:
     ap.add_argument("--tmp", default=str(Path(tempfile.gettempdir()) / "suctionboard-bench"),
                     help="where the dense case is generated and cached")
     ap.add_argument("--profile", action="store_true", help="dense case: cProfile of the cached run (stderr)")
+    ap.add_argument("--pin", action="store_true",
+                    help="run each measured process alone on the last CPU under SCHED_FIFO where permitted "
+                         "(steadier figures on a busy machine)")
     a = ap.parse_args()
+    _PIN["on"] = a.pin
     # set before the measured (spawned) processes import numpy: the literal reference's big matrix
     # products would otherwise use several BLAS threads and inflate its CPU time
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
