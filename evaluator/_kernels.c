@@ -291,6 +291,31 @@ struct seal_grid {
     int float32; /* float32 cloud and pose: to_camera_f32 */
 };
 
+/* The lowest rim height among the bins a cell's points can fall in: the cell's centre projects to
+ * (cx, cy) in the seal frame's plane and its points lie within `reach` of the centre, so their angles
+ * lie within asin(reach / |(cx, cy)|) of the centre's (taken one bin wider on each side), or anywhere
+ * when the cell reaches the axis. -inf while one of those bins is empty. A point whose height cannot
+ * exceed this cannot raise its bin (the test is strict). */
+static double cell_floor(const double *h, double cx, double cy, double reach)
+{
+    double rc = sqrt(cx * cx + cy * cy), low = INFINITY;
+    long b0 = 0, b1 = NBINS - 1;
+    if (rc > reach) {
+        double theta = atan2(cy, cx), half = asin(reach / rc);
+        const double k = (double)NBINS / (2 * M_PI);
+        long c0 = (long)floor((theta - half + M_PI) * k) - 1, c1 = (long)floor((theta + half + M_PI) * k) + 1;
+        if (c1 - c0 + 1 < NBINS) {
+            b0 = c0;
+            b1 = c1;
+        }
+    }
+    for (long b = b0; b <= b1; b++) {
+        double v = h[((b % NBINS) + NBINS) % NBINS];
+        low = v < low ? v : low;
+    }
+    return low;
+}
+
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
  * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
  * Cloned for FMA-capable CPUs (the explicit fma() calls then become single instructions; the
@@ -320,8 +345,20 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     double ua = u[a];
     double R = g->r_vox / fabs(ua) + 1e-9; /* in-plane reach of the cylinder in a slice */
     int64_t n_a = dims[a];
+    /* the seal frame's x and y axes in the object frame (lx = (q_cam - p_cam)·Fx = (q_obj - p_obj)·(Rᵀ Fx)),
+     * to bound the rim bins a cell's points can fall in (cell_is_settled) */
+    double fx[3], fy[3];
+    for (int i = 0; i < 3; i++) {
+        fx[i] = T[i] * F[0] + T[4 + i] * F[3] + T[8 + i] * F[6];
+        fy[i] = T[i] * F[1] + T[4 + i] * F[4] + T[8 + i] * F[7];
+    }
+    /* a cell's points lie within this distance of its centre, frame rounding included */
+    const double reach = half_diag * 1.01 + 2 * margin;
     for (int64_t step = 0; step < n_a; step++) {
         int64_t s = ua > 0 ? n_a - 1 - step : step; /* highest t first */
+        double hmax = -INFINITY; /* the highest rim bin so far: no cell can be settled above it */
+        for (int b = 0; b < NBINS; b++)
+            hmax = h[b] > hmax ? h[b] : hmax;
         double ac = lo[a] + (s + 0.5) * cell;
         double ts = (ac - p[a]) / ua;
         double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
@@ -354,6 +391,17 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 /* the whole cell well inside the ring and low: nothing in it can matter */
                 if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
                     continue;
+                /* ring points at or below `thr` along the line cannot raise the bins they can fall in
+                 * (their camera-frame height is at most along + margin): typically the far side of
+                 * the object behind a complete front rim, and the low side of a tilted one */
+                double thr = -INFINITY;
+                if (hmax > -INFINITY) {
+                    double floor_h = cell_floor(h, V0 * fx[0] + V1 * fx[1] + V2 * fx[2],
+                                                V0 * fy[0] + V1 * fy[1] + V2 * fy[2], reach);
+                    thr = floor_h + z_off - margin - 1e-9;
+                    if (va + half_diag <= above && va + half_diag <= thr)
+                        continue; /* the whole cell: nothing in it can matter */
+                }
                 /* in chunks, three branch-free passes (so that independent points overlap in the
                  * pipeline) and one pass of decisions */
                 for (int64_t c0 = j0; c0 < j1; c0 += CHUNK) {
@@ -365,7 +413,7 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                         double along = qx * u0 + qy * u1 + qz * u2;
                         double d2 = qx * qx + qy * qy + qz * qz - along * along;
                         sel[n] = (int32_t)(j - c0);
-                        n += (d2 < rho2) & ((d2 > ring_min2) | (along > above));
+                        n += (d2 < rho2) & (((d2 > ring_min2) & (along > thr)) | (along > above));
                     }
                     double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
                     for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
