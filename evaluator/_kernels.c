@@ -483,8 +483,11 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
  * Cells are visited slice by slice along the line's dominant axis, from the far end of the
  * approach direction (highest t) backwards; a suction stops early once it failed, or once every
  * bin holds a height that no point of the remaining slices can reach and no remaining point can
- * lie high inside the cup. Every point within rho of the line is tested exactly in the camera
- * frame (the object-frame distance only pre-selects, with the margins built into rho/ring_min/above).
+ * lie high inside the cup. Every point within rho of the line that could still raise a bin or fail
+ * the seal is tested exactly in the camera frame (the object-frame distance and height only
+ * pre-select, with the margins built into rho/ring_min/above/margin): a ring point is skipped when
+ * it lies no higher than the lowest height among the bins its cell can reach (cell_floor), which
+ * typically settles the far side of the object once the front rim is complete.
  */
 static PyObject *seal_profiles(PyObject *self, PyObject *args)
 {
