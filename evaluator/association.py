@@ -58,3 +58,17 @@ def cap_per_object(obj_of_row: np.ndarray, scores: np.ndarray, n_objects: int,
         idx = idx[np.argsort(-scores[idx], kind="stable")]
         out.append(idx[:cap])
     return out
+
+
+def cap_sorted(obj_of_row: np.ndarray, n_objects: int, cap: int = P.MAX_PER_OBJECT) -> np.ndarray:
+    """:func:`cap_per_object` for rows ALREADY in score order (descending, stable: the NMS
+    survivors), its lists concatenated: (K,) int64 indices, object by object (XML order), each
+    object's first ``cap`` rows in row order. Within an object the stable sort by score is then
+    the identity, so one stable sort by object does every object at once. ``obj_of_row`` (N,)
+    values in ``0…n_objects-1``."""
+    obj = np.asarray(obj_of_row, dtype=np.int64)
+    order = np.argsort(obj, kind="stable")
+    counts = np.bincount(obj, minlength=n_objects)
+    first = np.cumsum(counts) - counts  # where each object's run starts in ``order``
+    rank = np.arange(obj.shape[0]) - np.repeat(first, counts)
+    return order[rank < cap]

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from . import kernels
 from . import protocol as P
 from .aggregate import metrics as _metrics
-from .association import cap_per_object, nearest_object, nearest_object_clustered
+from .association import cap_sorted, nearest_object, nearest_object_clustered
 from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
 from .dataset import SceneGT, table_points
 from .exact import (center_of, center_rounding, margin_bound, near_threshold, official_center,
@@ -145,24 +145,88 @@ class _ViewScene:
     _tree: cKDTree | None = None
 
     @classmethod
-    def of(cls, gt: SceneGT, view: int) -> "_ViewScene":
-        models = [transform_points(o.model, gt.poses[view, i]) for i, o in enumerate(gt.objects)]
+    def of(cls, plan: "_ScenePlan", poses: np.ndarray) -> "_ViewScene":
+        """The view's models: each object's homogeneous model (from ``plan``) times its pose
+        ``poses[i]`` (float32 (n,4,4)), the official way (:func:`geometry.transform_points`)."""
+        models = [(h @ np.asarray(T).T)[:, :3] for h, T in zip(plan.homo, poses)]
         points = np.concatenate(models) if models else np.zeros((0, 3))
-        sizes = [m.shape[0] for m in models]
-        starts = np.cumsum([0] + sizes)
-        if len(sizes) and min(sizes) > 0:  # one reduction over every object's segment
+        starts = plan.starts
+        if plan.all_nonempty:  # one reduction over every object's segment
             lo = np.minimum.reduceat(points, starts[:-1], axis=0)
             hi = np.maximum.reduceat(points, starts[:-1], axis=0)
         else:  # an object without model points gets an empty (inverted) box
             lo = np.array([m.min(axis=0) if len(m) else np.full(3, np.inf) for m in models]).reshape(-1, 3)
             hi = np.array([m.max(axis=0) if len(m) else np.full(3, -np.inf) for m in models]).reshape(-1, 3)
-        return cls(points, np.repeat(np.arange(len(models)), sizes), starts, lo, hi)
+        return cls(points, plan.labels, starts, lo, hi)
 
     def tree(self) -> cKDTree:
         """A KD-tree over ``points`` (the numpy path's association and collision share it)."""
         if self._tree is None:
             self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)  # cheap build
         return self._tree
+
+
+class _ScenePlan:
+    """What :func:`score_view` needs of a scene that does not depend on the view, computed once
+    per scene (on first use, kept on the :class:`SceneGT`; rebuilt if its poses or objects are
+    replaced): each object's model as homogeneous (M,4) float64 rows, the segments ``starts``
+    (n+1,) and ``labels`` (M,) of the concatenated models, the concatenated model clusters
+    (``cluster_order``/``cluster_offsets``, shifted to those segments), ``camera_to_table``
+    (V,4,4) and ``pose_inv`` (V,n,4,4) float64 — batched inverses, the same values as one
+    ``np.linalg.inv`` call per matrix — and, lazily, the wrench centres of float64 clouds."""
+
+    def __init__(self, gt: SceneGT) -> None:
+        objs = gt.objects
+        self.key = (id(gt.poses), id(gt.table_to_camera), tuple(id(o) for o in objs))
+        self.homo = []
+        for o in objs:
+            m = np.asarray(o.model, dtype=np.float64)
+            h = np.empty((m.shape[0], 4), dtype=np.float64)
+            h[:, :3] = m
+            h[:, 3] = 1.0
+            self.homo.append(h)
+        sizes = [h.shape[0] for h in self.homo]
+        self.starts = np.cumsum([0] + sizes)
+        self.all_nonempty = bool(len(sizes) and min(sizes) > 0)
+        self.labels = np.repeat(np.arange(len(sizes)), sizes)
+        self.n_obj = len(objs)
+        self._clusters: tuple[np.ndarray, np.ndarray] | None = None
+        self.camera_to_table = np.linalg.inv(gt.table_to_camera)
+        poses64 = gt.poses.astype(np.float64)
+        self.pose_inv = np.linalg.inv(poses64) if poses64.size else poses64
+        self.float32 = [o.float32_cloud for o in objs]
+        self._centers: dict[int, np.ndarray] = {}
+
+    def clusters(self, gt: SceneGT) -> tuple[np.ndarray, np.ndarray]:
+        """Every object's model clusters (:attr:`ObjectGT.model_clusters`) as one set over the
+        concatenated models: ``order`` (M,) and ``offsets`` (C+1,), int64."""
+        if self._clusters is None:
+            clusters = [o.model_clusters for o in gt.objects]
+            order = np.concatenate([c[0] + s for c, s in zip(clusters, self.starts)])
+            offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, self.starts)])
+            self._clusters = (np.ascontiguousarray(order, dtype=np.int64), np.ascontiguousarray(offsets, dtype=np.int64))
+        return self._clusters
+
+    def center(self, gt: SceneGT, obj: int, view: int) -> np.ndarray:
+        """Wrench centre (3,) of a float64-cloud object in a view: its object-frame mean through
+        the pose, as :func:`geometry.transform_points` computes it; every view's at once on
+        first use (one stacked product, the same values as one call per view)."""
+        c = self._centers.get(obj)
+        if c is None:
+            homo = np.empty((1, 4), dtype=np.float64)
+            homo[0, :3] = gt.objects[obj].dense_mean
+            homo[0, 3] = 1.0
+            c = (homo @ np.swapaxes(gt.poses[:, obj], 1, 2))[:, 0, :3]
+            self._centers[obj] = c
+        return c[view]
+
+
+def _plan(gt: SceneGT) -> _ScenePlan:
+    plan = getattr(gt, "_plan", None)
+    if plan is None or plan.key != (id(gt.poses), id(gt.table_to_camera), tuple(id(o) for o in gt.objects)):
+        plan = _ScenePlan(gt)
+        gt._plan = plan
+    return plan
 
 
 def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool = False) -> ViewDetail:
@@ -177,20 +241,20 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     rows = rows[order_by_score(rows[:, P.COL_SCORE])]
     surv = rows[nms(rows)]  # §4.1
 
-    scene = _ViewScene.of(gt, view)
+    plan = _plan(gt)
+    scene = _ViewScene.of(plan, gt.poses[view])
     if scene.points.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
     kernel = kernels.active()
-    obj_of = _associate(kernel, gt, surv[:, P.COL_POINT], scene)  # §4.2
-    per_obj = cap_per_object(obj_of, surv[:, P.COL_SCORE], len(gt.objects))  # §4.3
-    kept_idx = np.concatenate(per_obj).astype(np.int64)
+    obj_of = _associate(kernel, gt, plan, surv[:, P.COL_POINT], scene)  # §4.2
+    kept_idx = cap_sorted(obj_of, plan.n_obj)  # §4.3 (survivors are in score order)
     kept = surv[kept_idx]
     kept_obj = obj_of[kept_idx]
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     T_tc = gt.table_to_camera[view]
-    collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc)  # §4.4
+    collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc, plan.camera_to_table[view])  # §4.4
     # §4.5 seal and §4.6 wrench, for the rows that do not collide; knife edges re-checked (§7)
-    seal, wrench, rechecked = _seal_and_wrench(gt, view, pts, dirs, kept_obj, ~collision, T_tc)
+    seal, wrench, rechecked = _seal_and_wrench(gt, plan, view, pts, dirs, kept_obj, ~collision, T_tc)
 
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
@@ -199,28 +263,27 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
                       int(surv.shape[0]), surv if keep_nms else None, rechecked)
 
 
-def _associate(kernel, gt: SceneGT, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
+def _associate(kernel, gt: SceneGT, plan: _ScenePlan, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
     """Nearest object of each suction point (§4.2): the compiled search over each object's cached
     model clusters, else the view's KD-tree. Same answer, ties included."""
     if kernel is not None and np.isfinite(points).all():
-        clusters = [o.model_clusters for o in gt.objects]
-        order = np.concatenate([c[0] + s for c, s in zip(clusters, scene.starts)])
-        offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, scene.starts)])
+        order, offsets = plan.clusters(gt)
         return nearest_object_clustered(kernel, points, scene.points, scene.labels, order, offsets)
     return nearest_object(points, scene.points, scene.labels, scene.tree())
 
 
 def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, scene: _ViewScene,
-             T_tc: np.ndarray) -> np.ndarray:
+             T_tc: np.ndarray, T_ct: np.ndarray) -> np.ndarray:
     """Collision flag of each kept suction (§4.4) against the models (camera frame) and the table
-    grid, both cropped to the assigned object's box ± margin."""
-    T_ct = np.linalg.inv(T_tc)
+    grid, both cropped to the assigned object's box ± margin. ``T_ct`` the inverse of ``T_tc``."""
     lo, hi = scene.box_lo - P.COLLISION_BOX_MARGIN, scene.box_hi + P.COLLISION_BOX_MARGIN
     table = table_points()
     if kernel is not None:
         window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
-        spheres = np.column_stack([(scene.box_lo + scene.box_hi) / 2,
-                                   np.linalg.norm(scene.box_hi - scene.box_lo, axis=1) / 2 * (1 + 1e-9)])
+        ext = scene.box_hi - scene.box_lo
+        spheres = np.empty((scene.box_lo.shape[0], 4))
+        np.divide(np.add(scene.box_lo, scene.box_hi), 2, out=spheres[:, :3])
+        spheres[:, 3] = np.sqrt(np.add.reduce(ext * ext, axis=1)) / 2 * (1 + 1e-9)  # ‖hi − lo‖ / 2, as norm does it
         return collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene.points, scene.starts,
                                    spheres, table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
     centers = cup_bound_centers(pts, dirs)
@@ -233,8 +296,8 @@ def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, sc
     return collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
 
-def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
-                     active: np.ndarray, T_tc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, dirs: np.ndarray,
+                     kept_obj: np.ndarray, active: np.ndarray, T_tc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once,
     and how many rows the knife-edge re-check recomputed.
 
@@ -252,55 +315,63 @@ def _seal_and_wrench(gt: SceneGT, view: int, pts: np.ndarray, dirs: np.ndarray, 
     if rows.size == 0:
         return seal, wrench, 0
     poses = gt.poses[view]
+    invs = plan.pose_inv[view]
     gravity = gravity_in_camera(T_tc)
-    centers = np.empty((rows.size, 3))
-    center_err = np.zeros(rows.size)
+    n = rows.size
+    centers = np.empty((n, 3))
+    center_err = np.zeros(n)
     lines: list[_ObjectLines] = []
-    objs = np.unique(kept_obj[rows])
-    invs = np.linalg.inv(poses[objs].astype(np.float64))  # one batched call, same values as one by one
-    at = 0
-    for o, inv in zip(objs, invs):
-        r_o = rows[kept_obj[rows] == o]  # one run: kept rows come object by object
-        obj = gt.objects[o]
-        at_o = slice(at, at + r_o.size)
-        if obj.float32_cloud:  # float32 rounding is far above any margin: always the official centre
-            centers[at_o] = official_center(obj.stored, poses[o])
+    ko = kept_obj[rows]
+    # kept rows come object by object: one run per object, its bounds from where the label changes
+    cuts = (np.flatnonzero(ko[1:] != ko[:-1]) + 1).tolist()
+    p_act, d_act = pts[rows], dirs[rows]
+    u_all = np.empty((n, 3))
+    for a, b in zip([0] + cuts, cuts + [n]):
+        o = int(ko[a])
+        r_o = rows[a:b]
+        inv = invs[o]
+        at_o = slice(a, b)
+        if plan.float32[o]:  # float32 rounding is far above any margin: always the official centre
+            centers[at_o] = official_center(gt.objects[o].stored, poses[o])
         else:
-            centers[at_o] = transform_points(obj.dense_mean[None, :], poses[o])[0]
+            obj = gt.objects[o]
+            centers[at_o] = plan.center(gt, o, view)
             center_err[at_o] = center_rounding(_coordinate_scale(obj, poses[o]), obj.stored.shape[0])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = dirs[r_o] @ inv[:3, :3].T
-            u = u / np.linalg.norm(u, axis=1, keepdims=True)
-        lines.append(_ObjectLines(int(o), at_o, pts[r_o] @ inv[:3, :3].T + inv[:3, 3], u))
-        at += r_o.size
-    wrench[rows] = wrench_scores(pts[rows], dirs[rows], centers, gravity)
+        R_T = inv[:3, :3].T
+        u_all[at_o] = dirs[r_o] @ R_T
+        lines.append(_ObjectLines(o, at_o, pts[r_o] @ R_T + inv[:3, 3], u_all[at_o]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u_all /= np.sqrt(np.add.reduce(u_all * u_all, axis=1, keepdims=True))  # unit, as norm(axis=1) does it
+    wrench[rows] = wrench_scores(p_act, d_act, centers, gravity)
     kernel = kernels.active()
     if kernel is not None:
-        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, poses, lines, pts[rows], dirs[rows])
+        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, poses, lines, p_act, d_act)
     else:
-        heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, pts[rows], dirs[rows])
-    seal[rows] = seal_from_heights(heights, failed, frame_ok)
-    good = frame_ok & ~failed  # a failed or degenerate suction scores 0 in both orders
+        heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, p_act, d_act)
+    seal_act = seal_from_heights(heights, failed, frame_ok)
+    seal[rows] = seal_act
     if not recheck_enabled():
         return seal, wrench, 0
+    good = frame_ok & ~failed  # a failed or degenerate suction scores 0 in both orders
+    wrench_act = wrench[rows]
     with np.errstate(invalid="ignore"):
-        quality = seal[rows] * wrench[rows]
+        quality = seal_act * wrench_act
         scored = np.flatnonzero(good & (quality > 0))  # complete rim profiles, finite wrench
         if scored.size == 0:
             return seal, wrench, 0
         # one bound for the whole view (≥ every row's margin) rules most views out at once; the
         # rows' own margins are computed only for the rows it cannot rule out
         gaps = np.abs(np.subtract.outer(quality[scored], _THRESHOLDS)).min(axis=1)
-        rel = centers[scored] - pts[rows[scored]]
+        rel = centers[scored] - p_act[scored]
         dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
         bound = margin_bound(heights[scored], dist, center_err[scored])
-        cand = scored[gaps <= bound]
-        edge = cand
-        if cand.size:
-            keep = gaps <= bound
-            margin = quality_margin(seal[rows[cand]], wrench[rows[cand]], dist[keep], center_err[cand],
-                                    seal_rounding(heights[cand], seal[rows[cand]]))
-            edge = cand[near_threshold(quality[cand], margin)]
+        keep = gaps <= bound
+        if not keep.any():
+            return seal, wrench, 0
+        cand = scored[keep]
+        margin = quality_margin(seal_act[cand], wrench_act[cand], dist[keep], center_err[cand],
+                                seal_rounding(heights[cand], seal_act[cand]))
+        edge = cand[near_threshold(quality[cand], margin)]
     if edge.size:
         _recheck_knife_edges(gt, poses, T_tc, rows[edge], pts, dirs, kept_obj, seal, wrench)
     return seal, wrench, int(edge.size)

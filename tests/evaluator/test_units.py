@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from evaluator.association import cap_per_object, nearest_object
+from evaluator.association import cap_per_object, cap_sorted, nearest_object
 from evaluator.collision import collision_mask, cup_frame
 from evaluator.dataset import Dataset, read_annotation_xml
 from evaluator.geometry import (pose_from_annotation, quat2mat, table_grid, transform_points,
@@ -367,6 +367,25 @@ def test_cap_per_object_keeps_top_ten_stably():
     # 0.9 … 0.54 (rows 5–9), then the 5 tied 0.5 rows in input order (rows 0–4); 0.46… dropped
     assert out[0].tolist() == [5, 6, 7, 8, 9, 0, 1, 2, 3, 4]
     assert out[1].tolist() == [15, 16, 17]
+
+
+def test_cap_sorted_matches_cap_per_object_on_score_ordered_rows():
+    """The one-sort cap of score_view equals the per-object stable sorts, concatenated, on rows
+    in score order (ties, signed zeros, infinities and NaN scores included)."""
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        n, n_obj = int(rng.integers(0, 60)), int(rng.integers(1, 6))
+        scores = rng.choice(np.array([0.5, 0.25, 0.0, -0.0, np.inf, np.nan, 1.0]), n) if trial % 2 \
+            else rng.uniform(size=n)
+        scores = scores[order_by_score(scores)]
+        obj = rng.integers(0, n_obj, n)
+        cap = int(rng.integers(1, 12))
+        want = np.concatenate([np.zeros(0, np.int64)] + cap_per_object(obj, scores, n_obj, cap=cap))
+        got = cap_sorted(obj, n_obj, cap=cap)
+        assert got.dtype == np.int64 and got.tolist() == want.tolist()
+    # rows not in score order are what cap_per_object is for: the two then differ
+    obj, scores = np.array([0, 0]), np.array([0.1, 0.9])
+    assert cap_sorted(obj, 1, cap=1).tolist() == [0] and cap_per_object(obj, scores, 1, cap=1)[0].tolist() == [1]
 
 
 def test_score_view_caps_each_object_at_ten(plate_scene):
