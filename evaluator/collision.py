@@ -26,14 +26,30 @@ def cup_frame(direction: np.ndarray) -> np.ndarray:
 
 def cup_frames(directions: np.ndarray) -> np.ndarray:
     """:func:`cup_frame` of many directions, (K,3,3) float32."""
+    return _cup_frames_and_axes(directions)[0]
+
+
+def _cup_frames_and_axes(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cup_frames` and the float64 unit axes ``x = d/‖d‖`` (K,3) it starts from (the ones
+    :func:`cup_bound_centers` uses). Norms as ``np.linalg.norm(axis=1)`` computes them, ``z`` as
+    ``np.cross`` does, written straight into the frame array."""
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    K = d.shape[0]
+    F = np.empty((K, 3, 3))
     with np.errstate(invalid="ignore", divide="ignore"):
-        x = d / np.linalg.norm(d, axis=1, keepdims=True)
-        y = np.stack([-d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)
-        ny = np.linalg.norm(y, axis=1, keepdims=True)
-        y = np.where(ny == 0, np.array([[0.0, 1.0, 0.0]]), y / np.where(ny == 0, 1.0, ny))
-        z = np.cross(x, y)
-    return np.stack([x, y, z], axis=2).astype(np.float32)
+        x = d / np.sqrt(np.add.reduce(d * d, axis=1, keepdims=True))
+        y = np.zeros((K, 3))
+        y[:, 0] = -d[:, 1]
+        y[:, 1] = d[:, 0]
+        ny = np.sqrt(np.add.reduce(y * y, axis=1, keepdims=True))
+        zero = ny == 0
+        y = np.where(zero, np.array([[0.0, 1.0, 0.0]]), y / np.where(zero, 1.0, ny))
+        F[:, :, 0] = x
+        F[:, :, 1] = y
+        F[:, 0, 2] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
+        F[:, 1, 2] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
+        F[:, 2, 2] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
+    return F.astype(np.float32), x
 
 
 def collision_batch(points: np.ndarray, directions: np.ndarray, obstacles: np.ndarray,
@@ -115,8 +131,10 @@ def collisions_compiled(kernel, points: np.ndarray, directions: np.ndarray, box_
         return out.astype(bool)
     c = np.ascontiguousarray
     params = np.array([CUP_BOUND_RADIUS, *table_window, P.CUP_RADIUS, P.CUP_MIN_DEPTH, P.CUP_MAX_DEPTH])
-    kernel.cup_collisions(c(points, dtype=np.float64), c(cup_frames(directions), dtype=np.float64),
-                          c(cup_bound_centers(points, directions)), c(box_lo, dtype=np.float64),
+    frames, u = _cup_frames_and_axes(directions)
+    centers = points + CUP_BOUND_OFFSET * u  # cup_bound_centers (its unit axes are the frames' x)
+    kernel.cup_collisions(c(points, dtype=np.float64), c(frames, dtype=np.float64),
+                          c(centers), c(box_lo, dtype=np.float64),
                           c(box_hi, dtype=np.float64), c(scene, dtype=np.float64),
                           c(scene_offsets, dtype=np.int64), c(scene_spheres, dtype=np.float64), c(table, dtype=np.float64),
                           np.array(table_shape, dtype=np.int64), c(camera_to_table, dtype=np.float64),

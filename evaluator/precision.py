@@ -27,13 +27,11 @@ def precision_at_k(scores: np.ndarray, quality: np.ndarray, top_k: int = P.TOP_K
     if n == 0:
         return out
     q = np.asarray(quality, dtype=np.float64)[order_by_score(scores)][:top_k]
-    k = np.arange(1, top_k + 1, dtype=np.float64)
-    for ti, t in enumerate(thresholds):
-        with np.errstate(invalid="ignore"):
-            good = (q >= t).astype(np.int64)
-        cum = np.cumsum(good)
-        counts = np.empty(top_k, dtype=np.int64)
-        counts[: len(cum)] = cum
-        counts[len(cum):] = cum[-1]
-        out[:, ti] = counts / k
+    with np.errstate(invalid="ignore"):
+        good = q[:, None] >= np.asarray(thresholds, dtype=np.float64)[None, :]  # (k', T), NaN fails
+    cum = np.cumsum(good, axis=0, dtype=np.int64)  # successes among the first k rows, per threshold
+    counts = np.empty((top_k, len(thresholds)), dtype=np.int64)
+    counts[: cum.shape[0]] = cum
+    counts[cum.shape[0]:] = cum[-1]
+    np.divide(counts, np.arange(1, top_k + 1, dtype=np.float64)[:, None], out=out)
     return out

@@ -107,16 +107,26 @@ def rim_heights(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
 
 def seal_from_heights(heights: np.ndarray, failed: np.ndarray, frame_ok: np.ndarray) -> np.ndarray:
     """Seal scores (K,) from rim profiles (§4.5 steps 6–8): 0 for any failure."""
-    out = np.zeros(heights.shape[0])
-    good = frame_ok & ~failed & ~np.isneginf(heights).any(axis=1)
-    if not good.any():
+    K = heights.shape[0]
+    out = np.zeros(K)
+    good = frame_ok & ~failed & ~np.logical_or.reduce(heights == -np.inf, axis=1)
+    n_good = int(np.count_nonzero(good))
+    if n_good == 0:
         return out
-    vz = heights[good]
-    dz = vz[:, _NEXT] - vz
-    lengths = np.sqrt(_EDGE_XY2 + dz * dz)
-    deform = np.min(IDEAL_EDGES / lengths, axis=1)
-    s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.sum((vz - np.mean(vz, axis=1, keepdims=True)) ** 2, axis=1)
-    out[good] = np.exp(-s) * deform
+    vz = heights if n_good == K else heights[good]
+    dz = np.empty_like(vz)  # dz[:, j] = vz[:, next(j)] − vz[:, j]
+    np.subtract(vz[:, 1:], vz[:, :-1], out=dz[:, :-1])
+    np.subtract(vz[:, :1], vz[:, -1:], out=dz[:, -1:])
+    dz *= dz
+    dz += _EDGE_XY2
+    lengths = np.sqrt(dz)
+    deform = np.minimum.reduce(IDEAL_EDGES / lengths, axis=1)
+    dev = vz - np.add.reduce(vz, axis=1, keepdims=True) / P.SEAL_BINS  # minus the mean (np.mean's arithmetic)
+    s = P.SEAL_FIT_SCALE * (1.0 / P.SEAL_BINS) * np.add.reduce(dev * dev, axis=1)
+    res = np.exp(-s) * deform
+    if n_good == K:
+        return res
+    out[good] = res
     return out
 
 

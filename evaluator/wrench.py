@@ -30,17 +30,30 @@ def wrench_scores(points: np.ndarray, directions: np.ndarray, center: np.ndarray
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     with np.errstate(invalid="ignore", divide="ignore"):
-        x = d / np.linalg.norm(d, axis=1, keepdims=True)
-        y = np.stack([-d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)
-        y = y / np.linalg.norm(y, axis=1, keepdims=True)
-        z = np.cross(x, y)
+        # unit vectors as ``v / np.linalg.norm(v, axis=1, keepdims=True)`` computes them, and the
+        # frame's z = x × y as ``np.cross`` does (a1·b2 − a2·b1, …), without their call overhead
+        x = d / _row_norms(d)
+        y = np.zeros_like(d)
+        y[:, 0] = -d[:, 1]
+        y[:, 1] = d[:, 0]
+        y /= _row_norms(y)
+        z = np.empty_like(d)
+        z[:, 0] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
+        z[:, 1] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
+        z[:, 2] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
         rel = np.asarray(center, dtype=np.float64) - p
-        cx, cy, cz = (rel * x).sum(1), (rel * y).sum(1), (rel * z).sum(1)
+        cx, cy, cz = (np.add.reduce(rel * v, axis=1) for v in (x, y, z))
         g = np.asarray(gravity, dtype=np.float64)
         gx, gy = x @ g, y @ g
         gz = z @ g
         tau_y = gx * cz - gz * cx
         tau_z = -gx * cy + gy * cx
         tau = np.maximum(np.abs(tau_y), np.abs(tau_z))
-        tau = np.where(np.isnan(tau_y) | np.isnan(tau_z), np.nan, tau)
+        tau[np.isnan(tau_y) | np.isnan(tau_z)] = np.nan
         return 1.0 - np.minimum(tau / P.WRENCH_LIMIT, 1.0)
+
+
+def _row_norms(v: np.ndarray) -> np.ndarray:
+    """(K,1) Euclidean norms of the rows of ``v`` (K,3) float64, with ``np.linalg.norm``'s
+    arithmetic (``sqrt`` of the row sum of squares)."""
+    return np.sqrt(np.add.reduce(v * v, axis=1, keepdims=True))
