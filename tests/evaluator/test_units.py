@@ -398,6 +398,25 @@ def test_score_view_caps_each_object_at_ten(plate_scene):
     np.testing.assert_array_equal(v.rows[:, 0], np.sort(scores)[::-1][:10])
 
 
+def test_score_view_per_scene_plan_follows_replaced_poses(plate):
+    """score_view keeps per-scene data on the SceneGT; replacing its poses afterwards must give
+    the scores of a scene built with the new poses (not those of the old plan)."""
+    shapes = [plate, plate]
+    gt = H.make_scene(shapes, [H.rigid(t=(-0.05, 0.0, 0.0)), H.rigid(t=(0.05, 0.0, 0.0))], H.tilted_camera())
+    moved = H.make_scene(shapes, [H.rigid(t=(-0.05, 0.03, 0.0)), H.rigid(t=(0.08, 0.0, 0.0))], H.tilted_camera())
+    sucks = [H.surface_suction(moved, o, (x, y, PLATE_TOP), UP) for o in range(2)
+             for x in (-0.015, 0.0, 0.015) for y in (-0.01, 0.01)]
+    pts, dirs = np.array([p for p, _ in sucks]), np.array([d for _, d in sucks])
+    rows = H.rows(np.linspace(0.9, 0.1, len(pts)), dirs, pts)
+    before = score_view(rows, gt, 0)  # builds gt's plan from the old poses
+    gt.poses = moved.poses.copy()
+    after, fresh = score_view(rows, gt, 0), score_view(rows, moved, 0)
+    assert not (np.array_equal(before.seal, fresh.seal) and np.array_equal(before.obj_index, fresh.obj_index))
+    assert (fresh.seal > 0).any()
+    for f in ("rows", "obj_index", "seal", "wrench", "collision", "precision"):
+        np.testing.assert_array_equal(getattr(after, f), getattr(fresh, f))
+
+
 # --------------------------------------------------------------------------- precision (§4.7)
 def test_precision_with_fewer_rows_than_k_and_nan_quality():
     scores = np.array([0.9, 0.5, 0.7])
