@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from evaluator.association import cap_per_object, nearest_object
+from evaluator.association import cap_per_object, cap_sorted, nearest_object
 from evaluator.collision import collision_mask, cup_frame
 from evaluator.dataset import Dataset, read_annotation_xml
 from evaluator.geometry import (pose_from_annotation, quat2mat, table_grid, transform_points,
@@ -369,6 +369,25 @@ def test_cap_per_object_keeps_top_ten_stably():
     assert out[1].tolist() == [15, 16, 17]
 
 
+def test_cap_sorted_matches_cap_per_object_on_score_ordered_rows():
+    """The one-sort cap of score_view equals the per-object stable sorts, concatenated, on rows
+    in score order (ties, signed zeros, infinities and NaN scores included)."""
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        n, n_obj = int(rng.integers(0, 60)), int(rng.integers(1, 6))
+        scores = rng.choice(np.array([0.5, 0.25, 0.0, -0.0, np.inf, np.nan, 1.0]), n) if trial % 2 \
+            else rng.uniform(size=n)
+        scores = scores[order_by_score(scores)]
+        obj = rng.integers(0, n_obj, n)
+        cap = int(rng.integers(1, 12))
+        want = np.concatenate([np.zeros(0, np.int64)] + cap_per_object(obj, scores, n_obj, cap=cap))
+        got = cap_sorted(obj, n_obj, cap=cap)
+        assert got.dtype == np.int64 and got.tolist() == want.tolist()
+    # rows not in score order are what cap_per_object is for: the two then differ
+    obj, scores = np.array([0, 0]), np.array([0.1, 0.9])
+    assert cap_sorted(obj, 1, cap=1).tolist() == [0] and cap_per_object(obj, scores, 1, cap=1)[0].tolist() == [1]
+
+
 def test_score_view_caps_each_object_at_ten(plate_scene):
     T = plate_scene.table_to_camera[0]
     pts = H.to_camera(np.array([[-0.2 + 0.025 * i, 0.0, 0.1] for i in range(15)]), T)
@@ -377,6 +396,25 @@ def test_score_view_caps_each_object_at_ten(plate_scene):
     v = score_view(H.rows(scores, d, pts), plate_scene, 0)
     assert v.n_survivors == 15 and v.rows.shape == (10, 7)
     np.testing.assert_array_equal(v.rows[:, 0], np.sort(scores)[::-1][:10])
+
+
+def test_score_view_per_scene_plan_follows_replaced_poses(plate):
+    """score_view keeps per-scene data on the SceneGT; replacing its poses afterwards must give
+    the scores of a scene built with the new poses (not those of the old plan)."""
+    shapes = [plate, plate]
+    gt = H.make_scene(shapes, [H.rigid(t=(-0.05, 0.0, 0.0)), H.rigid(t=(0.05, 0.0, 0.0))], H.tilted_camera())
+    moved = H.make_scene(shapes, [H.rigid(t=(-0.05, 0.03, 0.0)), H.rigid(t=(0.08, 0.0, 0.0))], H.tilted_camera())
+    sucks = [H.surface_suction(moved, o, (x, y, PLATE_TOP), UP) for o in range(2)
+             for x in (-0.015, 0.0, 0.015) for y in (-0.01, 0.01)]
+    pts, dirs = np.array([p for p, _ in sucks]), np.array([d for _, d in sucks])
+    rows = H.rows(np.linspace(0.9, 0.1, len(pts)), dirs, pts)
+    before = score_view(rows, gt, 0)  # builds gt's plan from the old poses
+    gt.poses = moved.poses.copy()
+    after, fresh = score_view(rows, gt, 0), score_view(rows, moved, 0)
+    assert not (np.array_equal(before.seal, fresh.seal) and np.array_equal(before.obj_index, fresh.obj_index))
+    assert (fresh.seal > 0).any()
+    for f in ("rows", "obj_index", "seal", "wrench", "collision", "precision"):
+        np.testing.assert_array_equal(getattr(after, f), getattr(fresh, f))
 
 
 # --------------------------------------------------------------------------- precision (§4.7)
