@@ -177,7 +177,8 @@ class _ScenePlan:
 
     def __init__(self, gt: SceneGT) -> None:
         objs = gt.objects
-        self.key = (id(gt.poses), id(gt.table_to_camera), tuple(id(o) for o in objs))
+        # the arrays and objects themselves (not their ids: a freed array's id can be reused)
+        self.key = (gt.poses, gt.table_to_camera, tuple(objs))
         self.homo = []
         for o in objs:
             m = np.asarray(o.model, dtype=np.float64)
@@ -221,9 +222,14 @@ class _ScenePlan:
         return c[view]
 
 
+def _same(a: tuple, b: tuple) -> bool:
+    """The plan's key still describes the scene: the same pose arrays and the same objects."""
+    return a[0] is b[0] and a[1] is b[1] and len(a[2]) == len(b[2]) and all(x is y for x, y in zip(a[2], b[2]))
+
+
 def _plan(gt: SceneGT) -> _ScenePlan:
     plan = getattr(gt, "_plan", None)
-    if plan is None or plan.key != (id(gt.poses), id(gt.table_to_camera), tuple(id(o) for o in gt.objects)):
+    if plan is None or not _same(plan.key, (gt.poses, gt.table_to_camera, tuple(gt.objects))):
         plan = _ScenePlan(gt)
         gt._plan = plan
     return plan

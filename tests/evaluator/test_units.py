@@ -612,7 +612,11 @@ def test_written_dataset_loads_back(tmp_path):
     assert gt.obj_ids == [0, 1] and gt.poses.shape == (3, 2, 4, 4) and gt.poses.dtype == np.float32
     for o, oid in enumerate(info["obj_ids"]):
         shape = info["shapes"][oid]
-        np.testing.assert_array_equal(gt.objects[o].dense, shape.dense)
+        # the stored cloud keeps the file's order; ``dense`` holds the same points, in voxel order
+        # when it comes from the index cache (ObjectGT documents both)
+        np.testing.assert_array_equal(gt.objects[o].stored, shape.dense)
+        by_row = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+        np.testing.assert_array_equal(by_row(np.asarray(gt.objects[o].dense)), by_row(shape.dense))
         np.testing.assert_array_equal(gt.objects[o].model, voxel_down_sample(shape.model, 0.005))
     for v in range(3):
         T_tc = np.linalg.inv(info["cam0_wrt_table"] @ info["camera_poses"][v])
