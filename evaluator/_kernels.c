@@ -293,7 +293,8 @@ struct seal_grid {
 
 /* The lowest rim height among the bins a cell's points can fall in: the cell's centre projects to
  * (cx, cy) in the seal frame's plane and its points lie within `reach` of the centre, so their angles
- * lie within asin(reach / |(cx, cy)|) of the centre's (taken one bin wider on each side), or anywhere
+ * lie within asin(reach / |(cx, cy)|) of the centre's (1e-6 rad wider on each side, far above the
+ * rounding of these angles; the frame's own rounding is in `reach`), or anywhere
  * when the cell reaches the axis. -inf while one of those bins is empty. A point whose height cannot
  * exceed this cannot raise its bin (the test is strict). */
 static double cell_floor(const double *h, double cx, double cy, double reach)
@@ -303,7 +304,7 @@ static double cell_floor(const double *h, double cx, double cy, double reach)
     if (rc > reach) {
         double theta = atan2(cy, cx), half = asin(reach / rc);
         const double k = (double)NBINS / (2 * M_PI);
-        long c0 = (long)floor((theta - half + M_PI) * k) - 1, c1 = (long)floor((theta + half + M_PI) * k) + 1;
+        long c0 = (long)floor((theta - half - 1e-6 + M_PI) * k), c1 = (long)floor((theta + half + 1e-6 + M_PI) * k);
         if (c1 - c0 + 1 < NBINS) {
             b0 = c0;
             b1 = c1;
