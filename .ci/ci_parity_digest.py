@@ -7,6 +7,11 @@ indices, collision flags, seal, wrench and precision, and the NMS survivors — 
 ``{"kernels": <the loaded evaluator._kernels file or null>, "cases": {id: sha256}}`` as JSON to
 ``$SUCTIONBOARD_PARITY_DIGEST`` at the end of the session. ``.ci/no-fma`` compares the digests of
 the main run with those of a run without FMA.
+
+Under pytest-xdist the cases are scored in the worker processes: each worker hands its digests and
+its loaded kernels file to the controller (``workeroutput``, read in ``pytest_testnodedown``), which
+merges them and writes the same file as a serial run. A case scored in two processes must give one
+digest; two different ones are recorded as ``"differ: <a> <b>"``, which matches no other run.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 import pytest
 
 _DIGESTS: dict[str, str] = {}
+_KERNELS: set[str | None] = set()  # the kernels file of each process that scored a case
 
 
 def _digest(results) -> str:
@@ -45,12 +51,38 @@ def pytest_fixture_setup(fixturedef, request):
         _DIGESTS[f"{case.id}-{path}"] = _digest(outcome.get_result()[4])
 
 
-def pytest_sessionfinish(session, exitstatus):
-    out = os.environ.get("SUCTIONBOARD_PARITY_DIGEST")
-    if not out:
-        return
+def _merge(digests: dict[str, str]) -> None:
+    for key, value in digests.items():
+        seen = _DIGESTS.setdefault(key, value)
+        if seen != value:
+            _DIGESTS[key] = f"differ: {seen} {value}"
+
+
+def _kernels_file() -> str | None:
     from evaluator import kernels
 
     compiled = kernels._compiled
+    return compiled.__file__ if compiled else None
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):  # noqa: ARG001 - xdist controller: a worker has finished
+    output = getattr(node, "workeroutput", {})
+    if "parity_digests" in output:
+        _merge(output["parity_digests"])
+        _KERNELS.update(output["parity_kernels"])
+
+
+def pytest_sessionfinish(session, exitstatus):
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:  # an xdist worker: the controller writes the file
+        workeroutput["parity_digests"] = dict(_DIGESTS)
+        workeroutput["parity_kernels"] = [_kernels_file()] if _DIGESTS else []
+        return
+    out = os.environ.get("SUCTIONBOARD_PARITY_DIGEST")
+    if not out:
+        return
+    kernels = _KERNELS or {_kernels_file()}  # serial: this process's; xdist: the workers' that scored
+    loaded = next(iter(kernels)) if len(kernels) == 1 else f"differ: {sorted(map(str, kernels))}"
     with open(out, "w") as f:
-        json.dump({"kernels": compiled.__file__ if compiled else None, "cases": _DIGESTS}, f, indent=1, sort_keys=True)
+        json.dump({"kernels": loaded, "cases": _DIGESTS}, f, indent=1, sort_keys=True)

@@ -3,11 +3,14 @@
 ``tests/golden/<case>.tar.xz`` plus ``MANIFEST.json`` (written by :mod:`tests.golden.import_golden`).
 :func:`cases` reads only the manifest, so test parametrisation needs no extraction;
 :func:`extract` unpacks every case once into a cache folder and checks each file's SHA-256 against
-the manifest (the copy is bit for bit the official material).
+the manifest (the copy is bit for bit the official material). Several processes may extract into
+one folder at once (the parallel test run, a bench beside it): an exclusive lock on
+``<dest>/.extract.lock`` makes the first one unpack and the others wait and find the markers.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -66,6 +69,13 @@ def extract(dest: Path) -> Path:
     Returns ``dest``, laid out like the delivered golden folder: ``dest/<case>/dataset/...``.
     """
     dest.mkdir(parents=True, exist_ok=True)
+    with open(dest / ".extract.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        _extract_locked(dest)
+    return dest
+
+
+def _extract_locked(dest: Path) -> None:
     for case, entry in manifest()["cases"].items():
         marker = dest / f".{case}.{entry['archive_sha256'][:16]}.ok"
         if marker.is_file():
@@ -87,7 +97,6 @@ def extract(dest: Path) -> Path:
         (tmp / case).rename(final)
         tmp.rmdir()
         marker.write_text("ok\n")
-    return dest
 
 
 def default_cache() -> Path:
