@@ -96,7 +96,13 @@ class Figures:
         }
 
     def write(self) -> None:
-        FIGURES.parent.mkdir(parents=True, exist_ok=True)
+        """Merge these cases into ``FIGURES`` (the processes of a parallel run each write theirs)."""
+        from tests.fixtures.datasets import cache_lock
+
+        with cache_lock(FIGURES):
+            self._write_locked()
+
+    def _write_locked(self) -> None:
         previous: list[dict[str, Any]] = []
         if FIGURES.is_file():
             try:

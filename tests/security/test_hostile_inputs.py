@@ -308,9 +308,19 @@ def test_private_evaluation_is_not_reused_nor_revealed(case: Stack, finished: di
 def test_hidden_evaluation_does_not_come_back_under_a_new_owner(case: Stack, finished: dict[str, int], good_members) -> None:  # type: ignore[no-untyped-def]
     r = case.upload(ARCHIVES["dave"], who="bob", method_name="resurrected")
     assert r.status_code == 202 and r.json()["reused_from"] is None, r.text
-    case.request("POST", f"/api/v1/submissions/{r.json()['id']}/cancel", "bob")
+    sid = r.json()["id"]
+    cancel = case.request("POST", f"/api/v1/submissions/{sid}/cancel", "bob")
     board = case.request("GET", "/api/v1/leaderboards/tiny").json()
-    assert "hidden one" not in str(board) and "resurrected" not in str(board)
+    assert "hidden one" not in str(board)
+    if cancel.status_code == 409:
+        # on a loaded machine the worker may score bob's few views before the cancel arrives: then
+        # bob's row is his own fresh evaluation (never dave's hidden one reused), which may be listed
+        assert "already finished" in cancel.text, cancel.text
+        sub = case.request("GET", f"/api/v1/submissions/{sid}", "bob").json()
+        assert sub["reused_from"] is None and not any("reused" in (e["reason"] or "") for e in sub["events"]), sub
+    else:
+        assert cancel.status_code == 200, cancel.text
+        assert "resurrected" not in str(board)
 
 
 def test_public_evaluation_is_reused(case: Stack, finished: dict[str, int], good_members) -> None:  # type: ignore[no-untyped-def]
