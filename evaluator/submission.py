@@ -4,6 +4,7 @@ or a ``.tar``/``.tar.gz`` — archives are read member by member, never extracte
 from __future__ import annotations
 
 import ast
+import functools
 import io
 import math
 import struct
@@ -108,6 +109,14 @@ def _refuse(code: str, name: str, what: str) -> ArrayRefused:
     return ArrayRefused(code, f"{name}: {what}")
 
 
+@functools.lru_cache(maxsize=64)
+def _literal_header(raw: bytes, encoding: str) -> object:
+    """``ast.literal_eval`` of an ``.npy`` header dict (cached: a submission's thousands of view
+    files share a handful of headers; errors are not cached and propagate). Callers must not
+    modify the result."""
+    return ast.literal_eval(raw.decode(encoding))
+
+
 def _parse_npy_header(fh: io.BufferedIOBase, info: zipfile.ZipInfo, name: str, limits: ArrayLimits) -> tuple[NpyHeader, np.dtype]:
     """Read and judge the ``.npy`` header at the start of ``fh``; nothing beyond it is read."""
     magic = fh.read(8)
@@ -131,7 +140,7 @@ def _parse_npy_header(fh: io.BufferedIOBase, info: zipfile.ZipInfo, name: str, l
     if len(raw) < hlen:
         raise _refuse("unreadable", name, "truncated .npy header")
     try:
-        d = ast.literal_eval(raw.decode("utf-8" if major == 3 else "latin-1"))
+        d = _literal_header(bytes(raw), "utf-8" if major == 3 else "latin-1")
     except (ValueError, SyntaxError, UnicodeDecodeError, MemoryError, RecursionError) as exc:
         raise _refuse("bad_header", name, f"unparsable .npy header ({type(exc).__name__})") from None
     if not isinstance(d, dict) or set(d) != {"descr", "fortran_order", "shape"}:
@@ -465,7 +474,9 @@ def _open(path: Path) -> SubmissionReader:
 
 def parse_member(member: str) -> tuple[str, int, str, int] | None:
     """``(split, scene_id, camera, view)`` of a well-formed member path, else ``None``."""
-    parts = PurePosixPath(member).parts
+    parts = member.split("/")
+    if "" in parts or "." in parts:  # what PurePosixPath normalises away: let it
+        parts = list(PurePosixPath(member).parts)
     if len(parts) != 5 or parts[3] != "suction" or not parts[4].endswith(".npz"):
         return None
     split, scene, camera, _, fname = parts

@@ -113,11 +113,15 @@ _WARN = {
 
 def validate_submission(source: str | Path | SubmissionReader, *, camera: str, scenes: Mapping[int, int],
                         max_rows: int = P.DEFAULT_MAX_ROWS, manifest=None,
-                        on_file: Callable[[int, int], None] | None = None) -> ValidationReport:
+                        on_file: Callable[[int, int], None] | None = None,
+                        on_rows: Callable[[int, int, np.ndarray], None] | None = None) -> ValidationReport:
     """Validate a submission for one camera against the expected ``scenes`` (scene id → views).
 
     ``manifest`` maps scenes to split folders (official ranges without one). ``on_file(done, total)``
-    reports progress. Never raises for bad content: every problem becomes a finding.
+    reports progress. ``on_rows(scene_id, view, array)`` receives every view's array that passed
+    its content checks, as read (the worker's view store is written from it: one pass serves the
+    validator and the scorer); the array is the reader's and must not be modified. Never raises
+    for bad content: every problem becomes a finding.
     """
     report = ValidationReport(camera=camera)
     errs, warns = _Collector(), _Collector()
@@ -135,6 +139,7 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
         expected = {view_member(s, camera, v, split_of(s)) for s, nv in scenes.items() for v in range(nv)}
         present: set[str] = set()
         to_check: list[str] = []
+        view_of: dict[str, tuple[int, int]] = {}
         for m in reader.members():
             parsed = parse_member(m)
             if parsed is None:
@@ -162,6 +167,7 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
                 continue
             present.add(m)
             to_check.append(m)
+            view_of[m] = (scene, view)
         for m in sorted(expected - present):
             errs.add("missing_views", _ERR["missing_views"], m)
 
@@ -179,7 +185,10 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
             except SubmissionError:
                 errs.add("unreadable", _ERR["unreadable"], m)
                 continue
-            rows_total += _check_array(arr, m, max_rows, errs, warns)
+            n, passed = _check_array(arr, m, max_rows, errs, warns)
+            rows_total += n
+            if passed and on_rows is not None:
+                on_rows(*view_of[m], arr)
         report.counts = {
             "expected_views": len(expected),
             "found_views": len(present),
@@ -206,36 +215,54 @@ def check_rows(arr: np.ndarray, name: str, max_rows: int = P.DEFAULT_MAX_ROWS) -
     return errs.findings()
 
 
-def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector, warns: _Collector) -> int:
+def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector,
+                 warns: _Collector) -> tuple[int, bool]:
+    """Content checks of one view's array: ``(rows counted, no error found)``.
+
+    Every decision equals the one made on a float64 copy of columns 0-6 (the protocol's reading):
+    finiteness and score ties are decided on the submitted float16/32/64 values (widening to
+    float64 is exact and order-preserving, so NaN/Inf and equal pairs are the same), the norms in
+    float64 on the same C-ordered (N, 3) copy of the directions as ever (same sums, same bits).
+    Ties: adjacent equal values of the sorted finite scores (= size − ``np.unique`` size).
+    """
     if arr.ndim != 2:
         errs.add("not_2d", _ERR["not_2d"], f"{name} (shape {arr.shape})")
-        return 0
+        return 0, False
     if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_) or np.iscomplexobj(arr):
         errs.add("non_numeric", _ERR["non_numeric"], f"{name} (dtype {arr.dtype})")
-        return 0
+        return 0, False
     n, c = arr.shape
     if c < P.MIN_COLUMNS:
         errs.add("too_few_columns", _ERR["too_few_columns"], f"{name} (shape {arr.shape})")
-        return n
+        return n, False
     if n == 0:
         warns.add("empty_views", _WARN["empty_views"], name)
-        return 0
+        return 0, True
+    ok = True
     if n > max_rows:
         errs.add("too_many_rows", _ERR["too_many_rows"], f"{name} ({n} rows)")
-    a = arr[:, : P.MIN_COLUMNS].astype(np.float64)
+        ok = False
+    a = arr[:, : P.MIN_COLUMNS]
+    if a.dtype.kind != "f" or a.dtype.itemsize > 8:  # ints, bools, long double: the float64 copy itself
+        a = a.astype(np.float64)
     finite = np.isfinite(a).all(axis=1)
-    if not finite.all():
+    all_finite = bool(finite.all())
+    if not all_finite:
         errs.add("non_finite", _ERR["non_finite"], f"{name} ({int((~finite).sum())} rows)")
-    d = a[finite, 1:4]
+        ok = False
+    d = np.ascontiguousarray((a[:, 1:4] if all_finite else a[finite, 1:4]), dtype=np.float64)
     norm = np.sqrt((d * d).sum(axis=1))
     zero = norm == 0
     if zero.any():
         errs.add("zero_direction", _ERR["zero_direction"], f"{name} ({int(zero.sum())} rows)")
+        ok = False
     off = ~zero & (np.abs(norm - 1.0) > P.DIRECTION_NORM_TOL)
     if off.any():
         errs.add("non_unit_direction", _ERR["non_unit_direction"],
                  f"{name} ({int(off.sum())} rows, norms {norm[off].min():.4g}..{norm[off].max():.4g})")
-    s = a[finite, 0]
-    if s.size != np.unique(s).size:
-        warns.add("tied_scores", _WARN["tied_scores"], f"{name} ({s.size - np.unique(s).size} tied rows)")
-    return n
+        ok = False
+    s = np.sort(a[:, 0] if all_finite else a[finite, 0])
+    tied = int(np.count_nonzero(s[1:] == s[:-1]))
+    if tied:
+        warns.add("tied_scores", _WARN["tied_scores"], f"{name} ({tied} tied rows)")
+    return n, ok
