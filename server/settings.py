@@ -39,6 +39,9 @@ class Settings(BaseSettings):
 
     # evaluation
     bootstrap_samples: int = Field(1000, ge=0)
+    # the validator writes the rows it passed to a per-run view store under storage_dir/.views
+    # that the scorer reads instead of the archive (disk: at most the archive's size, per live run)
+    view_store_enabled: bool = True
     task_soft_time_limit: int = Field(600, gt=0)
     task_time_limit: int = Field(900, gt=0)
     # Redis re-delivery of unacknowledged tasks; None -> task_time_limit + 60 s

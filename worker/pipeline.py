@@ -34,7 +34,7 @@ from server.db import session_scope
 from server.models import AGGREGATION_STEP, TERMINAL_STATUSES, VALIDATION_STEP, Benchmark, SceneResult, Submission, utcnow
 from server.settings import Settings
 from server.states import transition
-from worker import results
+from worker import results, view_store
 from worker.cache import process_cache
 from worker.errors import TRANSIENT_ERRORS, PermanentFailure, Stop, SubmissionFailed, TransientStepError, is_transient
 
@@ -201,7 +201,17 @@ def fail(settings: Settings, submission_id: int, run: int, reason: str) -> bool:
             return False
         transition(s, sub, "failed", reason[:2000])
         log.warning("submission %s run %s failed: %s", submission_id, run, reason)
-        return True
+    _drop_view_store(settings, submission_id, run)
+    return True
+
+
+def _drop_view_store(settings: Settings, submission_id: int, run: int | None = None) -> None:
+    """Delete a run's view store (``run`` None: every store of the submission); the sweep
+    removes whatever this misses."""
+    try:
+        view_store.remove(view_store.store_root(settings.archives_dir), submission_id, run)
+    except OSError as exc:  # never fails a step: the sweep tries again
+        log.warning("submission %s run %s: view store not removed: %s", submission_id, run, exc)
 
 
 # --------------------------------------------------------------------------------------------
@@ -301,14 +311,34 @@ def _run_validator(settings: Settings, job: Job) -> Any:
         raise PermanentFailure(f"stored archive not found on the server: {job.archive}")
     scenes = {sid: job.views_per_scene for sid in job.scene_ids}
     watchdog = _Watchdog(settings, job.submission_id, job.run, {"validating"})
+    writer: view_store.ViewStoreWriter | None = None
+    if settings.view_store_enabled:  # this run's store is (re)built now; earlier runs' are stale
+        _drop_view_store(settings, job.submission_id)
+        writer = view_store.ViewStoreWriter(view_store.store_root(settings.archives_dir), job.submission_id,
+                                            job.run, job.archive)
     try:
-        return validate_submission(job.archive, camera=job.camera, scenes=scenes,
-                                   max_rows=settings.max_rows_per_view, manifest=Manifest.from_dict(job.manifest),
-                                   on_file=lambda _done, _total: watchdog.check())
+        report = validate_submission(job.archive, camera=job.camera, scenes=scenes,
+                                     max_rows=settings.max_rows_per_view, manifest=Manifest.from_dict(job.manifest),
+                                     on_file=lambda _done, _total: watchdog.check(),
+                                     on_rows=writer.add if writer is not None else None)
     except (Stop, *TRANSIENT_ERRORS):
+        if writer is not None:
+            writer.abort()
         raise
     except Exception as exc:  # noqa: BLE001 - the validator reports content problems; this is a broken file
+        if writer is not None:
+            writer.abort()
         raise PermanentFailure(f"archive could not be read: {type(exc).__name__}: {exc}") from exc
+    except BaseException:  # a soft time limit, an interrupt: no store
+        if writer is not None:
+            writer.abort()
+        raise
+    if writer is not None:
+        if report.ok:
+            writer.commit()
+        else:  # only rows of a submission that passed are ever stored
+            writer.abort()
+    return report
 
 
 # --------------------------------------------------------------------------------------------
@@ -448,17 +478,48 @@ def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarra
         raise PermanentFailure(f"scene {scene_id}: dataset could not be read: {type(exc).__name__}: {exc}") from exc
 
     watchdog = _Watchdog(settings, job.submission_id, job.run)
+    result = None
     try:
-        with open_submission(job.archive, max_rows=settings.max_rows_per_view) as reader:
-            def suctions(view: int) -> np.ndarray:
-                watchdog.check()
-                return reader.load(view_member(scene_id, job.camera, view, job.scenes[scene_id]))
+        result = _score_from_store(settings, job, scene_id, gt, watchdog)
+    except Stop:  # cancelled or superseded: this run's store is of no further use
+        _drop_view_store(settings, job.submission_id, job.run)
+        raise
+    if result is None:  # no valid store: read the archive, as the validator did
+        try:
+            with open_submission(job.archive, max_rows=settings.max_rows_per_view) as reader:
+                def suctions(view: int) -> np.ndarray:
+                    watchdog.check()
+                    return reader.load(view_member(scene_id, job.camera, view, job.scenes[scene_id]))
 
-            result = score_scene(gt, suctions)
-    except (SubmissionError, FileNotFoundError, KeyError) as exc:
-        raise PermanentFailure(f"scene {scene_id}: submission file unreadable: {exc}") from exc
+                result = score_scene(gt, suctions)
+        except (SubmissionError, FileNotFoundError, KeyError) as exc:
+            raise PermanentFailure(f"scene {scene_id}: submission file unreadable: {exc}") from exc
     res = np.asarray(result.res, dtype=np.float64)
     return res, {k: float(v) for k, v in metrics_of(res).items()}, json_safe(result.breakdown())
+
+
+def _score_from_store(settings: Settings, job: Job, scene_id: int, gt: Any, watchdog: "_Watchdog") -> Any:
+    """``score_scene`` over the rows of this run's view store, or None when there is no valid
+    store for the scene (or a view's bytes fail their checksum: the caller reads the archive)."""
+    from evaluator.scene import score_scene
+
+    if not settings.view_store_enabled:
+        return None
+    scene = view_store.open_scene(view_store.store_root(settings.archives_dir), job.submission_id, job.run,
+                                  job.archive, scene_id)
+    if scene is None:
+        return None
+    try:
+        with scene:
+            def suctions(view: int) -> np.ndarray:
+                watchdog.check()
+                return scene.load(view)
+
+            return score_scene(gt, suctions)
+    except (view_store.StoreCorrupt, OSError) as exc:
+        log.warning("submission %s run %s: scene %s: view store unusable (%s); reading the archive",
+                    job.submission_id, job.run, scene_id, exc)
+        return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -538,4 +599,6 @@ def _aggregate(settings: Settings, attempt: Attempt, job: Job, rows: list[SceneR
 
     done = with_db_retry(settings, write, f"submission {submission_id} run {run}: aggregation result")
     attempt.released = True
+    if done:  # finished: every scene is scored
+        _drop_view_store(settings, submission_id, run)
     return done

@@ -25,8 +25,41 @@ def sweep_once() -> None:
     from worker import tasks
     from worker.reaper import sweep
 
-    sweep(get_settings(), enqueue=lambda sid, run: tasks.process_submission.delay(sid, run),
-          enqueue_step=tasks.enqueue_step, broker_marker=tasks._broker_marker)
+    settings = get_settings()
+    try:
+        sweep(settings, enqueue=lambda sid, run: tasks.process_submission.delay(sid, run),
+              enqueue_step=tasks.enqueue_step, broker_marker=tasks._broker_marker)
+    finally:
+        sweep_view_stores(settings)
+
+
+def sweep_view_stores(settings: Any) -> int:
+    """Remove orphan view stores (:func:`worker.view_store.sweep`): of submissions gone, of runs
+    that are not their submission's live run (terminal, superseded), older than a day. Returns
+    how many folders were removed; a database hiccup is logged and retried at the next sweep."""
+    from sqlalchemy import select
+
+    from server.db import session_scope
+    from server.models import TERMINAL_STATUSES, Submission
+    from worker import view_store
+
+    def live_runs(ids: Any) -> dict[int, int]:
+        ids, out = list(ids), {}
+        with session_scope(settings) as s:
+            for i in range(0, len(ids), 500):
+                rows = s.execute(select(Submission.id, Submission.run).where(
+                    Submission.id.in_(ids[i:i + 500]), Submission.status.not_in(list(TERMINAL_STATUSES)))).all()
+                out.update({int(sid): int(run) for sid, run in rows})
+        return out
+
+    try:
+        removed = view_store.sweep(view_store.store_root(settings.archives_dir), live_runs)
+    except Exception as exc:  # noqa: BLE001 - database away or a folder vanished meanwhile: next time
+        log.warning("view store sweep failed: %s", str(exc).splitlines()[0][:300])
+        return 0
+    if removed:
+        log.info("view store sweep removed %d orphan folder(s)", len(removed))
+    return len(removed)
 
 
 def _loop(interval: float, stop: threading.Event) -> None:
