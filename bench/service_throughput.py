@@ -154,6 +154,20 @@ class PeakRSS:
         return self.peak_kib / 1024
 
 
+def _phases(body: dict[str, Any]) -> dict[str, float | None]:
+    """Seconds of the validation (validating -> queued) and scoring (queued -> finished) phases,
+    from the submission's timestamps."""
+    import datetime as dt
+
+    def at(key: str) -> dt.datetime | None:
+        v = body.get(key)
+        return dt.datetime.fromisoformat(v.replace("Z", "+00:00")) if v else None
+
+    validating, queued, finished = at("validating_at"), at("queued_at"), at("finished_at")
+    return {"validation_s": (queued - validating).total_seconds() if validating and queued else None,
+            "scoring_s": (finished - queued).total_seconds() if queued and finished else None}
+
+
 def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout: float,
              keep: bool, build_index: bool = True) -> dict[str, Any]:
     """Server + ``n_workers`` worker processes in a fresh temp dir; returns timings and the summary."""
@@ -204,11 +218,12 @@ def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout:
         if body["status"] != "finished":
             raise SystemExit(f"submission ended {body['status']}: {body.get('status_reason')}")
         n_scenes = int(body["progress"]["total"])
+        phases = _phases(body)
         views = n_scenes * int(json.loads((dataset / "benchmark.json").read_text())["views_per_scene"])
         return {"workers": n_workers, "wall_s": wall, "upload_s": t_uploaded - t0, "scenes": n_scenes,
                 "views": views, "views_per_s": views / wall, "scenes_per_s": n_scenes / wall,
                 "worker_peak_rss_mib": meter.mib, "server_peak_rss_mib": server_meter.mib, "add_benchmark_s": add_s,
-                "overall": body["results"]["splits"]["all"]["metrics"], "dir": str(base)}
+                "overall": body["results"]["splits"]["all"]["metrics"], "dir": str(base), **phases}
     finally:
         for w in workers:
             w.kill()
@@ -218,6 +233,10 @@ def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout:
         redis.stop()
         if not keep:
             shutil.rmtree(base, ignore_errors=True)
+
+
+def _secs(v: float | None) -> str:
+    return "?" if v is None else f"{v:.1f} s"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -260,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{n} worker process(es): wall {r['wall_s']:.1f} s (upload {r['upload_s']:.1f} s; add-benchmark "
               f"{r['add_benchmark_s']:.1f} s before, untimed), "
               f"{r['views']} views, {r['scenes']} scenes -> {r['views_per_s']:.2f} views/s, "
-              f"{r['scenes_per_s']:.3f} scenes/s, AP {r['overall']['AP']:.6f}; peak RSS worker "
+              f"{r['scenes_per_s']:.3f} scenes/s, AP {r['overall']['AP']:.6f}; validation "
+              f"{_secs(r['validation_s'])}, queued -> finished {_secs(r['scoring_s'])}; peak RSS worker "
               f"{r['worker_peak_rss_mib']:.0f} MiB, server {r['server_peak_rss_mib']:.0f} MiB", flush=True)
     aps = {json.dumps(r["overall"], sort_keys=True) for r in runs}
     if len(aps) != 1:
@@ -291,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
                       "worker_peak_rss_mib": round(last["worker_peak_rss_mib"], 1),
                       "server_peak_rss_mib": round(last["server_peak_rss_mib"], 1),
                       "workers": last["workers"], "upload_s": round(last["upload_s"], 2),
+                      "validation_s": last["validation_s"], "scoring_s": last["scoring_s"],
                       "archive_mb": round(archive.stat().st_size / 1e6, 1)}))
     return 0
 

@@ -222,7 +222,8 @@ def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector,
     Every decision equals the one made on a float64 copy of columns 0-6 (the protocol's reading):
     finiteness and score ties are decided on the submitted float16/32/64 values (widening to
     float64 is exact and order-preserving, so NaN/Inf and equal pairs are the same), the norms in
-    float64 on the same C-ordered (N, 3) copy of the directions as ever (same sums, same bits).
+    float64 as ``(x² + y²) + z²``, the order in which numpy sums the rows of an (N, 3) float64 copy
+    (same bits: ``tests/evaluator/test_validate_fast.py`` compares with that reading at the edges).
     Ties: adjacent equal values of the sorted finite scores (= size − ``np.unique`` size).
     """
     if arr.ndim != 2:
@@ -245,13 +246,18 @@ def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector,
     a = arr[:, : P.MIN_COLUMNS]
     if a.dtype.kind != "f" or a.dtype.itemsize > 8:  # ints, bools, long double: the float64 copy itself
         a = a.astype(np.float64)
-    finite = np.isfinite(a).all(axis=1)
-    all_finite = bool(finite.all())
-    if not all_finite:
+    all_finite = bool(np.isfinite(a).all())  # one pass; the rows only when some are not
+    finite = None if all_finite else np.isfinite(a).all(axis=1)
+    if finite is not None:
         errs.add("non_finite", _ERR["non_finite"], f"{name} ({int((~finite).sum())} rows)")
         ok = False
-    d = np.ascontiguousarray((a[:, 1:4] if all_finite else a[finite, 1:4]), dtype=np.float64)
-    norm = np.sqrt((d * d).sum(axis=1))
+    rows = a if finite is None else a[finite]
+    d = np.empty((3, rows.shape[0]))  # direction components as float64 rows: x, y, z
+    d[...] = rows[:, 1:4].T
+    sq = d[0] * d[0]
+    sq += d[1] * d[1]
+    sq += d[2] * d[2]  # (x² + y²) + z², the order of the row sum over a (N, 3) float64 copy
+    norm = np.sqrt(sq)
     zero = norm == 0
     if zero.any():
         errs.add("zero_direction", _ERR["zero_direction"], f"{name} ({int(zero.sum())} rows)")
@@ -261,7 +267,7 @@ def _check_array(arr: np.ndarray, name: str, max_rows: int, errs: _Collector,
         errs.add("non_unit_direction", _ERR["non_unit_direction"],
                  f"{name} ({int(off.sum())} rows, norms {norm[off].min():.4g}..{norm[off].max():.4g})")
         ok = False
-    s = np.sort(a[:, 0] if all_finite else a[finite, 0])
+    s = np.sort(rows[:, 0])
     tied = int(np.count_nonzero(s[1:] == s[:-1]))
     if tied:
         warns.add("tied_scores", _WARN["tied_scores"], f"{name} ({tied} tied rows)")
