@@ -121,7 +121,7 @@ class ViewStoreWriter:
                     return self._give_up(f"scene {scene_id} came back after another scene")
                 self._scene, self._offset, self._index = int(scene_id), 0, []
                 self._fh = open(self.tmp / f"{_scene_name(scene_id)}.rows", "wb")
-            rows = _stored(arr) if arr.shape[0] else np.empty((0, P.MIN_COLUMNS), dtype=_stored(arr).dtype)
+            rows = _stored(arr)
             nbytes = rows.nbytes
             if self.bytes + nbytes > self.max_bytes:
                 return self._give_up(f"the rows would exceed {self.max_bytes} bytes (the archive's size)")
@@ -131,8 +131,8 @@ class ViewStoreWriter:
                                 zlib.crc32(rows.data) if nbytes else 0))
             self._offset += nbytes
             self.bytes += nbytes
-        except OSError as exc:
-            self._give_up(f"write failed: {exc}")
+        except Exception as exc:  # noqa: BLE001 - disk full, a folder swept away...: never fails validation
+            self._give_up(f"write failed: {type(exc).__name__}: {exc}")
 
     def _close_scene(self) -> None:
         if self._fh is None:
@@ -160,8 +160,8 @@ class ViewStoreWriter:
             if final.exists():
                 _remove(final)
             os.rename(self.tmp, final)
-        except OSError as exc:
-            self._give_up(f"commit failed: {exc}")
+        except Exception as exc:  # noqa: BLE001 - the run is then scored from the archive
+            self._give_up(f"commit failed: {type(exc).__name__}: {exc}")
             return None
         log.info("submission %s run %s: view store of %d scene(s), %.1f MB", self.submission_id, self.run,
                  len(self._scenes), self.bytes / 1e6)
