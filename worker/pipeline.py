@@ -311,6 +311,7 @@ def _run_validator(settings: Settings, job: Job) -> Any:
         raise PermanentFailure(f"stored archive not found on the server: {job.archive}")
     scenes = {sid: job.views_per_scene for sid in job.scene_ids}
     watchdog = _Watchdog(settings, job.submission_id, job.run, {"validating"})
+    t0, c0 = time.perf_counter(), time.process_time()
     writer: view_store.ViewStoreWriter | None = None
     if settings.view_store_enabled:  # this run's store is (re)built now; earlier runs' are stale
         _drop_view_store(settings, job.submission_id)
@@ -338,6 +339,10 @@ def _run_validator(settings: Settings, job: Job) -> Any:
             writer.commit()
         else:  # only rows of a submission that passed are ever stored
             writer.abort()
+    log.info("submission %s run %s: validated %s file(s) in %.2f s (CPU %.2f s), view store %s", job.submission_id,
+             job.run, report.counts.get("checked_files", 0), time.perf_counter() - t0, time.process_time() - c0,
+             "off" if writer is None else (f"{writer.bytes / 1e6:.1f} MB" if report.ok and not writer.given_up
+                                           else "not kept"))
     return report
 
 
