@@ -259,7 +259,13 @@ def remove(root: Path, submission_id: int, run: int | None = None) -> None:
     if run is None:
         _remove(submission_dir(root, submission_id))
     else:
-        _remove(run_dir(root, submission_id, run))
+        folder = run_dir(root, submission_id, run)
+        trash = folder.with_name(f".trash-run-{int(run)}-{secrets.token_hex(4)}")
+        try:  # out of the way at once (a delete killed half-way leaves no run-<run> folder)
+            os.rename(folder, trash)
+        except OSError:
+            trash = folder
+        _remove(trash)
         try:
             submission_dir(root, submission_id).rmdir()  # only when nothing else is left
         except OSError:

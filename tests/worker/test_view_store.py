@@ -331,3 +331,16 @@ def test_validating_and_storing_a_scene_keeps_peak_memory_bounded(tmp_path: Path
     growth_kib, stored = (int(x) for x in proc.stdout.split())
     assert stored == 256 * 4096 * 7 * 8  # the whole scene went to the store ...
     assert growth_kib < 16 * 1024, f"peak RSS grew {growth_kib} KiB"  # ... never more than ~16 MiB in memory
+
+
+def test_remove_takes_the_run_folder_out_of_the_way_first(tmp_path: Path) -> None:
+    root, archive = tmp_path / "views", _archive(tmp_path, 10**6)
+    for run in (1, 2):
+        w = view_store.ViewStoreWriter(root, 4, run, archive)
+        w.add(100, 0, H.valid_rows(5))
+        w.commit()
+    view_store.remove(root, 4, 1)
+    assert sorted(p.name for p in view_store.submission_dir(root, 4).iterdir()) == ["run-2"]  # no trash left
+    view_store.remove(root, 4, 2)
+    assert not view_store.submission_dir(root, 4).exists()
+    view_store.remove(root, 4, 3)  # nothing there: no error
