@@ -11,7 +11,7 @@ The archive never sits whole in memory. Exceeding ``max_bytes`` raises ``UploadE
 soon as it happens; on any error the temporary file is removed.
 
 Nothing here blocks the event loop on the disk: the body is gathered in batches of up to
-:data:`WRITE_BATCH` bytes and each batch is parsed, hashed and written in a worker thread
+:data:`WRITE_BATCH` bytes (or what arrived within :data:`WRITE_BATCH_DELAY` s) and each batch is parsed, hashed and written in a worker thread
 (``anyio.to_thread.run_sync``), as are the file's creation, fsync and removal. Only the reading
 of the request stream (and its time limits) runs on the loop.
 """
@@ -36,6 +36,8 @@ MAX_FIELD_BYTES = 64 * 1024
 MAX_FIELDS = 32
 #: bytes of request body gathered before one hand-off to a thread (parse + hash + write)
 WRITE_BATCH = 1 << 20
+#: ... or what arrived within this many seconds, whichever comes first
+WRITE_BATCH_DELAY = 0.5
 RAW_TYPES = frozenset({
     "application/zip", "application/x-zip-compressed", "application/x-tar", "application/gzip",
     "application/x-gzip", "application/x-gtar", "application/octet-stream",
@@ -89,13 +91,19 @@ async def guarded_stream(stream: AsyncIterator[bytes], limits: BodyLimits) -> As
         yield chunk
 
 
-async def batched(stream: AsyncIterator[bytes], size: int = WRITE_BATCH) -> AsyncIterator[bytes]:
-    """``stream``'s bytes regrouped into pieces of at least ``size`` bytes (the last may be shorter)."""
+async def batched(stream: AsyncIterator[bytes], size: int = WRITE_BATCH,
+                  max_delay: float = WRITE_BATCH_DELAY) -> AsyncIterator[bytes]:
+    """``stream``'s bytes regrouped into pieces of at least ``size`` bytes, or fewer once the oldest
+    byte held has waited ``max_delay`` seconds (a slow upload still reaches the disk as it comes);
+    the last piece may be shorter."""
     buf = bytearray()
+    since = 0.0
     async for chunk in stream:
         if chunk:
+            if not buf:
+                since = time.monotonic()
             buf += chunk
-            if len(buf) >= size:
+            if len(buf) >= size or time.monotonic() - since >= max_delay:
                 yield bytes(buf)
                 buf.clear()
     if buf:

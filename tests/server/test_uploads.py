@@ -233,3 +233,26 @@ def test_broker_down_fails_visibly(env: Env) -> None:
     with env.session() as s:
         sub = s.query(Submission).one()
         assert sub.status == "failed" and "worker queue" in sub.status_reason
+
+
+def test_upload_batches_reach_the_disk_by_size_or_by_time() -> None:
+    """The body goes to the thread that writes it in pieces of ``WRITE_BATCH`` bytes, or sooner
+    when the bytes held have waited ``max_delay``: a slow upload reaches the disk as it comes (a
+    crawling 40 kB/s client would otherwise show nothing for 25 s)."""
+    import asyncio
+
+    from server.uploads import batched
+
+    async def stream(chunks: list[bytes], pause: float):  # type: ignore[no-untyped-def]
+        for c in chunks:
+            await asyncio.sleep(pause)
+            yield c
+
+    async def collect(chunks: list[bytes], pause: float, size: int, delay: float) -> list[bytes]:
+        return [p async for p in batched(stream(chunks, pause), size=size, max_delay=delay)]
+
+    fast = asyncio.run(collect([b"a" * 10] * 10, 0.0, size=25, delay=60.0))
+    assert [len(p) for p in fast] == [30, 30, 30, 10]  # by size; nothing lost
+    slow = asyncio.run(collect([b"b" * 10] * 6, 0.05, size=1 << 20, delay=0.12))
+    assert b"".join(slow) == b"b" * 60
+    assert len(slow) >= 2 and max(len(p) for p in slow) < 60  # by time, long before 1 MiB
