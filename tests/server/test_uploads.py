@@ -251,8 +251,14 @@ def test_upload_batches_reach_the_disk_by_size_or_by_time() -> None:
     async def collect(chunks: list[bytes], pause: float, size: int, delay: float) -> list[bytes]:
         return [p async for p in batched(stream(chunks, pause), size=size, max_delay=delay)]
 
-    fast = asyncio.run(collect([b"a" * 10] * 10, 0.0, size=25, delay=60.0))
+    def run(coro):  # type: ignore[no-untyped-def]  # a loop of its own (another test may leave one running here)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(1) as ex:
+            return ex.submit(asyncio.run, coro).result()
+
+    fast = run(collect([b"a" * 10] * 10, 0.0, size=25, delay=60.0))
     assert [len(p) for p in fast] == [30, 30, 30, 10]  # by size; nothing lost
-    slow = asyncio.run(collect([b"b" * 10] * 6, 0.05, size=1 << 20, delay=0.12))
+    slow = run(collect([b"b" * 10] * 6, 0.05, size=1 << 20, delay=0.12))
     assert b"".join(slow) == b"b" * 60
     assert len(slow) >= 2 and max(len(p) for p in slow) < 60  # by time, long before 1 MiB

@@ -434,10 +434,10 @@ def _server_kill_run(run: Run, svc: Any, worker_factory, reference: dict[str, An
     def slow_read(self, n: int = -1) -> bytes:  # type: ignore[no-untyped-def]
         if not tries or tries[-1] != id(self):
             tries.append(id(self))
-        if len(tries) == 1:  # only the first try crawls (a window to kill the server in)
-            streaming.set()
-            time.sleep(0.1)
-            return original_read(self, 4 * 1024)
+        if len(tries) == 1:  # only the first try crawls (a window to kill the server in: 2.5 kB/s,
+            streaming.set()  # so that even a 20 kB archive takes 8 s, and the server's write
+            time.sleep(0.1)  # batches reach its disk after 0.5 s, server.uploads.WRITE_BATCH_DELAY)
+            return original_read(self, 256)
         return original_read(self, n)
 
     out = io.StringIO()
