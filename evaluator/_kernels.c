@@ -347,7 +347,7 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     double R = g->r_vox / fabs(ua) + 1e-9; /* in-plane reach of the cylinder in a slice */
     int64_t n_a = dims[a];
     /* the seal frame's x and y axes in the object frame (lx = (q_cam - p_cam)·Fx = (q_obj - p_obj)·(Rᵀ Fx)),
-     * to bound the rim bins a cell's points can fall in (cell_is_settled) */
+     * to bound the rim bins a cell's points can fall in (cell_floor) */
     double fx[3], fy[3];
     for (int i = 0; i < 3; i++) {
         fx[i] = T[i] * F[0] + T[4 + i] * F[3] + T[8 + i] * F[6];
@@ -357,9 +357,6 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     const double reach = half_diag * 1.01 + 2 * margin;
     for (int64_t step = 0; step < n_a; step++) {
         int64_t s = ua > 0 ? n_a - 1 - step : step; /* highest t first */
-        double hmax = -INFINITY; /* the highest rim bin so far: no cell can be settled above it */
-        for (int b = 0; b < NBINS; b++)
-            hmax = h[b] > hmax ? h[b] : hmax;
         double ac = lo[a] + (s + 0.5) * cell;
         double ts = (ac - p[a]) / ua;
         double Lb = p[bx] + ts * u[bx], Lc = p[cx] + ts * u[cx];
@@ -396,7 +393,7 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                  * (their camera-frame height is at most along + margin): typically the far side of
                  * the object behind a complete front rim, and the low side of a tilted one */
                 double thr = -INFINITY;
-                if (hmax > -INFINITY) {
+                if (filled > 0) { /* else every cell_floor is -inf */
                     double floor_h = cell_floor(h, V0 * fx[0] + V1 * fx[1] + V2 * fx[2],
                                                 V0 * fy[0] + V1 * fy[1] + V2 * fy[2], reach);
                     thr = floor_h + z_off - margin - 1e-9;
