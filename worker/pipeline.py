@@ -96,12 +96,16 @@ def holder_alive(holder: str) -> bool:
     return stat.rpartition(")")[2].split()[:1] != ["Z"]
 
 
-def held_elsewhere(session: Any, submission_id: int, run: int, step: int) -> str | None:
-    """The holder of a live attempt at this step by another live process (:func:`holder_alive`),
-    else None. A duplicate message for such a step (a re-queue by the reaper, a re-delivery) must
-    not start a second attempt: each open attempt counts as a possible crash."""
+def held_elsewhere(session: Any, submission_id: int, run: int, step: int, what: str) -> bool:
+    """Whether another live process (:func:`holder_alive`) holds a live attempt at this step (logged,
+    ``what`` naming the step). A duplicate message for such a step (a re-queue by the reaper, a
+    re-delivery) must not start a second attempt: each open attempt counts as a possible crash."""
     holder = results.live_holder(session, submission_id, run, step, utcnow())
-    return holder if holder is not None and holder_alive(holder) else None
+    if holder is None or not holder_alive(holder):
+        return False
+    log.info("submission %s run %s: %s already running in %s; duplicate message dropped", submission_id, run,
+             what, holder)
+    return True
 
 
 def lease_deadline(settings: Settings) -> dt.datetime:
@@ -288,10 +292,7 @@ def prepare(settings: Settings, submission_id: int, run: int, release: int | Non
                 done = results.scene_ids_done(s, submission_id, run)
                 missing = [sid for sid in job.scene_ids if sid not in done]
                 return Plan(missing, aggregate=not missing and sub.status == "running")
-            holder = held_elsewhere(s, submission_id, run, VALIDATION_STEP)
-            if holder is not None:
-                log.info("submission %s run %s: validation already running in %s; duplicate message dropped",
-                         submission_id, run, holder)
+            if held_elsewhere(s, submission_id, run, VALIDATION_STEP, "validation"):
                 return Plan([])
             crashes = results.attempts_unfinished(s, submission_id, run, VALIDATION_STEP)
             if crashes >= settings.max_validation_crashes:
@@ -418,10 +419,7 @@ def score(settings: Settings, submission_id: int, run: int, scene_id: int, relea
                 return None
             already = scene_id in results.scene_ids_done(s, submission_id, run)
             if not already:
-                holder = held_elsewhere(s, submission_id, run, scene_id)
-                if holder is not None:
-                    log.info("submission %s run %s: scene %s already being scored by %s; duplicate message dropped",
-                             submission_id, run, scene_id, holder)
+                if held_elsewhere(s, submission_id, run, scene_id, f"scene {scene_id}"):
                     return None
                 crashes = results.attempts_unfinished(s, submission_id, run, scene_id)
                 if crashes >= settings.max_scene_crashes:
@@ -595,10 +593,7 @@ def finish(settings: Settings, submission_id: int, run: int, release: int | None
             rows = results.scene_results(s, submission_id, run)
             if {r.scene_id for r in rows} != set(job.scenes):
                 return None
-            holder = held_elsewhere(s, submission_id, run, AGGREGATION_STEP)
-            if holder is not None:
-                log.info("submission %s run %s: aggregation already running in %s; duplicate message dropped",
-                         submission_id, run, holder)
+            if held_elsewhere(s, submission_id, run, AGGREGATION_STEP, "aggregation"):
                 return None
             crashes = results.attempts_unfinished(s, submission_id, run, AGGREGATION_STEP)
             if crashes >= settings.max_scene_crashes:

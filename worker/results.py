@@ -105,12 +105,16 @@ def expired_leases(session: Session, now: dt.datetime) -> list[tuple[int, int, i
     return [(int(a), int(b), int(c)) for a, b, c in rows]
 
 
+def _live_lease(submission_id: int, run: int, now: dt.datetime) -> tuple:
+    """The WHERE clauses of this run's open attempts whose lease has not run out at ``now``."""
+    return (SceneAttempt.submission_id == submission_id, SceneAttempt.run == run, SceneAttempt.unfinished > 0,
+            SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until >= now)
+
+
 def live_leases(session: Session, submission_id: int, run: int, now: dt.datetime) -> set[int]:
     """Steps of this run whose attempt holds a lease that has not run out."""
     return {int(step) for step in session.execute(
-        select(SceneAttempt.scene_id).where(
-            SceneAttempt.submission_id == submission_id, SceneAttempt.run == run, SceneAttempt.unfinished > 0,
-            SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until >= now)
+        select(SceneAttempt.scene_id).where(*_live_lease(submission_id, run, now))
     ).scalars()}
 
 
@@ -118,9 +122,7 @@ def live_holder(session: Session, submission_id: int, run: int, step: int, now: 
     """``host:pid`` of the process holding this step's open attempt while its lease has not run out
     (``""`` if it recorded none); None when no attempt holds a live lease."""
     row = session.execute(
-        select(SceneAttempt.holder).where(
-            SceneAttempt.submission_id == submission_id, SceneAttempt.run == run, SceneAttempt.scene_id == step,
-            SceneAttempt.unfinished > 0, SceneAttempt.lease_until.is_not(None), SceneAttempt.lease_until >= now)
+        select(SceneAttempt.holder).where(SceneAttempt.scene_id == step, *_live_lease(submission_id, run, now))
     ).first()
     return None if row is None else (row[0] or "")
 
