@@ -204,6 +204,12 @@ static void release_all(Py_buffer **bufs, size_t n)
             PyBuffer_Release(bufs[i]);
 }
 
+#if defined(__GNUC__)
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define ALWAYS_INLINE inline
+#endif
+
 /* [x, y, z, 1] @ T.T for a row-major 4x4 T, rounded as OpenBLAS's dgemm kernels do it (the
  * official code and evaluator.geometry.transform_points go through numpy's matmul): one FMA
  * chain over the three coordinates, then the translation. fma() is exact on every CPU. */
@@ -228,6 +234,26 @@ static inline void to_camera_f32(const double *T, double x, double y, double z, 
     }
 }
 
+/* to_camera and to_camera_f32 with the three coordinates written apart (the seal kernel's loops,
+ * which the compiler vectorises); the same operations. */
+static ALWAYS_INLINE void to_camera_xyz(const double *T, double x, double y, double z, double *ox, double *oy,
+                                    double *oz)
+{
+    *ox = fma(z, T[2], fma(y, T[1], x * T[0])) + T[3];
+    *oy = fma(z, T[6], fma(y, T[5], x * T[4])) + T[7];
+    *oz = fma(z, T[10], fma(y, T[9], x * T[8])) + T[11];
+}
+
+/* Tf: the pose's first three rows as float32 */
+static ALWAYS_INLINE void to_camera_xyz_f32(const float *Tf, double x, double y, double z, double *ox, double *oy,
+                                        double *oz)
+{
+    float fx = (float)x, fy = (float)y, fz = (float)z;
+    *ox = (double)(fmaf(Tf[2], fz, fmaf(Tf[1], fy, fx * Tf[0])) + Tf[3]);
+    *oy = (double)(fmaf(Tf[6], fz, fmaf(Tf[5], fy, fx * Tf[4])) + Tf[7]);
+    *oz = (double)(fmaf(Tf[10], fz, fmaf(Tf[9], fy, fx * Tf[8])) + Tf[11]);
+}
+
 /* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
 static inline int bin_of(double theta, const double *edges)
 {
@@ -246,37 +272,70 @@ static inline int bin_of(double theta, const double *edges)
     return (theta > edges[b] && theta < edges[b + 1]) ? b : -1;
 }
 
-/* Coefficients of atan(a) ≈ a·P(a²) on [0, 1] (fitted here; max error 3.8e-8 rad). */
-static const double ATAN_C[8] = {0.9999993359849498, -0.3332986254815738, 0.19946587270218036,
-                                 -0.13908744376125273, 0.09642506284274417, -0.05591673251349645,
-                                 0.021866130621257866, -0.004055474856126189};
-/* an angle this close to a bin edge is decided with the exact atan2 */
+/* an angle this close to a bin edge is decided with the exact atan2 (in units of tan: the angle is
+ * then at least ATAN_GUARD / 2 rad from the edge) */
 #define ATAN_GUARD 1e-6
 /* points of a cell handled per batch in the seal kernel */
 #define CHUNK 128
+/* prefetch the points of a near cell when it is listed (see seal_one) */
+#if defined(__GNUC__)
+#define PREFETCH_CELL                                                                                   \
+    for (int64_t j = j0; j < j1; j += 8) {                                                              \
+        __builtin_prefetch(X + j, 0, 2);                                                                \
+        __builtin_prefetch(Y + j, 0, 2);                                                                \
+        __builtin_prefetch(Z + j, 0, 2);                                                                \
+    }
+#else
+#define PREFETCH_CELL
+#endif
 
-/* The rim bin of the point (lx, ly) without atan2 when the cheap angle is farther than
- * ATAN_GUARD from every bin edge (then the exact angle lies in the same bin); -2 otherwise. */
-static inline int fast_bin(double lx, double ly, const double *edges)
+/* tan(5°·k), k = 0…9 (tan 0 = 0 and tan 45° = 1 exactly): the bin edges within one octant (the 72
+ * bins are 5° wide and every octant boundary is a bin edge). Filled at module init. */
+static double TAN5[10];
+
+/* The rim bin of the point (lx, ly) without atan2, when the point's angle lies clearly inside a
+ * bin; -2 otherwise (then the caller uses the exact atan2 and bin_of). The octant comes from the
+ * signs and from which of |lx|, |ly| is larger; within it, a = min/max = tan of the angle to the
+ * nearest axis is compared with the bin edges' tangents. When a lies farther than ATAN_GUARD from
+ * every one of them, the exact angle lies in the same bin. Branch-free: 0/0, inf/inf and NaN give
+ * a NaN a, which fails the guard; a = 0 (a point on an axis) and a = 1 (a diagonal) fail it too. */
+static ALWAYS_INLINE int fast_bin(double lx, double ly)
 {
     double ax = fabs(lx), ay = fabs(ly);
     double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
-    if (!(mx > 0) || !isfinite(mx))
-        return -2;
-    double a = mn / mx, x = a * a;
-    double t = ATAN_C[7];
-    for (int i = 6; i >= 0; i--)
-        t = t * x + ATAN_C[i];
-    t *= a;
-    t = ay > ax ? M_PI / 2 - t : t;
-    t = lx < 0 ? M_PI - t : t;
-    t = ly < 0 ? -t : t;
-    double est = floor((t + M_PI) * ((double)NBINS / (2 * M_PI)));
-    if (!(est >= 0 && est <= NBINS - 1))
-        return -2;
-    int b = (int)est;
-    return (t - edges[b] > ATAN_GUARD && edges[b + 1] - t > ATAN_GUARD) ? b : -2;
+    double a = mn / mx;
+    const double *t = TAN5, g = ATAN_GUARD;
+    int k = (a > t[1]) + (a > t[2]) + (a > t[3]) + (a > t[4]) + (a > t[5]) + (a > t[6]) + (a > t[7]) + (a > t[8]);
+    int clear = (fabs(a - t[0]) > g) & (fabs(a - t[1]) > g) & (fabs(a - t[2]) > g) & (fabs(a - t[3]) > g) &
+                (fabs(a - t[4]) > g) & (fabs(a - t[5]) > g) & (fabs(a - t[6]) > g) & (fabs(a - t[7]) > g) &
+                (fabs(a - t[8]) > g) & (fabs(a - t[9]) > g);
+    int idx = ay > ax ? 17 - k : k; /* 5° steps from +x in the first quadrant */
+    idx = lx < 0 ? 35 - idx : idx;  /* upper half plane */
+    int b = ly < 0 ? 35 - idx : 36 + idx;
+    return clear ? b : -2;
 }
+
+/* Position of the lowest set bit of a non-zero word. */
+static inline int lowest_bit(uint64_t w)
+{
+#if defined(__GNUC__)
+    return __builtin_ctzll(w);
+#else
+    int k = 0;
+    while (!(w & 1)) {
+        w >>= 1;
+        k++;
+    }
+    return k;
+#endif
+}
+
+/* A cell of one slice near a suction's line: its points' range and its centre relative to the
+ * suction point (object frame), with the centre's coordinate along the line. */
+struct near_cell {
+    int64_t j0, j1;
+    double V0, V1, V2, va;
+};
 
 struct seal_grid {
     const double *X, *Y, *Z; /* object-frame points, cell by cell */
@@ -291,41 +350,62 @@ struct seal_grid {
     int float32; /* float32 cloud and pose: to_camera_f32 */
 };
 
+/* Coefficients of atan(a) ≈ a·P(a²) on [0, 1] (fitted here; max error 3.8e-8 rad). */
+static const double ATAN_C[8] = {0.9999993359849498, -0.3332986254815738, 0.19946587270218036,
+                                 -0.13908744376125273, 0.09642506284274417, -0.05591673251349645,
+                                 0.021866130621257866, -0.004055474856126189};
+
+/* atan2(y, x) within 4e-8 rad (the polynomial's error plus rounding); for bounds only. */
+static inline double angle_approx(double y, double x)
+{
+    double ax = fabs(x), ay = fabs(y);
+    double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+    double a = mx > 0 ? mn / mx : 0, s = a * a;
+    double t = ATAN_C[7];
+    for (int i = 6; i >= 0; i--)
+        t = t * s + ATAN_C[i];
+    t *= a;
+    t = ay > ax ? M_PI / 2 - t : t;
+    t = x < 0 ? M_PI - t : t;
+    return y < 0 ? -t : t;
+}
+
 /* The lowest rim height among the bins a cell's points can fall in: the cell's centre projects to
  * (cx, cy) in the seal frame's plane and its points lie within `reach` of the centre, so their angles
- * lie within asin(reach / |(cx, cy)|) of the centre's (1e-6 rad wider on each side, far above the
- * rounding of these angles; the frame's own rounding is in `reach`), or anywhere
+ * lie within asin(reach / |(cx, cy)|) of the centre's (both angles from angle_approx, the range
+ * 1e-6 + 1e-7 rad wider on each side, far above their error; the frame's own rounding is in
+ * `reach`), or anywhere
  * when the cell reaches the axis. -inf while one of those bins is empty. A point whose height cannot
  * exceed this cannot raise its bin (the test is strict). */
 static double cell_floor(const double *h, double cx, double cy, double reach)
 {
     double rc = sqrt(cx * cx + cy * cy), low = INFINITY;
-    long b0 = 0, b1 = NBINS - 1;
+    long b0 = 0, n = NBINS;
     if (rc > reach) {
-        double theta = atan2(cy, cx), half = asin(reach / rc);
-        const double k = (double)NBINS / (2 * M_PI);
-        long c0 = (long)floor((theta - half - 1e-6 + M_PI) * k), c1 = (long)floor((theta + half + 1e-6 + M_PI) * k);
+        /* asin(x) = atan2(x, sqrt(1 - x²)); both angles from angle_approx (1e-7 wider still) */
+        double x = reach / rc;
+        double theta = angle_approx(cy, cx), half = angle_approx(x, sqrt(1 - x * x));
+        const double k = (double)NBINS / (2 * M_PI), slack = 1e-6 + 1e-7;
+        long c0 = (long)floor((theta - half - slack + M_PI) * k), c1 = (long)floor((theta + half + slack + M_PI) * k);
         if (c1 - c0 + 1 < NBINS) {
-            b0 = c0;
-            b1 = c1;
+            b0 = ((c0 % NBINS) + NBINS) % NBINS;
+            n = c1 - c0 + 1;
         }
     }
-    for (long b = b0; b <= b1; b++) {
-        double v = h[((b % NBINS) + NBINS) % NBINS];
-        low = v < low ? v : low;
-    }
+    for (long i = 0, b = b0; i < n; i++, b = b + 1 == NBINS ? 0 : b + 1)
+        low = h[b] < low ? h[b] : low;
     return low;
 }
 
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
  * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
- * Cloned for FMA-capable CPUs (the explicit fma() calls then become single instructions; the
- * results are the same on every CPU). */
+ * Cloned for AVX2 and FMA-capable CPUs (the pre-selection and bin loops are vectorised, the
+ * explicit fma() calls become single instructions; the results are the same on every CPU). */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
-__attribute__((target_clones("fma", "default")))
+__attribute__((target_clones("arch=haswell", "fma", "default")))
 #endif
 static int seal_one(const struct seal_grid *g, const double *p, const double *u, const double *pc,
-                    const double *F, double *h)
+                    const double *F, double *h, struct near_cell *near, int64_t n_near_max)
 {
     const double *X = g->X, *Y = g->Y, *Z = g->Z, *lo = g->lo, *T = g->T;
     const int64_t *off = g->off, *dims = g->dims;
@@ -334,6 +414,11 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     const double above = g->above, margin = g->margin, z_off = g->z_off, inside_h = g->inside_h;
     const double radius = g->radius, ring_in = g->ring_in, ring_out = g->ring_out;
     const double u0 = u[0], u1 = u[1], u2 = u[2], p0 = p[0], p1 = p[1], p2 = p[2];
+    const double pc0 = pc[0], pc1 = pc[1], pc2 = pc[2];
+    const double F0 = F[0], F1 = F[1], F2 = F[2], F3 = F[3], F4 = F[4], F5 = F[5], F6 = F[6], F7 = F[7], F8 = F[8];
+    float Tf[12]; /* the pose as float32 (its values are float32 when g->float32) */
+    for (int i = 0; i < 12; i++)
+        Tf[i] = (float)T[i];
     int filled = 0;
     for (int b = 0; b < NBINS; b++)
         filled += h[b] > -INFINITY;
@@ -369,6 +454,11 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
         fc1 = fc1 < (double)(dims[cx] - 1) ? fc1 : (double)(dims[cx] - 1);
         if (!(fb0 <= fb1 && fc0 <= fc1))
             continue;
+        if ((fb1 - fb0 + 1) * (fc1 - fc0 + 1) > (double)n_near_max)
+            return 2; /* cannot happen: seal_profiles sizes `near` for the widest window */
+        /* the slice's cells near the line are listed first (their points prefetched), then
+         * scanned in the same order */
+        int n_near = 0;
         for (int64_t ib = (int64_t)fb0; ib <= (int64_t)fb1; ib++) {
             for (int64_t ic = (int64_t)fc0; ic <= (int64_t)fc1; ic++) {
                 int64_t idx3[3];
@@ -389,6 +479,21 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 /* the whole cell well inside the ring and low: nothing in it can matter */
                 if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
                     continue;
+                struct near_cell *nc = near + n_near++;
+                nc->j0 = j0;
+                nc->j1 = j1;
+                nc->V0 = V0;
+                nc->V1 = V1;
+                nc->V2 = V2;
+                nc->va = va;
+                PREFETCH_CELL
+            }
+        }
+        for (int k = 0; k < n_near; k++) {
+            {
+                const struct near_cell *nc = near + k;
+                const int64_t j0 = nc->j0, j1 = nc->j1;
+                const double V0 = nc->V0, V1 = nc->V1, V2 = nc->V2, va = nc->va;
                 /* ring points at or below `thr` along the line cannot raise the bins they can fall in
                  * (their camera-frame height is at most along + margin): typically the far side of
                  * the object behind a complete front rim, and the low side of a tilted one */
@@ -405,33 +510,62 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 for (int64_t c0 = j0; c0 < j1; c0 += CHUNK) {
                     int64_t c1 = c0 + CHUNK < j1 ? c0 + CHUNK : j1;
                     int n = 0;
-                    int32_t sel[CHUNK];
-                    for (int64_t j = c0; j < c1; j++) { /* object-frame pre-selection */
-                        double qx = X[j] - p0, qy = Y[j] - p1, qz = Z[j] - p2;
+                    /* object-frame pre-selection: a flag per point (a loop the compiler vectorises),
+                     * then the flagged points' positions, eight flags at a time as a bit mask */
+                    int cn = (int)(c1 - c0);
+                    uint8_t flag[CHUNK] __attribute__((aligned(8)));
+                    const double *Xc = X + c0, *Yc = Y + c0, *Zc = Z + c0;
+                    for (int i = 0; i < cn; i++) {
+                        double qx = Xc[i] - p0, qy = Yc[i] - p1, qz = Zc[i] - p2;
                         double along = qx * u0 + qy * u1 + qz * u2;
                         double d2 = qx * qx + qy * qy + qz * qz - along * along;
-                        sel[n] = (int32_t)(j - c0);
-                        n += (d2 < rho2) & (((d2 > ring_min2) & (along > thr)) | (along > above));
+                        flag[i] = (d2 < rho2) & (((d2 > ring_min2) & (along > thr)) | (along > above));
                     }
+                    for (int i = cn; i < ((cn + 7) & ~7); i++)
+                        flag[i] = 0;
+                    double SX[CHUNK], SY[CHUNK], SZ[CHUNK]; /* the flagged points, packed */
+                    for (int i0 = 0; i0 < cn; i0 += 8) {
+#if PY_LITTLE_ENDIAN
+                        uint64_t w;
+                        memcpy(&w, flag + i0, 8);
+                        /* flag bytes 0/1 -> bit k = flag k: the product moves bit 8k (byte k) to bit
+                         * 56 + k, without collisions or carries */
+                        uint64_t bits = (w * 0x0102040810204080ULL) >> 56;
+#else
+                        uint64_t bits = 0;
+                        for (int k = 0; k < 8; k++)
+                            bits |= (uint64_t)flag[i0 + k] << k;
+#endif
+                        while (bits) {
+                            int i = i0 + lowest_bit(bits);
+                            SX[n] = Xc[i];
+                            SY[n] = Yc[i];
+                            SZ[n] = Zc[i];
+                            n++;
+                            bits &= bits - 1;
+                        }
+                    }
+                    /* exact: [q, 1] @ T.T, then (q_cam - p) @ F (loops the compiler vectorises) */
+                    double QX[CHUNK], QY[CHUNK], QZ[CHUNK];
+                    if (g->float32)
+                        for (int i = 0; i < n; i++)
+                            to_camera_xyz_f32(Tf, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
+                    else
+                        for (int i = 0; i < n; i++)
+                            to_camera_xyz(T, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
                     double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
-                    for (int i = 0; i < n; i++) { /* exact: [q, 1] @ T.T, then (q_cam - p) @ F */
-                        int64_t j = c0 + sel[i];
-                        double qc[3];
-                        if (g->float32)
-                            to_camera_f32(T, X[j], Y[j], Z[j], qc);
-                        else
-                            to_camera(T, X[j], Y[j], Z[j], qc);
-                        double rx = qc[0] - pc[0], ry = qc[1] - pc[1], rz = qc[2] - pc[2];
-                        double lx = (rx * F[0] + ry * F[3]) + rz * F[6];
-                        double ly = (rx * F[1] + ry * F[4]) + rz * F[7];
+                    for (int i = 0; i < n; i++) {
+                        double rx = QX[i] - pc0, ry = QY[i] - pc1, rz = QZ[i] - pc2;
+                        double lx = (rx * F0 + ry * F3) + rz * F6;
+                        double ly = (rx * F1 + ry * F4) + rz * F7;
                         LX[i] = lx;
                         LY[i] = ly;
-                        LZ[i] = (rx * F[2] + ry * F[5]) + rz * F[8];
+                        LZ[i] = (rx * F2 + ry * F5) + rz * F8;
                         RR[i] = sqrt(lx * lx + ly * ly);
                     }
                     int BIN[CHUNK];
                     for (int i = 0; i < n; i++)
-                        BIN[i] = fast_bin(LX[i], LY[i], g->edges);
+                        BIN[i] = fast_bin(LX[i], LY[i]);
                     for (int i = 0; i < n; i++) {
                         double r = RR[i], lz = LZ[i];
                         if (lz > inside_h && r < radius)
@@ -563,6 +697,26 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     double *H = (double *)b_h.buf;
     uint8_t *failed = (uint8_t *)b_fail.buf;
 
+    /* room for the near cells of one slice: a slice's window is at most 2R/cell + 2 cells wide
+     * along each of its axes (R = r_vox / |u_a| as in seal_one, |u_a| the largest component), and
+     * at most the grid's extent */
+    double w = 0;
+    int overflow = 0;
+    for (Py_ssize_t k = 0; k < K; k++) {
+        const double *u = UO + 3 * k;
+        double ua = fmax(fabs(u[0]), fmax(fabs(u[1]), fabs(u[2])));
+        double wk = 2 * (g.r_vox / ua + 1e-9) / cell + 2; /* +inf for ua = 0; NaN rows are skipped */
+        w = wk > w ? wk : w;
+    }
+    Py_ssize_t plane = dims[0] * dims[1];
+    plane = dims[0] * dims[2] > plane ? dims[0] * dims[2] : plane;
+    plane = dims[1] * dims[2] > plane ? dims[1] * dims[2] : plane;
+    Py_ssize_t n_near = w * w < (double)plane ? (Py_ssize_t)(w * w) + 1 : plane;
+    struct near_cell *near = PyMem_Malloc((size_t)(n_near > 0 ? n_near : 1) * sizeof(struct near_cell));
+    if (near == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < K; k++) {
         failed[k] = 0;
@@ -574,9 +728,16 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
             finite &= isfinite(F[i]);
         if (!finite)
             continue; /* NaN frame or direction: seal 0 (decided by the caller) */
-        failed[k] = (uint8_t)seal_one(&g, p, u, pc, F, H + NBINS * k);
+        int r = seal_one(&g, p, u, pc, F, H + NBINS * k, near, n_near);
+        overflow |= r == 2;
+        failed[k] = (uint8_t)(r == 1);
     }
     Py_END_ALLOW_THREADS
+    PyMem_Free(near);
+    if (overflow) {
+        PyErr_SetString(PyExc_RuntimeError, "seal_profiles: a slice's window exceeded its buffer (a bug)");
+        goto done;
+    }
     ret = Py_None;
     Py_INCREF(ret);
 done:
@@ -1068,7 +1229,7 @@ static PyObject *rim_bins(PyObject *self, PyObject *args)
     const double *x = (const double *)b_x.buf, *y = (const double *)b_y.buf, *e = (const double *)b_e.buf;
     int64_t *out = (int64_t *)b_out.buf;
     for (Py_ssize_t i = 0; i < n; i++) {
-        int b = fast_bin(x[i], y[i], e);
+        int b = fast_bin(x[i], y[i]);
         out[i] = b == -2 ? bin_of(atan2(y[i], x[i]), e) : b;
     }
     ret = Py_None;
@@ -1090,4 +1251,11 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "evaluator._kernels", "Compiled evaluator loops.", -1, methods};
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void)
+{
+    for (int k = 1; k < 9; k++)
+        TAN5[k] = tan(k * (M_PI / 36));
+    TAN5[0] = 0.0;
+    TAN5[9] = 1.0;
+    return PyModule_Create(&module);
+}
