@@ -12,7 +12,7 @@ setup(
             "evaluator._kernels",
             sources=["evaluator/_kernels.c"],
             # IEEE float64 with the numpy code's operation order: no FMA contraction, no fast-math
-            extra_compile_args=["-O2", "-ftree-vectorize", "-fno-math-errno", "-ffp-contract=off", "-fno-fast-math", "-std=c99"],
+            extra_compile_args=["-O2", "-ftree-vectorize", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno", "-std=c99"],
             optional=True,
         )
     ]

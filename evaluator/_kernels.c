@@ -10,8 +10,9 @@
  * (setup.py builds with -ffp-contract=off) and no -ffast-math. The explicit fused operations are
  * the rigid transforms: fma() in to_camera (float64, OpenBLAS's dgemm rounding) and fmaf() in
  * to_camera_f32 (float32, PROTOCOL §2.2); both are exact on every CPU (in hardware or in libm).
- * Two functions get an FMA clone on x86-64 (same results; -DSUCTIONBOARD_NO_CLONES drops it, as
- * the CI job without FMA, .ci/no-fma, does).
+ * On x86-64 the seal kernel is compiled for AVX2 + FMA, FMA alone and the baseline, chosen at run
+ * time, and the float32 transform gets an FMA clone (same results; -DSUCTIONBOARD_NO_CLONES keeps
+ * only the baseline, as the CI job without FMA, .ci/no-fma, does).
  *
  * Arguments: every function checks what it is given before it releases the GIL, and raises a
  * ValueError naming the argument otherwise: each array through the buffer protocol's format
@@ -356,7 +357,7 @@ static const double ATAN_C[8] = {0.9999993359849498, -0.3332986254815738, 0.1994
                                  0.021866130621257866, -0.004055474856126189};
 
 /* atan2(y, x) within 4e-8 rad (the polynomial's error plus rounding); for bounds only. */
-static inline double angle_approx(double y, double x)
+static ALWAYS_INLINE double angle_approx(double y, double x)
 {
     double ax = fabs(x), ay = fabs(y);
     double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
@@ -377,7 +378,7 @@ static inline double angle_approx(double y, double x)
  * `reach`), or anywhere
  * when the cell reaches the axis. -inf while one of those bins is empty. A point whose height cannot
  * exceed this cannot raise its bin (the test is strict). */
-static double cell_floor(const double *h, double cx, double cy, double reach)
+static ALWAYS_INLINE double cell_floor(const double *h, double cx, double cy, double reach)
 {
     double rc = sqrt(cx * cx + cy * cy), low = INFINITY;
     long b0 = 0, n = NBINS;
@@ -399,13 +400,12 @@ static double cell_floor(const double *h, double cx, double cy, double reach)
 
 /* One suction's rim profile: h (72,) raised in place; returns 1 when the seal failed. p/u the
  * line in the object frame (u unit), pc/F the suction point and seal frame in the camera frame.
- * Cloned for AVX2 and FMA-capable CPUs (the pre-selection and bin loops are vectorised, the
- * explicit fma() calls become single instructions; the results are the same on every CPU). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
-__attribute__((target_clones("arch=haswell", "fma", "default")))
-#endif
-static int seal_one(const struct seal_grid *g, const double *p, const double *u, const double *pc,
-                    const double *F, double *h, struct near_cell *near, int64_t n_near_max)
+ * Compiled three times (seal_one_for_cpu picks one): for AVX2 + FMA CPUs the pre-selection and
+ * bin loops are vectorised 4-wide and the explicit fma() calls are single instructions; the
+ * results are the same bits in every variant. */
+static ALWAYS_INLINE int seal_one_body(const struct seal_grid *g, const double *p, const double *u,
+                                       const double *pc, const double *F, double *h, struct near_cell *near,
+                                       int64_t n_near_max)
 {
     const double *X = g->X, *Y = g->Y, *Z = g->Z, *lo = g->lo, *T = g->T;
     const int64_t *off = g->off, *dims = g->dims;
@@ -465,10 +465,6 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                 idx3[a] = s;
                 idx3[bx] = ib;
                 idx3[cx] = ic;
-                int64_t lin = idx3[0] * g->strides[0] + idx3[1] * g->strides[1] + idx3[2];
-                int64_t j0 = off[lin], j1 = off[lin + 1];
-                if (j0 == j1)
-                    continue;
                 double V0 = lo[0] + (idx3[0] + 0.5) * cell - p0;
                 double V1 = lo[1] + (idx3[1] + 0.5) * cell - p1;
                 double V2 = lo[2] + (idx3[2] + 0.5) * cell - p2;
@@ -478,6 +474,10 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
                     continue;
                 /* the whole cell well inside the ring and low: nothing in it can matter */
                 if (va + half_diag <= above && sqrt(vd2 > 0 ? vd2 : 0) + half_diag < ring_min)
+                    continue;
+                int64_t lin = idx3[0] * g->strides[0] + idx3[1] * g->strides[1] + idx3[2];
+                int64_t j0 = off[lin], j1 = off[lin + 1];
+                if (j0 == j1)
                     continue;
                 struct near_cell *nc = near + n_near++;
                 nc->j0 = j0;
@@ -600,6 +600,41 @@ static int seal_one(const struct seal_grid *g, const double *p, const double *u,
     return 0;
 }
 
+#define SEAL_ONE_ARGS const struct seal_grid *g, const double *p, const double *u, const double *pc, \
+    const double *F, double *h, struct near_cell *near, int64_t n_near_max
+typedef int (*seal_one_fn)(SEAL_ONE_ARGS);
+static int seal_one_default(SEAL_ONE_ARGS) { return seal_one_body(g, p, u, pc, F, h, near, n_near_max); }
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(SUCTIONBOARD_NO_CLONES)
+#define SEAL_ONE_VARIANTS 1
+/* the same body compiled for AVX2 + FMA and for FMA alone, chosen at run time by the CPU's
+ * features (target_clones would dispatch "arch=haswell" on the CPU model instead) */
+__attribute__((target("avx2,fma"))) static int seal_one_avx2(SEAL_ONE_ARGS)
+{
+    return seal_one_body(g, p, u, pc, F, h, near, n_near_max);
+}
+__attribute__((target("fma"))) static int seal_one_fma(SEAL_ONE_ARGS)
+{
+    return seal_one_body(g, p, u, pc, F, h, near, n_near_max);
+}
+#endif
+#undef SEAL_ONE_ARGS
+
+/* The variant of seal_one for this CPU: the widest it supports, or at most the one named by
+ * $SUCTIONBOARD_KERNEL_ISA ("default", "fma", "avx2"; for the tests that compare them). */
+static seal_one_fn seal_one_for_cpu(void)
+{
+#ifdef SEAL_ONE_VARIANTS
+    const char *want = getenv("SUCTIONBOARD_KERNEL_ISA");
+    int cap = want == NULL ? 2 : strcmp(want, "default") == 0 ? 0 : strcmp(want, "fma") == 0 ? 1 : 2;
+    __builtin_cpu_init();
+    if (cap >= 2 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
+        return seal_one_avx2;
+    if (cap >= 1 && __builtin_cpu_supports("fma"))
+        return seal_one_fma;
+#endif
+    return seal_one_default;
+}
+
 /* seal_profiles(xyz, offsets, lo, cell, dims, T, p_cam, F, p_obj, u_obj, edges, params,
  *               heights, failed)
  *
@@ -717,6 +752,7 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
+    seal_one_fn seal_one = seal_one_for_cpu();
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < K; k++) {
         failed[k] = 0;

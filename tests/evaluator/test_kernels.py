@@ -353,3 +353,33 @@ def test_score_view_accepts_any_finite_coordinates(scale):
     assert far.any() and (d.seal[far] == 0).all()
     assert (d.seal[~far] > 0).any()  # the near rows are still scored
     assert np.isfinite(d.precision).all()
+
+
+@needs_kernels
+def test_seal_kernel_variants_give_the_same_bits(monkeypatch):
+    """The seal kernel is compiled for AVX2 + FMA, FMA alone and the baseline x86-64 (the machine
+    picks the widest it supports; ``SUCTIONBOARD_KERNEL_ISA`` caps it): every variant this CPU
+    runs gives the same profiles, bit for bit, on dense objects with tilted, reversed and wild
+    lines and both float64 and float32 transforms."""
+    gt, shapes = dense_scene()
+    runs: dict[str, list[np.ndarray]] = {}
+    for isa in ("avx2", "fma", "default"):
+        monkeypatch.setenv("SUCTIONBOARD_KERNEL_ISA", isa)
+        out = []
+        for obj in (0, 1):
+            for seed in (3, 4):
+                p, d, p_o, u_o, pose = _lines(gt, shapes[obj], obj, seed % 2, 120, seed)
+                index = gt.objects[obj].dense_index
+                m = frame_margin(pose_deviation(pose[None])[0], p_o, index)
+                for f32 in (False, True):
+                    h, f = rim_heights_object(index, pose.astype(np.float32).astype(np.float64) if f32 else pose,
+                                              p, seal_frames(d), p_o, u_o, kernels.active(),
+                                              rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m,
+                                              above=P.SEAL_INSIDE_HEIGHT - m, margin=m, float32=f32)
+                    out += [h.copy(), f.copy()]
+        runs[isa] = out
+    assert sum(int(np.isfinite(h).sum()) for h in runs["default"][::2]) > 10_000  # profiles were filled
+    for isa in ("fma", "avx2"):
+        assert len(runs[isa]) == len(runs["default"])
+        for a, b in zip(runs[isa], runs["default"]):
+            assert a.tobytes() == b.tobytes(), isa
