@@ -683,10 +683,15 @@ done:
 }
 
 
+/* Hash of a cell key for a table of 2^k slots (low bits used): the splitmix64 finaliser, so that
+ * every bit of the key reaches the low bits (a plain multiply leaves the high coordinate out of
+ * them, and cells differing only in x all collided). */
 static inline size_t hash_key(int64_t key)
 {
-    uint64_t x = (uint64_t)key * 0x9E3779B97F4A7C15ull;
-    return (size_t)(x ^ (x >> 29));
+    uint64_t x = (uint64_t)key;
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+    return (size_t)(x ^ (x >> 31));
 }
 
 /* nms_greedy(pts, dirs, cell, dist, dot_min, dot_max, removed)
@@ -696,6 +701,11 @@ static inline size_t hash_key(int64_t key)
  * directions, sequential float64 sums as in evaluator.nms). pts/dirs (N,3) float64, finite. Rows
  * are hashed into cubic cells of edge `cell` (≥ dist), so every pair closer than dist lies in
  * neighbouring cells. removed (N,) uint8 out.
+ *
+ * Each cell's rows are a linked list in decreasing row order. When row i (kept) visits a cell,
+ * it stops at the first row ≤ i and cuts the list there (rows ≤ i are never candidates of a
+ * later row), and it unlinks the rows it removes or finds removed: a row is visited at most once
+ * after it stops being a candidate. The decisions are those of the plain double loop.
  */
 static PyObject *nms_greedy(PyObject *self, PyObject *args)
 {
@@ -733,12 +743,15 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
         goto done;
     }
     const int64_t S = (int64_t)1 << 21, OFF = (int64_t)1 << 20;
+    const double far2 = dist * dist * (1 + 1e-9);
     Py_BEGIN_ALLOW_THREADS
     memset(removed, 0, (size_t)N);
-    for (size_t i = 0; i < cap; i++)
+    for (size_t i = 0; i < cap; i++) {
+        slot_key[i] = -1; /* empty slot (keys are >= 0); a cut list keeps its slot */
         head[i] = -1;
-    /* each cell's rows as a linked list (built backwards: increasing row order) */
-    for (Py_ssize_t j = N - 1; j >= 0; j--) {
+    }
+    /* each cell's rows as a linked list, built forwards: decreasing row order */
+    for (Py_ssize_t j = 0; j < N; j++) {
         /* cell coordinates clamped to ±(2^20 − 2): rows beyond share the outermost cells, and any
          * two rows closer than `cell` still land in neighbouring cells */
         for (int a = 0; a < 3; a++) {
@@ -748,7 +761,7 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
         }
         int64_t key = (cxyz[3 * j] * S + cxyz[3 * j + 1]) * S + cxyz[3 * j + 2];
         size_t h = hash_key(key) & mask;
-        while (head[h] >= 0 && slot_key[h] != key)
+        while (slot_key[h] >= 0 && slot_key[h] != key)
             h = (h + 1) & mask;
         slot_key[h] = key;
         next[j] = head[h];
@@ -763,18 +776,32 @@ static PyObject *nms_greedy(PyObject *self, PyObject *args)
                 for (int dz = -1; dz <= 1; dz++) {
                     int64_t key = ((cxyz[3 * i] + dx) * S + (cxyz[3 * i + 1] + dy)) * S + (cxyz[3 * i + 2] + dz);
                     size_t h = hash_key(key) & mask;
-                    while (head[h] >= 0 && slot_key[h] != key)
+                    while (slot_key[h] >= 0 && slot_key[h] != key)
                         h = (h + 1) & mask;
-                    for (int64_t j = head[h]; j >= 0; j = next[j]) {
-                        if (j <= i || removed[j])
-                            continue;
-                        const double *pj = p + 3 * j, *dj = d + 3 * j;
-                        double ex = pi[0] - pj[0], ey = pi[1] - pj[1], ez = pi[2] - pj[2];
-                        double t = sqrt((ex * ex + ey * ey) + ez * ez);
-                        double dot = (di[0] * dj[0] + di[1] * dj[1]) + di[2] * dj[2];
-                        if (t < dist && dot >= dmin && dot <= dmax)
+                    if (slot_key[h] < 0)
+                        continue; /* no row in that cell */
+                    int64_t *link = head + h, j;
+                    while ((j = *link) > i) {
+                        if (!removed[j]) {
+                            const double *pj = p + 3 * j, *dj = d + 3 * j;
+                            double ex = pi[0] - pj[0], ey = pi[1] - pj[1], ez = pi[2] - pj[2];
+                            double t2 = (ex * ex + ey * ey) + ez * ez;
+                            /* far2 > dist² by far more than sqrt's rounding: t ≥ dist, no sqrt */
+                            int keep = t2 > far2;
+                            if (!keep) {
+                                double t = sqrt(t2);
+                                double dot = (di[0] * dj[0] + di[1] * dj[1]) + di[2] * dj[2];
+                                keep = !(t < dist && dot >= dmin && dot <= dmax);
+                            }
+                            if (keep) {
+                                link = next + j; /* stays a candidate of later rows */
+                                continue;
+                            }
                             removed[j] = 1;
+                        }
+                        *link = next[j]; /* removed: unlink */
                     }
+                    *link = -1; /* rows <= i: never candidates again */
                 }
     }
     Py_END_ALLOW_THREADS
@@ -789,54 +816,61 @@ done:
     return ret;
 }
 
-/* cup_collisions(points, R, centers, box_lo, box_hi, scene, scene_offsets, scene_spheres, table,
- *                table_shape, T_ct, T_tc, params, collided)
+/* cup_collisions(points, R, centers, box_lo, box_hi, scene, order, clusters, groups,
+ *                cluster_spheres, group_spheres, table_x, table_y, table_z, T_ct, T_tc, params, collided)
  *
  * Collision of K suction cups (§4.4). points/centers/box_lo/box_hi (K,3) float64 camera frame
  * (centers: of each cup's bounding sphere; box: its object's model box ± margin); R (K,3,3) the
  * float32 cup frames as float64 (columns x, y, z). Obstacles: scene (N,3) model points (camera
- * frame; object o's are scene_offsets[o]:scene_offsets[o+1], all within the sphere
- * scene_spheres[o] = (cx, cy, cz, r)) within the bounding sphere, and the table grid table (nx·ny·nz, 3) (table frame, index
- * (ix·ny + iy)·nz + iz) within a fixed index window around the centre, mapped with T_tc; both
+ * frame) within the bounding sphere, visited by cluster as in nearest_points (cluster c is
+ * order[clusters[c] .. clusters[c+1]] inside cluster_spheres[c]; group g, an object, is clusters
+ * groups[g] .. groups[g+1] inside group_spheres[g]; a group or cluster whose sphere misses the
+ * cup's is skipped), and the table grid (table frame: point (ix, iy, iz) is (table_x[ix],
+ * table_y[iy], table_z[iz]), axes (nx,), (ny,), (nz,)) within a fixed index window around the
+ * centre, mapped with T_tc; both
  * cropped strictly to the box. params = (bound_r, x0, y0, step, lo_z, hi_z, cup_radius,
- * min_depth, max_depth). collided (K,) uint8 out.
+ * min_depth, max_depth). collided (K,) uint8 out: whether any such point lies inside the cup
+ * (the order of the visits does not matter).
  */
 static PyObject *cup_collisions(PyObject *self, PyObject *args)
 {
-    PyObject *o_p, *o_R, *o_c, *o_lo, *o_hi, *o_s, *o_so, *o_sb, *o_t, *o_ts, *o_ct, *o_tc, *o_par, *o_out;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOO", &o_p, &o_R, &o_c, &o_lo, &o_hi, &o_s, &o_so, &o_sb, &o_t, &o_ts,
-                          &o_ct, &o_tc, &o_par, &o_out))
+    PyObject *o_p, *o_R, *o_c, *o_lo, *o_hi, *o_s, *o_ord, *o_cl, *o_gr, *o_csp, *o_gsp, *o_tx, *o_ty, *o_tz, *o_ct,
+        *o_tc, *o_par, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOOOO", &o_p, &o_R, &o_c, &o_lo, &o_hi, &o_s, &o_ord, &o_cl, &o_gr, &o_csp,
+                          &o_gsp, &o_tx, &o_ty, &o_tz, &o_ct, &o_tc, &o_par, &o_out))
         return NULL;
-    Py_buffer b_p = {0}, b_R = {0}, b_c = {0}, b_lo = {0}, b_hi = {0}, b_s = {0}, b_so = {0}, b_sb = {0}, b_t = {0},
-              b_ts = {0}, b_ct = {0}, b_tc = {0}, b_par = {0}, b_out = {0};
-    Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_so, &b_sb, &b_t, &b_ts, &b_ct, &b_tc, &b_par, &b_out};
+    Py_buffer b_p = {0}, b_R = {0}, b_c = {0}, b_lo = {0}, b_hi = {0}, b_s = {0}, b_ord = {0}, b_cl = {0}, b_gr = {0},
+              b_csp = {0}, b_gsp = {0}, b_tx = {0}, b_ty = {0}, b_tz = {0}, b_ct = {0}, b_tc = {0}, b_par = {0},
+              b_out = {0};
+    Py_buffer *all[] = {&b_p, &b_R, &b_c, &b_lo, &b_hi, &b_s, &b_ord, &b_cl, &b_gr, &b_csp, &b_gsp, &b_tx, &b_ty,
+                        &b_tz, &b_ct, &b_tc, &b_par, &b_out};
     PyObject *ret = NULL;
-    Py_ssize_t K, N, n_obj, n_table = 1;
+    Py_ssize_t K, N, C, G, nx, ny, nz;
     Py_ssize_t s_R[3] = {-1, 3, 3};
     if (get_vec(o_out, &b_out, "collided", K_U8, 1, -1, &K, NULL) < 0 || get_mat(o_s, &b_s, "scene", K_F64, 0, -1, 3, &N, NULL) < 0 ||
-        get_mat(o_sb, &b_sb, "scene_spheres", K_F64, 0, -1, 4, &n_obj, NULL) < 0 ||
-        get_vec(o_ts, &b_ts, "table_shape", K_I64, 0, 3, NULL, NULL) < 0 ||
-        get_vec(o_so, &b_so, "scene_offsets", K_I64, 0, n_obj + 1, NULL, "scene_spheres") < 0)
+        get_vec(o_ord, &b_ord, "order", K_I64, 0, N, NULL, "scene") < 0 ||
+        get_vec(o_cl, &b_cl, "clusters", K_I64, 0, -1, &C, NULL) < 0 || get_vec(o_gr, &b_gr, "groups", K_I64, 0, -1, &G, NULL) < 0 ||
+        get_vec(o_tx, &b_tx, "table_x", K_F64, 0, -1, &nx, NULL) < 0 || get_vec(o_ty, &b_ty, "table_y", K_F64, 0, -1, &ny, NULL) < 0 ||
+        get_vec(o_tz, &b_tz, "table_z", K_F64, 0, -1, &nz, NULL) < 0)
         goto done;
-    const int64_t *so = (const int64_t *)b_so.buf;
-    const double *sb = (const double *)b_sb.buf;
-    if (check_offsets(so, n_obj, N, "scene_offsets", "scene") < 0)
+    C -= 1;
+    G -= 1;
+    if (C < 0 || G < 0) {
+        PyErr_SetString(PyExc_ValueError, C < 0 ? "clusters: expected at least one offset" : "groups: expected at least one offset");
         goto done;
-    const int64_t *tshape = (const int64_t *)b_ts.buf;
-    for (int i = 0; i < 3; i++) {
-        if (tshape[i] < 0 || (tshape[i] > 0 && n_table > (PY_SSIZE_T_MAX / 24) / tshape[i])) {
-            PyErr_Format(PyExc_ValueError, "table_shape: table_shape[%d] = %lld, expected a non-negative grid shape", i,
-                         (long long)tshape[i]);
-            goto done;
-        }
-        n_table *= (Py_ssize_t)tshape[i];
     }
-    const int64_t nx = tshape[0], ny = tshape[1], nz = tshape[2];
+    if (get_mat(o_csp, &b_csp, "cluster_spheres", K_F64, 0, C, 4, NULL, "clusters") < 0 ||
+        get_mat(o_gsp, &b_gsp, "group_spheres", K_F64, 0, G, 4, NULL, "groups") < 0)
+        goto done;
+    const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf, *gr = (const int64_t *)b_gr.buf;
+    const double *csp = (const double *)b_csp.buf, *gsp = (const double *)b_gsp.buf;
+    if (check_offsets(cl, C, N, "clusters", "scene") < 0 || check_indices(order, N, N, "order") < 0 ||
+        check_offsets(gr, G, C, "groups", "clusters") < 0)
+        goto done;
     s_R[0] = K;
     if (get_mat(o_p, &b_p, "points", K_F64, 0, K, 3, NULL, "collided") < 0 || get_array(o_R, &b_R, "R", K_F64, 0, 3, s_R, "collided") < 0 ||
         get_mat(o_c, &b_c, "centers", K_F64, 0, K, 3, NULL, "collided") < 0 || get_mat(o_lo, &b_lo, "box_lo", K_F64, 0, K, 3, NULL, "collided") < 0 ||
         get_mat(o_hi, &b_hi, "box_hi", K_F64, 0, K, 3, NULL, "collided") < 0 ||
-        get_mat(o_t, &b_t, "table", K_F64, 0, n_table, 3, NULL, "table_shape") < 0 ||
         get_mat(o_ct, &b_ct, "T_ct", K_F64, 0, 4, 4, NULL, NULL) < 0 || get_mat(o_tc, &b_tc, "T_tc", K_F64, 0, 4, 4, NULL, NULL) < 0 ||
         get_vec(o_par, &b_par, "params", K_F64, 0, 9, NULL, NULL) < 0)
         goto done;
@@ -850,7 +884,8 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
     }
     const double *P = (const double *)b_p.buf, *RR = (const double *)b_R.buf, *CC = (const double *)b_c.buf;
     const double *LO = (const double *)b_lo.buf, *HI = (const double *)b_hi.buf, *S = (const double *)b_s.buf;
-    const double *TB = (const double *)b_t.buf, *Tct = (const double *)b_ct.buf, *Ttc = (const double *)b_tc.buf;
+    const double *TX = (const double *)b_tx.buf, *TY = (const double *)b_ty.buf, *TZ = (const double *)b_tz.buf;
+    const double *Tct = (const double *)b_ct.buf, *Ttc = (const double *)b_tc.buf;
     const double *par = (const double *)b_par.buf;
     uint8_t *out = (uint8_t *)b_out.buf;
     const double br = par[0], x0 = par[1], y0 = par[2], step = par[3], lo_z = par[4], hi_z = par[5];
@@ -873,20 +908,27 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
         if (sqrt(l1 * l1 + l2 * l2) < cr && l0 > dmin && l0 < dmax)                                   \
             hit = 1;                                                                                  \
     } while (0)
-        for (Py_ssize_t o = 0; o < n_obj && !hit; o++) {
-            /* skip objects whose bounding sphere misses the cup's */
-            const double *bs = sb + 4 * o;
-            double fx = bs[0] - c[0], fy = bs[1] - c[1], fz = bs[2] - c[2], reach = bs[3] + br + 1e-9;
+        for (Py_ssize_t g = 0; g < G && !hit; g++) {
+            /* skip groups (objects), then clusters, whose bounding sphere misses the cup's */
+            const double *bs = gsp + 4 * g;
+            double fx = bs[0] - c[0], fy = bs[1] - c[1], fz = bs[2] - c[2], reach = bs[3] + br + 2e-9;
             if (fx * fx + fy * fy + fz * fz > reach * reach)
                 continue;
-            for (int64_t j = so[o]; j < so[o + 1] && !hit; j++) {
-                double qx = S[3 * j], qy = S[3 * j + 1], qz = S[3 * j + 2];
-                double ex = qx - c[0], ey = qy - c[1], ez = qz - c[2];
-                if (ex * ex + ey * ey + ez * ez > br2)
+            for (int64_t cc = gr[g]; cc < gr[g + 1] && !hit; cc++) {
+                const double *cs = csp + 4 * cc;
+                double hx = cs[0] - c[0], hy = cs[1] - c[1], hz = cs[2] - c[2], rc = cs[3] + br + 2e-9;
+                if (hx * hx + hy * hy + hz * hz > rc * rc)
                     continue;
-                if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
-                    continue;
-                CUP_TEST(qx, qy, qz);
+                for (int64_t m = cl[cc]; m < cl[cc + 1] && !hit; m++) {
+                    const int64_t j = order[m];
+                    double qx = S[3 * j], qy = S[3 * j + 1], qz = S[3 * j + 2];
+                    double ex = qx - c[0], ey = qy - c[1], ez = qz - c[2];
+                    if (ex * ex + ey * ey + ez * ez > br2)
+                        continue;
+                    if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
+                        continue;
+                    CUP_TEST(qx, qy, qz);
+                }
             }
         }
         if (!hit) {
@@ -901,22 +943,30 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
             if (near) {
                 int64_t ix0 = (int64_t)floor((tx - br - x0) / step) - 1;
                 int64_t iy0 = (int64_t)floor((ty - br - y0) / step) - 1;
-                for (int64_t ix = ix0 < 0 ? 0 : ix0; ix < ix0 + w && ix < nx && !hit; ix++)
-                    for (int64_t iy = iy0 < 0 ? 0 : iy0; iy < iy0 + w && iy < ny && !hit; iy++)
+                /* outside the cup's sphere in the table frame too (with room for a table pose
+                 * that is not exactly orthonormal): skip the transform. gx² + gy² + gz² is
+                 * at least its partial sums, so whole rows and columns are skipped at once. */
+                for (int64_t ix = ix0 < 0 ? 0 : ix0; ix < ix0 + w && ix < nx && !hit; ix++) {
+                    double gx = TX[ix] - tx, sx = gx * gx;
+                    if (sx > tr2)
+                        continue;
+                    for (int64_t iy = iy0 < 0 ? 0 : iy0; iy < iy0 + w && iy < ny && !hit; iy++) {
+                        double gy = TY[iy] - ty, sxy = sx + gy * gy;
+                        if (sxy > tr2)
+                            continue;
                         for (int64_t iz = 0; iz < nz && !hit; iz++) {
-                            const double *g = TB + 3 * ((ix * ny + iy) * nz + iz);
-                            /* outside the cup's sphere in the table frame too (with room for a
-                             * table pose that is not exactly orthonormal): skip the transform */
-                            double gx = g[0] - tx, gy = g[1] - ty, gz = g[2] - tz;
-                            if (gx * gx + gy * gy + gz * gz > tr2)
+                            double gz = TZ[iz] - tz;
+                            if (sxy + gz * gz > tr2)
                                 continue;
                             double qc[3];
-                            to_camera(Ttc, g[0], g[1], g[2], qc);
+                            to_camera(Ttc, TX[ix], TY[iy], TZ[iz], qc);
                             double qx = qc[0], qy = qc[1], qz = qc[2];
                             if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
                                 continue;
                             CUP_TEST(qx, qy, qz);
                         }
+                    }
+                }
             }
         }
 #undef CUP_TEST
@@ -952,73 +1002,74 @@ static inline void nn_scan(const double *S, const int64_t *order, int64_t j0, in
     }
 }
 
-/* nearest_points(scene, order, clusters, queries, out)
+/* nearest_points(scene, order, clusters, groups, cluster_spheres, group_spheres, queries, out)
  *
  * For each query (Q,3) the index of its nearest scene point (N,3) (camera frame, metres): the
  * smallest sqrt((dx² + dy²) + dz²), the lowest index among equal distances (what a linear scan
  * finds). The points are grouped into small clusters: cluster c is order[clusters[c] ..
- * clusters[c+1]]. Each cluster's bounding sphere is computed here from its points; a query scans
- * the cluster nearest to it first, then every cluster whose sphere could hold a point as close as
- * the best so far. out (Q,) int64.
+ * clusters[c+1]], inside the sphere cluster_spheres[c] = (cx, cy, cz, r); the clusters into
+ * groups (the objects): group g is clusters groups[g] .. groups[g+1], inside group_spheres[g]
+ * (both from cluster_spheres(); a sphere that does not hold its points gives wrong answers, never
+ * an access outside the buffers). A query scans the cluster nearest to it in the group nearest
+ * to it first, then every group and cluster whose sphere could hold a point as close as the best
+ * so far. The answer does not depend on that order (ties go to the lowest index). out (Q,) int64.
  */
 static PyObject *nearest_points(PyObject *self, PyObject *args)
 {
-    PyObject *o_s, *o_ord, *o_cl, *o_q, *o_out;
-    if (!PyArg_ParseTuple(args, "OOOOO", &o_s, &o_ord, &o_cl, &o_q, &o_out))
+    PyObject *o_s, *o_ord, *o_cl, *o_gr, *o_csp, *o_gsp, *o_q, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOOOOO", &o_s, &o_ord, &o_cl, &o_gr, &o_csp, &o_gsp, &o_q, &o_out))
         return NULL;
-    Py_buffer b_s = {0}, b_ord = {0}, b_cl = {0}, b_q = {0}, b_out = {0};
-    Py_buffer *all[] = {&b_s, &b_ord, &b_cl, &b_q, &b_out};
+    Py_buffer b_s = {0}, b_ord = {0}, b_cl = {0}, b_gr = {0}, b_csp = {0}, b_gsp = {0}, b_q = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_s, &b_ord, &b_cl, &b_gr, &b_csp, &b_gsp, &b_q, &b_out};
     PyObject *ret = NULL;
-    double *sph = NULL;
-    Py_ssize_t Q, N, C;
+    Py_ssize_t Q, N, C, G;
     if (get_vec(o_out, &b_out, "out", K_I64, 1, -1, &Q, NULL) < 0 || get_mat(o_s, &b_s, "scene", K_F64, 0, -1, 3, &N, NULL) < 0 ||
         get_vec(o_cl, &b_cl, "clusters", K_I64, 0, -1, &C, NULL) < 0 || get_mat(o_q, &b_q, "queries", K_F64, 0, Q, 3, NULL, "out") < 0 ||
-        get_vec(o_ord, &b_ord, "order", K_I64, 0, N, NULL, "scene") < 0)
+        get_vec(o_ord, &b_ord, "order", K_I64, 0, N, NULL, "scene") < 0 || get_vec(o_gr, &b_gr, "groups", K_I64, 0, -1, &G, NULL) < 0)
         goto done;
     C -= 1;
+    G -= 1;
     if (C < 1) {
         PyErr_SetString(PyExc_ValueError, "clusters: expected at least one cluster (C+1 >= 2 offsets)");
         goto done;
     }
+    if (G < 1) {
+        PyErr_SetString(PyExc_ValueError, "groups: expected at least one group (G+1 >= 2 offsets)");
+        goto done;
+    }
+    if (get_mat(o_csp, &b_csp, "cluster_spheres", K_F64, 0, C, 4, NULL, "clusters") < 0 ||
+        get_mat(o_gsp, &b_gsp, "group_spheres", K_F64, 0, G, 4, NULL, "groups") < 0)
+        goto done;
     const double *S = (const double *)b_s.buf, *X = (const double *)b_q.buf;
-    const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf;
+    const double *sph = (const double *)b_csp.buf, *gsph = (const double *)b_gsp.buf;
+    const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf, *gr = (const int64_t *)b_gr.buf;
     int64_t *out = (int64_t *)b_out.buf;
-    if (check_offsets(cl, C, N, "clusters", "scene") < 0 || check_indices(order, N, N, "order") < 0)
+    if (check_offsets(cl, C, N, "clusters", "scene") < 0 || check_indices(order, N, N, "order") < 0 ||
+        check_offsets(gr, G, C, "groups", "clusters") < 0)
         goto done;
-    sph = (double *)malloc((size_t)C * 4 * sizeof(double));
-    if (!sph) {
-        PyErr_NoMemory();
-        goto done;
-    }
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t c = 0; c < C; c++) { /* bounding spheres: box centre, farthest point */
-        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
-        for (int64_t m = cl[c]; m < cl[c + 1]; m++)
-            for (int a = 0; a < 3; a++) {
-                double v = S[3 * order[m] + a];
-                lo[a] = v < lo[a] ? v : lo[a];
-                hi[a] = v > hi[a] ? v : hi[a];
-            }
-        double *sp = sph + 4 * c, r2 = 0;
-        for (int a = 0; a < 3; a++)
-            sp[a] = (lo[a] + hi[a]) / 2;
-        for (int64_t m = cl[c]; m < cl[c + 1]; m++) {
-            const double *v = S + 3 * order[m];
-            double ex = v[0] - sp[0], ey = v[1] - sp[1], ez = v[2] - sp[2];
-            double d2 = ex * ex + ey * ey + ez * ez;
-            r2 = d2 > r2 ? d2 : r2;
-        }
-        sp[3] = sqrt(r2) * (1 + 1e-12) + 1e-15; /* covers the rounding of the distances above */
-    }
     for (Py_ssize_t q = 0; q < Q; q++) {
         const double *x = X + 3 * q;
         double best = INFINITY, best2 = INFINITY;
         int64_t bi = -1;
-        /* start with the cluster whose centre is nearest (any start is correct; a near one
-         * prunes the most) */
-        Py_ssize_t first = 0;
+        /* start in the group with the lowest bound (centre distance − radius), at its cluster
+         * whose centre is nearest (any start is correct; a near one prunes the most) */
+        Py_ssize_t g0 = -1;
+        double g0_lb = INFINITY;
+        for (Py_ssize_t g = 0; g < G; g++) {
+            if (gr[g + 1] == gr[g])
+                continue;
+            const double *sp = gsph + 4 * g;
+            double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+            double lb = sqrt(ex * ex + ey * ey + ez * ez) - sp[3];
+            if (g0 < 0 || lb < g0_lb) {
+                g0_lb = lb;
+                g0 = g;
+            }
+        }
+        Py_ssize_t first = gr[g0];
         double first_d2 = INFINITY;
-        for (Py_ssize_t c = 0; c < C; c++) {
+        for (Py_ssize_t c = gr[g0]; c < gr[g0 + 1]; c++) {
             const double *sp = sph + 4 * c;
             double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
             double d2 = ex * ex + ey * ey + ez * ez;
@@ -1028,17 +1079,27 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
             }
         }
         nn_scan(S, order, cl[first], cl[first + 1], x, &best, &best2, &bi);
-        for (Py_ssize_t c = 0; c < C; c++) {
-            if (c == first)
-                continue;
-            const double *sp = sph + 4 * c;
-            double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
-            /* every point of the cluster is farther than best when the centre is farther than
-             * best + radius (compared squared, with room for rounding) */
-            double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
-            if (ex * ex + ey * ey + ez * ez > reach * reach)
-                continue;
-            nn_scan(S, order, cl[c], cl[c + 1], x, &best, &best2, &bi);
+        for (Py_ssize_t k = 0; k < G; k++) {
+            Py_ssize_t g = k == 0 ? g0 : (k <= g0 ? k - 1 : k); /* g0 first, then the others in order */
+            if (g != g0) {
+                /* every point of the group is farther than best when its centre is farther than
+                 * best + radius (compared squared, with room for rounding) */
+                const double *sp = gsph + 4 * g;
+                double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+                double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
+                if (ex * ex + ey * ey + ez * ez > reach * reach)
+                    continue;
+            }
+            for (Py_ssize_t c = gr[g]; c < gr[g + 1]; c++) {
+                if (c == first)
+                    continue;
+                const double *sp = sph + 4 * c;
+                double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+                double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
+                if (ex * ex + ey * ey + ez * ez > reach * reach)
+                    continue;
+                nn_scan(S, order, cl[c], cl[c + 1], x, &best, &best2, &bi);
+            }
         }
         out[q] = bi;
     }
@@ -1046,7 +1107,6 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
     ret = Py_None;
     Py_INCREF(ret);
 done:
-    free(sph);
     release_all(all, sizeof(all) / sizeof(all[0]));
     return ret;
 }
@@ -1078,6 +1138,150 @@ done:
     return ret;
 }
 
+/* ============================================================================ per-view helpers
+ * Small per-view passes of evaluator.scene (issue 17h), kept apart from the kernels above. */
+
+/* cluster_spheres(scene, order, clusters, groups, cluster_spheres, group_spheres)
+ *
+ * Bounding spheres of the clusters and groups of nearest_points / cup_collisions: cluster c is
+ * scene[order[clusters[c] .. clusters[c+1]]] (N,3), its sphere (C,4) out = (centre of its box,
+ * largest distance from it, enlarged for rounding); group g is clusters groups[g] .. groups[g+1],
+ * its sphere (G,4) out = (centre of the union of its clusters' boxes, the largest centre
+ * distance + radius of its clusters, enlarged likewise). An empty cluster or group gets a NaN
+ * centre (never skipped, nothing to visit).
+ */
+static PyObject *cluster_spheres(PyObject *self, PyObject *args)
+{
+    PyObject *o_s, *o_ord, *o_cl, *o_gr, *o_csp, *o_gsp;
+    if (!PyArg_ParseTuple(args, "OOOOOO", &o_s, &o_ord, &o_cl, &o_gr, &o_csp, &o_gsp))
+        return NULL;
+    Py_buffer b_s = {0}, b_ord = {0}, b_cl = {0}, b_gr = {0}, b_csp = {0}, b_gsp = {0};
+    Py_buffer *all[] = {&b_s, &b_ord, &b_cl, &b_gr, &b_csp, &b_gsp};
+    PyObject *ret = NULL;
+    double *box = NULL;
+    Py_ssize_t N, C, G;
+    if (get_mat(o_s, &b_s, "scene", K_F64, 0, -1, 3, &N, NULL) < 0 || get_vec(o_ord, &b_ord, "order", K_I64, 0, N, NULL, "scene") < 0 ||
+        get_vec(o_cl, &b_cl, "clusters", K_I64, 0, -1, &C, NULL) < 0 || get_vec(o_gr, &b_gr, "groups", K_I64, 0, -1, &G, NULL) < 0)
+        goto done;
+    C -= 1;
+    G -= 1;
+    if (C < 0 || G < 0) {
+        PyErr_SetString(PyExc_ValueError, C < 0 ? "clusters: expected at least one offset" : "groups: expected at least one offset");
+        goto done;
+    }
+    if (get_mat(o_csp, &b_csp, "cluster_spheres", K_F64, 1, C, 4, NULL, "clusters") < 0 ||
+        get_mat(o_gsp, &b_gsp, "group_spheres", K_F64, 1, G, 4, NULL, "groups") < 0)
+        goto done;
+    const double *S = (const double *)b_s.buf;
+    const int64_t *order = (const int64_t *)b_ord.buf, *cl = (const int64_t *)b_cl.buf, *gr = (const int64_t *)b_gr.buf;
+    double *sph = (double *)b_csp.buf, *gsph = (double *)b_gsp.buf;
+    if (check_offsets(cl, C, N, "clusters", "scene") < 0 || check_indices(order, N, N, "order") < 0 ||
+        check_offsets(gr, G, C, "groups", "clusters") < 0)
+        goto done;
+    box = (double *)malloc(((size_t)C + 1) * 6 * sizeof(double));
+    if (!box) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t c = 0; c < C; c++) { /* box centre, farthest point */
+        double *lo = box + 6 * c, *hi = lo + 3;
+        for (int a = 0; a < 3; a++) {
+            lo[a] = INFINITY;
+            hi[a] = -INFINITY;
+        }
+        for (int64_t m = cl[c]; m < cl[c + 1]; m++)
+            for (int a = 0; a < 3; a++) {
+                double v = S[3 * order[m] + a];
+                lo[a] = v < lo[a] ? v : lo[a];
+                hi[a] = v > hi[a] ? v : hi[a];
+            }
+        double *sp = sph + 4 * c, r2 = 0;
+        for (int a = 0; a < 3; a++)
+            sp[a] = (lo[a] + hi[a]) / 2;
+        for (int64_t m = cl[c]; m < cl[c + 1]; m++) {
+            const double *v = S + 3 * order[m];
+            double ex = v[0] - sp[0], ey = v[1] - sp[1], ez = v[2] - sp[2];
+            double d2 = ex * ex + ey * ey + ez * ez;
+            r2 = d2 > r2 ? d2 : r2;
+        }
+        sp[3] = sqrt(r2) * (1 + 1e-12) + 1e-15; /* covers the rounding of the distances above */
+    }
+    for (Py_ssize_t g = 0; g < G; g++) { /* union of the boxes; farthest cluster sphere */
+        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+        for (int64_t c = gr[g]; c < gr[g + 1]; c++)
+            for (int a = 0; a < 3; a++) {
+                lo[a] = box[6 * c + a] < lo[a] ? box[6 * c + a] : lo[a];
+                hi[a] = box[6 * c + 3 + a] > hi[a] ? box[6 * c + 3 + a] : hi[a];
+            }
+        double *gp = gsph + 4 * g, r = 0;
+        for (int a = 0; a < 3; a++)
+            gp[a] = (lo[a] + hi[a]) / 2;
+        for (int64_t c = gr[g]; c < gr[g + 1]; c++) {
+            const double *sp = sph + 4 * c;
+            double ex = sp[0] - gp[0], ey = sp[1] - gp[1], ez = sp[2] - gp[2];
+            double d = sqrt(ex * ex + ey * ey + ez * ez) + sp[3];
+            r = d > r ? d : r;
+        }
+        gp[3] = r * (1 + 1e-12) + 1e-15;
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(box);
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+/* segment_boxes(points, starts, lo, hi)
+ *
+ * The box of each segment s of points (M,3), points[starts[s] .. starts[s+1]] ((S+1,) int64
+ * offsets): lo/hi (S,3) out, the coordinates' minimum and maximum as np.minimum / np.maximum
+ * reduce them (NaN if any coordinate is NaN); an empty segment gets (+inf, −inf).
+ */
+static PyObject *segment_boxes(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_st, *o_lo, *o_hi;
+    if (!PyArg_ParseTuple(args, "OOOO", &o_p, &o_st, &o_lo, &o_hi))
+        return NULL;
+    Py_buffer b_p = {0}, b_st = {0}, b_lo = {0}, b_hi = {0};
+    Py_buffer *all[] = {&b_p, &b_st, &b_lo, &b_hi};
+    PyObject *ret = NULL;
+    Py_ssize_t M, n;
+    if (get_mat(o_p, &b_p, "points", K_F64, 0, -1, 3, &M, NULL) < 0 || get_vec(o_st, &b_st, "starts", K_I64, 0, -1, &n, NULL) < 0)
+        goto done;
+    n -= 1;
+    if (n < 0) {
+        PyErr_SetString(PyExc_ValueError, "starts: expected at least one offset");
+        goto done;
+    }
+    if (get_mat(o_lo, &b_lo, "lo", K_F64, 1, n, 3, NULL, "starts") < 0 || get_mat(o_hi, &b_hi, "hi", K_F64, 1, n, 3, NULL, "starts") < 0)
+        goto done;
+    const int64_t *st = (const int64_t *)b_st.buf;
+    if (check_offsets(st, n, M, "starts", "points") < 0)
+        goto done;
+    const double *P = (const double *)b_p.buf;
+    double *LO = (double *)b_lo.buf, *HI = (double *)b_hi.buf;
+    for (Py_ssize_t s = 0; s < n; s++) {
+        double lo0 = INFINITY, lo1 = INFINITY, lo2 = INFINITY, hi0 = -INFINITY, hi1 = -INFINITY, hi2 = -INFINITY;
+        int nan0 = 0, nan1 = 0, nan2 = 0;
+        for (int64_t j = st[s]; j < st[s + 1]; j++) {
+            double x = P[3 * j], y = P[3 * j + 1], z = P[3 * j + 2];
+            lo0 = x < lo0 ? x : lo0, hi0 = x > hi0 ? x : hi0, nan0 |= x != x;
+            lo1 = y < lo1 ? y : lo1, hi1 = y > hi1 ? y : hi1, nan1 |= y != y;
+            lo2 = z < lo2 ? z : lo2, hi2 = z > hi2 ? z : hi2, nan2 |= z != z;
+        }
+        LO[3 * s] = nan0 ? NAN : lo0, LO[3 * s + 1] = nan1 ? NAN : lo1, LO[3 * s + 2] = nan2 ? NAN : lo2;
+        HI[3 * s] = nan0 ? NAN : hi0, HI[3 * s + 1] = nan1 ? NAN : hi1, HI[3 * s + 2] = nan2 ? NAN : hi2;
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
@@ -1085,6 +1289,8 @@ static PyMethodDef methods[] = {
     {"center_f32", center_f32, METH_VARARGS, "Official wrench centre of a float32 cloud (see _kernels.c)."},
     {"nms_greedy", nms_greedy, METH_VARARGS, "Greedy NMS over score-ordered rows (see _kernels.c)."},
     {"cup_collisions", cup_collisions, METH_VARARGS, "Cup collision flags against scene and table (see _kernels.c)."},
+    {"cluster_spheres", cluster_spheres, METH_VARARGS, "Bounding spheres of point clusters and groups (see _kernels.c)."},
+    {"segment_boxes", segment_boxes, METH_VARARGS, "Boxes of consecutive point segments (see _kernels.c)."},
     {NULL, NULL, 0, NULL},
 };
 

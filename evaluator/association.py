@@ -32,17 +32,37 @@ def nearest_object(points: np.ndarray, scene_points: np.ndarray, labels: np.ndar
 
 
 def nearest_object_clustered(kernel, points: np.ndarray, scene_points: np.ndarray, labels: np.ndarray,
-                             order: np.ndarray, clusters: np.ndarray) -> np.ndarray:
+                             order: np.ndarray, clusters: np.ndarray, groups: np.ndarray | None = None,
+                             spheres: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """:func:`nearest_object` with the compiled search over clusters of scene points
     (:mod:`evaluator.kernels`): cluster ``c`` is ``scene_points[order[clusters[c]:clusters[c+1]]]``
-    (any grouping gives the same answer; compact groups make it fast). Same result, including the
-    first-index rule on exact ties. Inputs must be finite."""
+    (any grouping gives the same answer; compact groups make it fast), and group ``g`` (e.g. an
+    object) the clusters ``groups[g]:groups[g+1]`` (default: one group). ``spheres``: the clusters'
+    and groups' bounding spheres from :func:`cluster_spheres` when the caller has them. Same
+    result, including the first-index rule on exact ties. Inputs must be finite."""
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
+    c = np.ascontiguousarray
+    scene_points, order, clusters = c(scene_points, dtype=np.float64), c(order, dtype=np.int64), c(clusters, dtype=np.int64)
+    groups = np.array([0, clusters.shape[0] - 1], dtype=np.int64) if groups is None else c(groups, dtype=np.int64)
+    if spheres is None:
+        spheres = cluster_spheres(kernel, scene_points, order, clusters, groups)
     idx = np.empty(points.shape[0], dtype=np.int64)
-    kernel.nearest_points(np.ascontiguousarray(scene_points, dtype=np.float64), np.asarray(order, dtype=np.int64),
-                          np.asarray(clusters, dtype=np.int64), np.ascontiguousarray(points, dtype=np.float64), idx)
+    kernel.nearest_points(scene_points, order, clusters, groups, spheres[0], spheres[1],
+                          c(points, dtype=np.float64), idx)
     return np.asarray(labels)[idx].astype(np.int64)
+
+
+def cluster_spheres(kernel, scene_points: np.ndarray, order: np.ndarray, clusters: np.ndarray,
+                    groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding spheres (centre, radius; metres) of the clusters (C,4) and of the groups of
+    clusters (G,4) that :func:`nearest_object_clustered` and
+    :func:`evaluator.collision.collisions_compiled` prune with (arguments as theirs, C-contiguous
+    float64 / int64)."""
+    cs = np.empty((clusters.shape[0] - 1, 4))
+    gs = np.empty((groups.shape[0] - 1, 4))
+    kernel.cluster_spheres(scene_points, order, clusters, groups, cs, gs)
+    return cs, gs
 
 
 def cap_per_object(obj_of_row: np.ndarray, scores: np.ndarray, n_objects: int,

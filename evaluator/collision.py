@@ -111,18 +111,18 @@ def cup_candidates(tree, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def collisions_compiled(kernel, points: np.ndarray, directions: np.ndarray, box_lo: np.ndarray,
-                        box_hi: np.ndarray, scene: np.ndarray, scene_offsets: np.ndarray,
-                        scene_spheres: np.ndarray, table: np.ndarray, table_shape: tuple[int, int, int],
+                        box_hi: np.ndarray, scene: np.ndarray, clusters: tuple[np.ndarray, np.ndarray, np.ndarray],
+                        spheres: tuple[np.ndarray, np.ndarray], table_axes: tuple[np.ndarray, np.ndarray, np.ndarray],
                         table_window: tuple[float, float, float, float, float],
                         camera_to_table: np.ndarray, table_to_camera: np.ndarray) -> np.ndarray:
     """Collision flags (K,) bool with the compiled loop (see :mod:`evaluator.kernels`).
 
     ``points``/``directions`` (K,3) and ``box_lo``/``box_hi`` (K,3) the assigned object's model
-    box ± margin, camera frame; ``scene`` (N,3) every model point (camera frame), object ``o``'s
-    being ``scene_offsets[o]:scene_offsets[o+1]``, all inside the sphere ``scene_spheres[o]``
-    (centre, radius; (n_obj,4)); ``table``
-    (nx·ny·nz,3) the table grid in the table frame, of shape ``table_shape``;
-    ``table_window`` = (x0, y0, step, z_lo, z_hi) of that grid (m). Same flags as
+    box ± margin, camera frame; ``scene`` (N,3) every model point (camera frame), grouped as
+    ``clusters`` = (``order`` (N,), cluster offsets (C+1,), group offsets (G+1,)) with their
+    bounding ``spheres`` ((C,4), (G,4)) from :func:`evaluator.association.cluster_spheres`;
+    ``table_axes`` the table grid's coordinates along x, y and z (table frame, (nx,), (ny,), (nz,):
+    :func:`table_axes`); ``table_window`` = (x0, y0, step, z_lo, z_hi) of that grid (m). Same flags as
     :func:`collision_batch` over the cropped scene and table points.
     """
     K = points.shape[0]
@@ -133,10 +133,23 @@ def collisions_compiled(kernel, points: np.ndarray, directions: np.ndarray, box_
     params = np.array([CUP_BOUND_RADIUS, *table_window, P.CUP_RADIUS, P.CUP_MIN_DEPTH, P.CUP_MAX_DEPTH])
     frames, u = _cup_frames_and_axes(directions)
     centers = points + CUP_BOUND_OFFSET * u  # cup_bound_centers (its unit axes are the frames' x)
+    order, offsets, groups = clusters
     kernel.cup_collisions(c(points, dtype=np.float64), c(frames, dtype=np.float64),
                           c(centers), c(box_lo, dtype=np.float64),
-                          c(box_hi, dtype=np.float64), c(scene, dtype=np.float64),
-                          c(scene_offsets, dtype=np.int64), c(scene_spheres, dtype=np.float64), c(table, dtype=np.float64),
-                          np.array(table_shape, dtype=np.int64), c(camera_to_table, dtype=np.float64),
+                          c(box_hi, dtype=np.float64), c(scene, dtype=np.float64), order, offsets, groups,
+                          spheres[0], spheres[1], *table_axes, c(camera_to_table, dtype=np.float64),
                           c(table_to_camera, dtype=np.float64), params, out)
-    return out.astype(bool)
+    return out.view(bool)
+
+
+def table_axes(table: np.ndarray, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The axes (nx,), (ny,), (nz,) of a table grid (nx·ny·nz,3) in :func:`geometry.table_grid`
+    order (index (ix·ny + iy)·nz + iz): point (ix, iy, iz) is (x[ix], y[iy], z[iz]) exactly (checked;
+    ``ValueError`` otherwise). C-contiguous float64, for :func:`collisions_compiled`."""
+    nx, ny, nz = shape
+    g = np.asarray(table, dtype=np.float64).reshape(nx, ny, nz, 3)
+    axes = tuple(np.ascontiguousarray(a) for a in (g[:, 0, 0, 0], g[0, :, 0, 1], g[0, 0, :, 2]))
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    if not np.array_equal(grid, g):
+        raise ValueError("table: not a regular grid in table_grid order")
+    return axes

@@ -18,8 +18,9 @@ from scipy.spatial import cKDTree
 from . import kernels
 from . import protocol as P
 from .aggregate import metrics as _metrics
-from .association import cap_sorted, nearest_object, nearest_object_clustered
-from .collision import CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates
+from .association import cap_sorted, cluster_spheres, nearest_object, nearest_object_clustered
+from .collision import (CUP_BOUND_RADIUS, collision_batch, collisions_compiled, cup_bound_centers, cup_candidates,
+                        table_axes)
 from .dataset import SceneGT, table_points
 from .exact import (center_of, center_rounding, margin_bound, near_threshold, official_center,
                     official_cloud, official_gravity, official_seal_at, official_wrench, quality_margin, recheck_enabled,
@@ -37,6 +38,14 @@ _FRAME_MARGIN = 1e-4
 _BACK_REACH = 0.02
 _TABLE_STEP = (P.TABLE_X[1] - P.TABLE_X[0]) / (P.TABLE_X[2] - 1)
 _THRESHOLDS = np.asarray(P.THRESHOLDS)
+_TABLE_AXES: list = []  # [(table array, its axes)], filled on first use
+
+
+def _table_axes(table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`evaluator.collision.table_axes` of the protocol's table grid, once per process."""
+    if not _TABLE_AXES or _TABLE_AXES[0][0] is not table:
+        _TABLE_AXES[:] = [(table, table_axes(table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2])))]
+    return _TABLE_AXES[0][1]
 
 
 #: outcome labels of a scored suction, best first (see :func:`classify_outcomes`; defined in protocol)
@@ -143,15 +152,20 @@ class _ViewScene:
     box_lo: np.ndarray
     box_hi: np.ndarray
     _tree: cKDTree | None = None
+    _spheres: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
-    def of(cls, plan: "_ScenePlan", poses: np.ndarray) -> "_ViewScene":
+    def of(cls, plan: "_ScenePlan", poses: np.ndarray, kernel=None) -> "_ViewScene":
         """The view's models: each object's homogeneous model (from ``plan``) times its pose
-        ``poses[i]`` (float32 (n,4,4)), the official way (:func:`geometry.transform_points`)."""
+        ``poses[i]`` (float32 (n,4,4)), the official way (:func:`geometry.transform_points`);
+        the boxes with the compiled ``kernel`` when given."""
         models = [(h @ np.asarray(T).T)[:, :3] for h, T in zip(plan.homo, poses)]
         points = np.concatenate(models) if models else np.zeros((0, 3))
         starts = plan.starts
-        if plan.all_nonempty:  # one reduction over every object's segment
+        if kernel is not None:  # one pass over the points, empty objects included
+            lo, hi = np.empty((plan.n_obj, 3)), np.empty((plan.n_obj, 3))
+            kernel.segment_boxes(points, starts, lo, hi)
+        elif plan.all_nonempty:  # one reduction over every object's segment
             lo = np.minimum.reduceat(points, starts[:-1], axis=0)
             hi = np.maximum.reduceat(points, starts[:-1], axis=0)
         else:  # an object without model points gets an empty (inverted) box
@@ -164,6 +178,13 @@ class _ViewScene:
         if self._tree is None:
             self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)  # cheap build
         return self._tree
+
+    def spheres(self, kernel, clusters: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding spheres of the model clusters and of the objects (the compiled association
+        and collision share them), :func:`evaluator.association.cluster_spheres`."""
+        if self._spheres is None:
+            self._spheres = cluster_spheres(kernel, self.points, *clusters)
+        return self._spheres
 
 
 class _ScenePlan:
@@ -198,14 +219,16 @@ class _ScenePlan:
         self.float32 = [o.float32_cloud for o in objs]
         self._centers: dict[int, np.ndarray] = {}
 
-    def clusters(self, gt: SceneGT) -> tuple[np.ndarray, np.ndarray]:
+    def clusters(self, gt: SceneGT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every object's model clusters (:attr:`ObjectGT.model_clusters`) as one set over the
-        concatenated models: ``order`` (M,) and ``offsets`` (C+1,), int64."""
+        concatenated models: ``order`` (M,), ``offsets`` (C+1,) and ``groups`` (n+1,), object
+        ``o``'s clusters being ``groups[o]:groups[o+1]``; int64, C-contiguous."""
         if self._clusters is None:
             clusters = [o.model_clusters for o in gt.objects]
             order = np.concatenate([c[0] + s for c, s in zip(clusters, self.starts)])
             offsets = np.concatenate([[0]] + [c[1][1:] + s for c, s in zip(clusters, self.starts)])
-            self._clusters = (np.ascontiguousarray(order, dtype=np.int64), np.ascontiguousarray(offsets, dtype=np.int64))
+            groups = np.cumsum([0] + [len(c[1]) - 1 for c in clusters])
+            self._clusters = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (order, offsets, groups))
         return self._clusters
 
     def center(self, gt: SceneGT, obj: int, view: int) -> np.ndarray:
@@ -248,17 +271,17 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     surv = rows[nms(rows)]  # §4.1
 
     plan = _plan(gt)
-    scene = _ViewScene.of(plan, gt.poses[view])
+    kernel = kernels.active()
+    scene = _ViewScene.of(plan, gt.poses[view], kernel)
     if scene.points.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
-    kernel = kernels.active()
     obj_of = _associate(kernel, gt, plan, surv[:, P.COL_POINT], scene)  # §4.2
     kept_idx = cap_sorted(obj_of, plan.n_obj)  # §4.3 (survivors are in score order)
     kept = surv[kept_idx]
     kept_obj = obj_of[kept_idx]
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     T_tc = gt.table_to_camera[view]
-    collision = _collide(kernel, pts, dirs, kept_obj, scene, T_tc, plan.camera_to_table[view])  # §4.4
+    collision = _collide(kernel, gt, plan, pts, dirs, kept_obj, scene, T_tc, plan.camera_to_table[view])  # §4.4
     # §4.5 seal and §4.6 wrench, for the rows that do not collide; knife edges re-checked (§7)
     seal, wrench, rechecked = _seal_and_wrench(gt, plan, view, pts, dirs, kept_obj, ~collision, T_tc)
 
@@ -273,25 +296,23 @@ def _associate(kernel, gt: SceneGT, plan: _ScenePlan, points: np.ndarray, scene:
     """Nearest object of each suction point (§4.2): the compiled search over each object's cached
     model clusters, else the view's KD-tree. Same answer, ties included."""
     if kernel is not None and np.isfinite(points).all():
-        order, offsets = plan.clusters(gt)
-        return nearest_object_clustered(kernel, points, scene.points, scene.labels, order, offsets)
+        clusters = plan.clusters(gt)
+        return nearest_object_clustered(kernel, points, scene.points, scene.labels, *clusters,
+                                        spheres=scene.spheres(kernel, clusters))
     return nearest_object(points, scene.points, scene.labels, scene.tree())
 
 
-def _collide(kernel, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray, scene: _ViewScene,
-             T_tc: np.ndarray, T_ct: np.ndarray) -> np.ndarray:
+def _collide(kernel, gt: SceneGT, plan: _ScenePlan, pts: np.ndarray, dirs: np.ndarray, kept_obj: np.ndarray,
+             scene: _ViewScene, T_tc: np.ndarray, T_ct: np.ndarray) -> np.ndarray:
     """Collision flag of each kept suction (§4.4) against the models (camera frame) and the table
     grid, both cropped to the assigned object's box ± margin. ``T_ct`` the inverse of ``T_tc``."""
     lo, hi = scene.box_lo - P.COLLISION_BOX_MARGIN, scene.box_hi + P.COLLISION_BOX_MARGIN
     table = table_points()
     if kernel is not None:
         window = (P.TABLE_X[3], P.TABLE_Y[3], _TABLE_STEP, P.TABLE_Z[3], P.TABLE_Z[1] + P.TABLE_Z[3])
-        ext = scene.box_hi - scene.box_lo
-        spheres = np.empty((scene.box_lo.shape[0], 4))
-        np.divide(np.add(scene.box_lo, scene.box_hi), 2, out=spheres[:, :3])
-        spheres[:, 3] = np.sqrt(np.add.reduce(ext * ext, axis=1)) / 2 * (1 + 1e-9)  # ‖hi − lo‖ / 2, as norm does it
-        return collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene.points, scene.starts,
-                                   spheres, table, (P.TABLE_X[2], P.TABLE_Y[2], P.TABLE_Z[2]), window, T_ct, T_tc)
+        clusters = plan.clusters(gt)
+        return collisions_compiled(kernel, pts, dirs, lo[kept_obj], hi[kept_obj], scene.points, clusters,
+                                   scene.spheres(kernel, clusters), _table_axes(table), window, T_ct, T_tc)
     centers = cup_bound_centers(pts, dirs)
     m_idx, m_own = cup_candidates(scene.tree(), centers)
     t_idx, t_own = _table_candidates(centers, T_ct)

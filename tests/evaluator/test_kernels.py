@@ -152,6 +152,11 @@ def test_nearest_clustered_equals_kd_tree(n, m, seed, groups, grid):
     got = nearest_object_clustered(kernels.active(), q, scene, labels, order, offsets)
     want = nearest_object(q, scene, labels, cKDTree(scene))
     np.testing.assert_array_equal(got, want)
+    # the clusters in groups (as the objects group them in score_view), empty groups included
+    cuts = np.sort(rng.integers(0, groups + 1, size=int(rng.integers(1, 5))))
+    grouped = nearest_object_clustered(kernels.active(), q, scene, labels, order, offsets,
+                                       np.concatenate([[0], cuts, [groups]]))
+    np.testing.assert_array_equal(grouped, want)
 
 
 @needs_kernels

@@ -53,19 +53,25 @@ def seal_args() -> dict:
     )
 
 
+def _spheres(scene: np.ndarray, order: np.ndarray, clusters: np.ndarray, groups: np.ndarray):
+    cs, gs = np.empty((clusters.size - 1, 4)), np.empty((groups.size - 1, 4))
+    K.cluster_spheres(scene, order, clusters, groups, cs, gs)
+    return cs, gs
+
+
 def cup_args() -> dict:
-    """Two cups, two objects of three scene points each, a 2x2x2 table grid."""
+    """Two cups, two objects of three scene points each (one cluster each), a 2x2x2 table grid."""
     rng = np.random.default_rng(1)
     k = 2
     scene = rng.uniform(-0.05, 0.05, size=(6, 3)) + [0, 0, 0.5]
-    table_shape = np.array([2, 2, 2], dtype=np.int64)
-    table = np.stack(np.meshgrid([0.0, 0.01], [0.0, 0.01], [0.0, 0.01], indexing="ij"), -1).reshape(-1, 3)
+    order, clusters, groups = np.arange(6, dtype=np.int64), np.array([0, 3, 6], dtype=np.int64), np.array([0, 1, 2], dtype=np.int64)
+    cs, gs = _spheres(scene, order, clusters, groups)
     return dict(
         points=scene[[0, 3]].copy(), R=np.tile(np.eye(3), (k, 1, 1)), centers=scene[[0, 3]] + [0.0, 0.0, -0.02],
-        box_lo=np.full((k, 3), -1.0), box_hi=np.full((k, 3), 1.0), scene=scene,
-        scene_offsets=np.array([0, 3, 6], dtype=np.int64),
-        scene_spheres=np.array([[0, 0, 0.5, 0.2], [0, 0, 0.5, 0.2]], dtype=np.float64), table=table,
-        table_shape=table_shape, T_ct=np.eye(4), T_tc=np.eye(4),
+        box_lo=np.full((k, 3), -1.0), box_hi=np.full((k, 3), 1.0), scene=scene, order=order, clusters=clusters,
+        groups=groups, cluster_spheres=cs, group_spheres=gs,
+        table_x=np.array([0.0, 0.01]), table_y=np.array([0.0, 0.01]), table_z=np.array([0.0, 0.01]),
+        T_ct=np.eye(4), T_tc=np.eye(4),
         params=np.array([0.05, 0.0, 0.0, 0.01, 0.0, 0.01, 0.01, -0.01, 0.05]),
         collided=np.zeros(k, dtype=np.uint8),
     )
@@ -75,8 +81,23 @@ def nearest_args() -> dict:
     rng = np.random.default_rng(2)
     scene = rng.uniform(-1, 1, size=(10, 3))
     order = rng.permutation(10).astype(np.int64)
-    return dict(scene=scene, order=order, clusters=np.array([0, 4, 10], dtype=np.int64),
+    clusters, groups = np.array([0, 4, 10], dtype=np.int64), np.array([0, 1, 2], dtype=np.int64)
+    cs, gs = _spheres(scene, order, clusters, groups)
+    return dict(scene=scene, order=order, clusters=clusters, groups=groups, cluster_spheres=cs, group_spheres=gs,
                 queries=rng.uniform(-1, 1, size=(5, 3)), out=np.full(5, -7, dtype=np.int64))
+
+
+def spheres_args() -> dict:
+    rng = np.random.default_rng(6)
+    return dict(scene=rng.uniform(-1, 1, size=(10, 3)), order=rng.permutation(10).astype(np.int64),
+                clusters=np.array([0, 3, 3, 10], dtype=np.int64), groups=np.array([0, 2, 3], dtype=np.int64),
+                cluster_spheres=np.full((3, 4), -7.0), group_spheres=np.full((2, 4), -7.0))
+
+
+def boxes_args() -> dict:
+    rng = np.random.default_rng(7)
+    return dict(points=rng.uniform(-1, 1, size=(10, 3)), starts=np.array([0, 4, 4, 10], dtype=np.int64),
+                lo=np.full((3, 3), -7.0), hi=np.full((3, 3), -7.0))
 
 
 def center_args() -> dict:
@@ -107,6 +128,8 @@ KERNELS: dict[str, tuple[Callable[[], dict], tuple[str, ...]]] = {
     "center_f32": (center_args, ("out",)),
     "nms_greedy": (nms_args, ("removed",)),
     "rim_bins": (rim_args, ("out",)),
+    "cluster_spheres": (spheres_args, ("cluster_spheres", "group_spheres")),
+    "segment_boxes": (boxes_args, ("lo", "hi")),
 }
 
 
@@ -159,6 +182,28 @@ def test_valid_calls_give_the_reference_answers():
     call("cup_collisions", a)
     assert a["collided"].tolist() == [1, 1]  # each cup's own point lies inside it
 
+    a = spheres_args()
+    call("cluster_spheres", a)
+    pts = a["scene"][a["order"]]
+    for c, (i, j) in enumerate(zip(a["clusters"][:-1], a["clusters"][1:])):  # each sphere holds its points
+        if j > i:
+            assert (np.linalg.norm(pts[i:j] - a["cluster_spheres"][c, :3], axis=1) <= a["cluster_spheres"][c, 3]).all()
+    for g, (i, j) in enumerate(zip(a["groups"][:-1], a["groups"][1:])):
+        held = pts[a["clusters"][i] : a["clusters"][j]]
+        assert (np.linalg.norm(held - a["group_spheres"][g, :3], axis=1) <= a["group_spheres"][g, 3]).all()
+    assert np.isnan(a["cluster_spheres"][1, :3]).all()  # the empty cluster
+
+    a = boxes_args()
+    call("segment_boxes", a)
+    p = a["points"]
+    np.testing.assert_array_equal(a["lo"][[0, 2]], [p[:4].min(axis=0), p[4:].min(axis=0)])
+    np.testing.assert_array_equal(a["hi"][[0, 2]], [p[:4].max(axis=0), p[4:].max(axis=0)])
+    assert (a["lo"][1] == np.inf).all() and (a["hi"][1] == -np.inf).all()  # the empty segment
+    a = boxes_args()
+    a["points"][5, 1] = np.nan
+    call("segment_boxes", a)
+    assert np.isnan(a["lo"][2, 1]) and np.isnan(a["hi"][2, 1]) and not np.isnan(a["lo"][2, [0, 2]]).any()
+
 
 # ----------------------------------------------------------------------------- bad buffers
 _WRONG_DTYPE = {np.dtype(np.float64): np.float32, np.dtype(np.float32): np.float64,
@@ -204,6 +249,8 @@ def _cases() -> list[tuple[str, str, str]]:
                     continue
                 if (kname, arg, mname) == ("center_f32", "xyz", "short"):
                     continue  # any number of points is valid (see INDEX_CASES for a wrong width)
+                if kname == "cup_collisions" and arg in ("table_x", "table_y", "table_z") and mname == "short":
+                    continue  # the axes set the grid's shape: any length is valid
                 out.append((kname, arg, mname))
     return out
 
@@ -284,11 +331,25 @@ INDEX_CASES: list[tuple[str, str, str, Callable[[dict], None]]] = [
     ("seal_profiles", "offsets", "dims_larger_than_grid", _put("dims", np.array([2, 2, 3], dtype=np.int64))),
     ("seal_profiles", "cell", "cell_zero", _put("cell", 0.0)),
     ("seal_profiles", "cell", "cell_nan", _put("cell", float("nan"))),
-    ("cup_collisions", "scene_offsets", "not_monotone", _put("scene_offsets", np.array([0, 7, 6], dtype=np.int64))),
-    ("cup_collisions", "scene_offsets", "past_the_end", _put("scene_offsets", np.array([0, 3, 9], dtype=np.int64))),
-    ("cup_collisions", "scene_offsets", "negative_start", _put("scene_offsets", np.array([-3, 3, 6], dtype=np.int64))),
-    ("cup_collisions", "table", "table_shape_larger", _put("table_shape", np.array([2, 2, 3], dtype=np.int64))),
-    ("cup_collisions", "table_shape", "negative", _put("table_shape", np.array([-2, -2, 2], dtype=np.int64))),
+    ("nearest_points", "groups", "not_monotone", _put("groups", np.array([0, 2, 1, 2], dtype=np.int64))),
+    ("nearest_points", "groups", "past_the_end", _put("groups", np.array([0, 1, 3], dtype=np.int64))),
+    ("nearest_points", "groups", "no_group", _put("groups", np.array([0], dtype=np.int64))),
+    ("cup_collisions", "order", "index_n", _set("order", 2, 6)),
+    ("cup_collisions", "order", "index_minus_1", _set("order", 0, -1)),
+    ("cup_collisions", "clusters", "not_monotone", _put("clusters", np.array([0, 7, 6], dtype=np.int64))),
+    ("cup_collisions", "clusters", "past_the_end", _put("clusters", np.array([0, 3, 9], dtype=np.int64))),
+    ("cup_collisions", "clusters", "negative_start", _put("clusters", np.array([-3, 3, 6], dtype=np.int64))),
+    ("cup_collisions", "groups", "past_the_end", _put("groups", np.array([0, 1, 3], dtype=np.int64))),
+    ("cup_collisions", "groups", "negative_start", _put("groups", np.array([-1, 1, 2], dtype=np.int64))),
+    ("cluster_spheres", "order", "index_n", _set("order", 4, 10)),
+    ("cluster_spheres", "order", "index_minus_1", _set("order", 0, -1)),
+    ("cluster_spheres", "clusters", "not_monotone", _put("clusters", np.array([0, 5, 3, 10], dtype=np.int64))),
+    ("cluster_spheres", "clusters", "past_the_end", _put("clusters", np.array([0, 3, 3, 11], dtype=np.int64))),
+    ("cluster_spheres", "groups", "past_the_end", _put("groups", np.array([0, 2, 4], dtype=np.int64))),
+    ("cluster_spheres", "groups", "not_monotone", _put("groups", np.array([0, 4, 3], dtype=np.int64))),
+    ("segment_boxes", "starts", "not_monotone", _put("starts", np.array([0, 5, 4, 10], dtype=np.int64))),
+    ("segment_boxes", "starts", "past_the_end", _put("starts", np.array([0, 4, 4, 11], dtype=np.int64))),
+    ("segment_boxes", "starts", "negative_start", _put("starts", np.array([-1, 4, 4, 10], dtype=np.int64))),
     ("cup_collisions", "params", "step_zero", _set("params", 3, 0.0)),
     ("cup_collisions", "params", "step_nan", _set("params", 3, float("nan"))),
     ("nms_greedy", "cell", "cell_below_dist", _put("cell", 0.01)),
