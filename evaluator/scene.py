@@ -28,7 +28,8 @@ from .exact import (center_of, center_rounding, margin_bound, near_threshold, of
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
-from .seal import CANDIDATE_RADIUS, frame_margin, pose_deviation, rim_heights, rim_heights_object, seal_frames, seal_from_heights
+from .seal import (CANDIDATE_RADIUS, frame_margins, pose_deviation, rim_heights, rim_heights_object, seal_frames,
+                   seal_from_heights)
 from .wrench import gravity_in_camera, wrench_scores
 
 #: margin added to candidate searches done in the object frame (float32 poses are not exactly
@@ -157,11 +158,14 @@ class _ViewScene:
     @classmethod
     def of(cls, plan: "_ScenePlan", poses: np.ndarray, kernel=None) -> "_ViewScene":
         """The view's models: each object's homogeneous model (from ``plan``) times its pose
-        ``poses[i]`` (float32 (n,4,4)), the official way (:func:`geometry.transform_points`);
-        the boxes with the compiled ``kernel`` when given."""
-        models = [(h @ np.asarray(T).T)[:, :3] for h, T in zip(plan.homo, poses)]
-        points = np.concatenate(models) if models else np.zeros((0, 3))
+        ``poses[i]`` ((n,4,3): the first three columns of each float32 pose's transpose, as
+        float64: :attr:`_ScenePlan.poses_t3`), the official way (:func:`geometry.transform_points`:
+        the product's three columns are those of ``[P, 1] @ T.T``), written into one array; the
+        boxes with the compiled ``kernel`` when given."""
         starts = plan.starts
+        points = np.empty((int(starts[-1]), 3))
+        for h, T, a, b in zip(plan.homo, poses, plan.bounds, plan.bounds[1:]):
+            np.matmul(h, T, out=points[a:b])
         if kernel is not None:  # one pass over the points, empty objects included
             lo, hi = np.empty((plan.n_obj, 3)), np.empty((plan.n_obj, 3))
             kernel.segment_boxes(points, starts, lo, hi)
@@ -169,6 +173,7 @@ class _ViewScene:
             lo = np.minimum.reduceat(points, starts[:-1], axis=0)
             hi = np.maximum.reduceat(points, starts[:-1], axis=0)
         else:  # an object without model points gets an empty (inverted) box
+            models = [points[a:b] for a, b in zip(plan.bounds, plan.bounds[1:])]
             lo = np.array([m.min(axis=0) if len(m) else np.full(3, np.inf) for m in models]).reshape(-1, 3)
             hi = np.array([m.max(axis=0) if len(m) else np.full(3, -np.inf) for m in models]).reshape(-1, 3)
         return cls(points, plan.labels, starts, lo, hi)
@@ -209,6 +214,9 @@ class _ScenePlan:
             self.homo.append(h)
         sizes = [h.shape[0] for h in self.homo]
         self.starts = np.cumsum([0] + sizes)
+        self.bounds = self.starts.tolist()
+        #: (V,n,4,3) float64: the first three columns of each pose's transpose (see _ViewScene.of)
+        self.poses_t3 = np.ascontiguousarray(np.swapaxes(gt.poses.astype(np.float64), -1, -2)[..., :3])
         self.all_nonempty = bool(len(sizes) and min(sizes) > 0)
         self.labels = np.repeat(np.arange(len(sizes)), sizes)
         self.n_obj = len(objs)
@@ -218,6 +226,10 @@ class _ScenePlan:
         self.pose_inv = np.linalg.inv(poses64) if poses64.size else poses64
         self.float32 = [o.float32_cloud for o in objs]
         self._centers: dict[int, np.ndarray] = {}
+        self.table_to_camera = gt.table_to_camera
+        #: (V,n) :func:`evaluator.seal.pose_deviation` of every pose (batched: the same values)
+        self.pose_eps = pose_deviation(gt.poses.reshape(-1, 4, 4)).reshape(gt.poses.shape[:2])
+        self._gravity: dict[int, np.ndarray] = {}
 
     def clusters(self, gt: SceneGT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every object's model clusters (:attr:`ObjectGT.model_clusters`) as one set over the
@@ -230,6 +242,13 @@ class _ScenePlan:
             groups = np.cumsum([0] + [len(c[1]) - 1 for c in clusters])
             self._clusters = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (order, offsets, groups))
         return self._clusters
+
+    def gravity(self, view: int) -> np.ndarray:
+        """:func:`evaluator.wrench.gravity_in_camera` of a view (3,), computed on first use."""
+        g = self._gravity.get(view)
+        if g is None:
+            g = self._gravity[view] = gravity_in_camera(self.table_to_camera[view])
+        return g
 
     def center(self, gt: SceneGT, obj: int, view: int) -> np.ndarray:
         """Wrench centre (3,) of a float64-cloud object in a view: its object-frame mean through
@@ -272,7 +291,7 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
 
     plan = _plan(gt)
     kernel = kernels.active()
-    scene = _ViewScene.of(plan, gt.poses[view], kernel)
+    scene = _ViewScene.of(plan, plan.poses_t3[view], kernel)
     if scene.points.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
     obj_of = _associate(kernel, gt, plan, surv[:, P.COL_POINT], scene)  # §4.2
@@ -343,7 +362,7 @@ def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, 
         return seal, wrench, 0
     poses = gt.poses[view]
     invs = plan.pose_inv[view]
-    gravity = gravity_in_camera(T_tc)
+    gravity = plan.gravity(view)
     n = rows.size
     centers = np.empty((n, 3))
     center_err = np.zeros(n)
@@ -372,7 +391,7 @@ def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, 
     wrench[rows] = wrench_scores(p_act, d_act, centers, gravity)
     kernel = kernels.active()
     if kernel is not None:
-        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, poses, lines, p_act, d_act)
+        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, plan, view, lines, p_act, d_act)
     else:
         heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, p_act, d_act)
     seal_act = seal_from_heights(heights, failed, frame_ok)
@@ -442,20 +461,23 @@ class _ObjectLines:
     dirs: np.ndarray
 
 
-def _rim_profiles_compiled(kernel, gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines], pts: np.ndarray,
-                           dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rim_profiles_compiled(kernel, gt: SceneGT, plan: _ScenePlan, view: int, lines: list[_ObjectLines],
+                           pts: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`evaluator.seal.rim_heights` of the active suctions (``pts``/``dirs`` (K,3), camera
     frame) with the compiled kernel, one object at a time, written in place; the pre-selection
-    margins come from each pose's deviation from orthonormal."""
+    margins come from each pose's deviation from orthonormal (per scene, :attr:`_ScenePlan.pose_eps`)."""
     F = seal_frames(dirs)
     frame_ok = np.isfinite(F).all(axis=(1, 2))
     heights = np.full((pts.shape[0], P.SEAL_BINS), -np.inf)
     failed = np.zeros(pts.shape[0], dtype=np.uint8)  # written through rim_heights_object's bool view
     p_rows = np.ascontiguousarray(pts)
-    eps = pose_deviation(poses[[ln.obj for ln in lines]])
-    for ln, e in zip(lines, eps):
-        index = gt.objects[ln.obj].dense_index
-        m = frame_margin(e, ln.points, index)
+    poses = gt.poses[view]
+    objs = [ln.obj for ln in lines]
+    indexes = [gt.objects[o].dense_index for o in objs]
+    eps = plan.pose_eps[view, objs]
+    margins = frame_margins(eps, np.concatenate([ln.points for ln in lines]), [0] + [ln.at.stop for ln in lines],
+                            np.array([ix.center for ix in indexes]), [ix.radius for ix in indexes])
+    for ln, index, m in zip(lines, indexes, margins):
         rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
                            rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
                            margin=m, heights=heights[ln.at], failed=failed[ln.at],

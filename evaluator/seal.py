@@ -186,6 +186,24 @@ def frame_margin(eps: float, points_obj: np.ndarray, index) -> float:
     return 1e-6 + 8 * float(eps) * reach * max(1.0, reach / P.SEAL_RING_INNER)
 
 
+def frame_margins(eps: np.ndarray, points_obj: np.ndarray, starts: list[int], centers: np.ndarray,
+                  radii: list[float]) -> list[float]:
+    """:func:`frame_margin` of several objects at once, the same values: object ``i``'s suction
+    points (object frame) are ``points_obj[starts[i]:starts[i+1]]`` (each segment non-empty),
+    ``eps`` (n,) its :func:`pose_deviation`, ``centers`` (n,3) / ``radii`` (n,) its index's
+    centre and radius."""
+    counts = np.diff(starts)
+    v = points_obj - np.repeat(centers, counts, axis=0)
+    d2 = np.einsum("ij,ij->i", v, v)
+    d2 = np.where(np.isfinite(d2), d2, -np.inf)
+    top = np.maximum.reduceat(d2, starts[:-1]).tolist()
+    out = []
+    for e, m, r in zip(eps.tolist(), top, radii):
+        reach = (math.sqrt(m) if m != -math.inf else 0.0) + r
+        out.append(1e-6 + 8 * e * reach * max(1.0, reach / P.SEAL_RING_INNER))
+    return out
+
+
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
                        points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
                        ring_min: float, above: float, margin: float, heights: np.ndarray | None = None,
