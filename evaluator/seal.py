@@ -170,6 +170,12 @@ def pose_deviation(poses: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("nij,nij->n", G, G))
 
 
+def _margin(eps: float, reach: float) -> float:
+    """:func:`frame_margin` for a pose deviation ``eps`` and a bound ``reach`` (m) on the
+    distance between a suction point and the points it looks at."""
+    return 1e-6 + 8 * eps * reach * max(1.0, reach / P.SEAL_RING_INNER)
+
+
 def frame_margin(eps: float, points_obj: np.ndarray, index) -> float:
     """Safety margin (m) for pre-selecting seal candidates in the object frame.
 
@@ -182,8 +188,7 @@ def frame_margin(eps: float, points_obj: np.ndarray, index) -> float:
     v = points_obj - index.center
     d2 = np.einsum("ij,ij->i", v, v)
     d2 = d2[np.isfinite(d2)]
-    reach = (math.sqrt(float(d2.max())) if d2.size else 0.0) + index.radius
-    return 1e-6 + 8 * float(eps) * reach * max(1.0, reach / P.SEAL_RING_INNER)
+    return _margin(float(eps), (math.sqrt(float(d2.max())) if d2.size else 0.0) + index.radius)
 
 
 def frame_margins(eps: np.ndarray, points_obj: np.ndarray, starts: list[int], centers: np.ndarray,
@@ -197,11 +202,7 @@ def frame_margins(eps: np.ndarray, points_obj: np.ndarray, starts: list[int], ce
     d2 = np.einsum("ij,ij->i", v, v)
     d2 = np.where(np.isfinite(d2), d2, -np.inf)
     top = np.maximum.reduceat(d2, starts[:-1]).tolist()
-    out = []
-    for e, m, r in zip(eps.tolist(), top, radii):
-        reach = (math.sqrt(m) if m != -math.inf else 0.0) + r
-        out.append(1e-6 + 8 * e * reach * max(1.0, reach / P.SEAL_RING_INNER))
-    return out
+    return [_margin(e, (math.sqrt(m) if m != -math.inf else 0.0) + r) for e, m, r in zip(eps.tolist(), top, radii)]
 
 
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,

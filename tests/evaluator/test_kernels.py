@@ -388,3 +388,20 @@ def test_seal_kernel_variants_give_the_same_bits(monkeypatch):
         assert len(runs[isa]) == len(runs["default"])
         for a, b in zip(runs[isa], runs["default"]):
             assert a.tobytes() == b.tobytes(), isa
+
+
+def test_frame_margins_equal_one_frame_margin_per_object():
+    """The batched margins (score_view's) are :func:`frame_margin` object by object, to the bit,
+    non-finite suction points included."""
+    from evaluator.seal import frame_margins
+
+    gt, shapes = dense_scene()
+    rng = np.random.default_rng(9)
+    idx = [gt.objects[o].dense_index for o in (0, 1, 0)]
+    pts = [rng.normal(scale=0.05, size=(n, 3)) for n in (5, 1, 7)]
+    pts[2][3] = np.nan
+    eps = np.array([1e-7, 3e-6, 0.0])
+    starts = np.cumsum([0] + [len(p) for p in pts]).tolist()
+    got = frame_margins(eps, np.concatenate(pts), starts, np.array([ix.center for ix in idx]), [ix.radius for ix in idx])
+    want = [frame_margin(e, p, ix) for e, p, ix in zip(eps, pts, idx)]
+    assert [float(g).hex() for g in got] == [float(w).hex() for w in want]
