@@ -143,7 +143,7 @@ def _run_scene(kind: str, root: str, dump: str, camera: str, scene: int, views: 
 
     from evaluator import kernels
     from evaluator.dataset import Dataset
-    from evaluator.scene import score_view
+    from evaluator.scene import score_scene
     from evaluator.submission import open_submission, view_member
 
     with open_submission(dump) as r:
@@ -163,9 +163,8 @@ def _run_scene(kind: str, root: str, dump: str, camera: str, scene: int, views: 
             o.dense_index.tree  # noqa: B018
     setup_wall, setup_cpu = time.perf_counter() - w0, time.process_time() - c0
     out = []
-    if kind != "build":
-        for v, arr in zip(views, arrays):
-            out.append(score_view(arr, gt, v).precision)
+    if kind != "build":  # as evaluate() and the worker score a scene
+        out = list(score_scene(gt, dict(zip(views, arrays)), views).res)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     top = None
     if prof is not None:

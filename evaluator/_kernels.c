@@ -635,16 +635,17 @@ static seal_one_fn seal_one_for_cpu(void)
     return seal_one_default;
 }
 
-/* seal_profiles(xyz, offsets, lo, cell, dims, T, p_cam, F, p_obj, u_obj, edges, params,
- *               heights, failed)
+/* seal_profiles(xyz, offsets, lo, cell, dims, T, p_cam, F, p_obj, u_obj, edges, line_params,
+ *               params, heights, failed)
  *
- * One object, K suctions. xyz (3,M) object-frame points stored cell by cell; offsets (ncell+1,)
- * int64 CSR over the regular grid (origin lo (3,), cubic cells of `cell` m, dims (3,) int64,
- * linear cell id (ix*ny + iy)*nz + iz). T (4,4) object -> camera. p_cam (K,3), F (K,3,3) seal
- * frames (columns x, y, z; camera frame); p_obj (K,3), u_obj (K,3) the same lines in the object
- * frame (u unit). params = (rho, ring_min, above, margin, z_offset, inside_height, radius,
- * ring_inner, ring_outer, float32) — float32 ≠ 0: the cloud and T hold float32 values and the
- * product is float32 (to_camera_f32). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
+ * One object, K suctions (of any views). xyz (3,M) object-frame points stored cell by cell;
+ * offsets (ncell+1,) int64 CSR over the regular grid (origin lo (3,), cubic cells of `cell` m,
+ * dims (3,) int64, linear cell id (ix*ny + iy)*nz + iz). T (K,4,4) each suction's object -> camera
+ * pose. p_cam (K,3), F (K,3,3) seal frames (columns x, y, z; camera frame); p_obj (K,3), u_obj
+ * (K,3) the same lines in the object frame (u unit). line_params (K,4) = each suction's (rho,
+ * ring_min, above, margin), finite; params = (z_offset, inside_height, radius, ring_inner,
+ * ring_outer, float32) — float32 ≠ 0: the cloud and T hold float32 values and the product is
+ * float32 (to_camera_f32). heights (K,72) in/out (max of ring z - z_offset per bin), failed (K,)
  * uint8 out.
  *
  * Cells are visited slice by slice along the line's dominant axis, from the far end of the
@@ -658,17 +659,17 @@ static seal_one_fn seal_one_for_cpu(void)
  */
 static PyObject *seal_profiles(PyObject *self, PyObject *args)
 {
-    PyObject *o_xyz, *o_off, *o_lo, *o_dims, *o_T, *o_pc, *o_F, *o_po, *o_uo, *o_edges, *o_par, *o_h, *o_fail;
+    PyObject *o_xyz, *o_off, *o_lo, *o_dims, *o_T, *o_pc, *o_F, *o_po, *o_uo, *o_edges, *o_lp, *o_par, *o_h, *o_fail;
     double cell;
-    if (!PyArg_ParseTuple(args, "OOOdOOOOOOOOOO", &o_xyz, &o_off, &o_lo, &cell, &o_dims, &o_T, &o_pc, &o_F,
-                          &o_po, &o_uo, &o_edges, &o_par, &o_h, &o_fail))
+    if (!PyArg_ParseTuple(args, "OOOdOOOOOOOOOOO", &o_xyz, &o_off, &o_lo, &cell, &o_dims, &o_T, &o_pc, &o_F,
+                          &o_po, &o_uo, &o_edges, &o_lp, &o_par, &o_h, &o_fail))
         return NULL;
     Py_buffer b_xyz = {0}, b_off = {0}, b_lo = {0}, b_dims = {0}, b_T = {0}, b_pc = {0}, b_F = {0}, b_po = {0},
-              b_uo = {0}, b_edges = {0}, b_par = {0}, b_h = {0}, b_fail = {0};
-    Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_par, &b_h, &b_fail};
+              b_uo = {0}, b_edges = {0}, b_lp = {0}, b_par = {0}, b_h = {0}, b_fail = {0};
+    Py_buffer *all[] = {&b_xyz, &b_off, &b_lo, &b_dims, &b_T, &b_pc, &b_F, &b_po, &b_uo, &b_edges, &b_lp, &b_par, &b_h, &b_fail};
     PyObject *ret = NULL;
     Py_ssize_t K, M, ncell = 1;
-    Py_ssize_t s_xyz[2] = {3, -1}, s_F[3] = {-1, 3, 3};
+    Py_ssize_t s_xyz[2] = {3, -1}, s_F[3] = {-1, 3, 3}, s_T[3] = {-1, 4, 4};
     if (get_vec(o_fail, &b_fail, "failed", K_U8, 1, -1, &K, NULL) < 0 || get_vec(o_dims, &b_dims, "dims", K_I64, 0, 3, NULL, NULL) < 0 ||
         get_array(o_xyz, &b_xyz, "xyz", K_F64, 0, 2, s_xyz, NULL) < 0)
         goto done;
@@ -687,15 +688,18 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
         goto done;
     }
     s_F[0] = K;
+    s_T[0] = K;
     if (get_vec(o_off, &b_off, "offsets", K_I64, 0, ncell + 1, NULL, "dims") < 0 || get_vec(o_lo, &b_lo, "lo", K_F64, 0, 3, NULL, NULL) < 0 ||
-        get_mat(o_T, &b_T, "T", K_F64, 0, 4, 4, NULL, NULL) < 0 || get_mat(o_pc, &b_pc, "p_cam", K_F64, 0, K, 3, NULL, "failed") < 0 ||
+        get_array(o_T, &b_T, "T", K_F64, 0, 3, s_T, "failed") < 0 || get_mat(o_pc, &b_pc, "p_cam", K_F64, 0, K, 3, NULL, "failed") < 0 ||
         get_array(o_F, &b_F, "F", K_F64, 0, 3, s_F, "failed") < 0 || get_mat(o_po, &b_po, "p_obj", K_F64, 0, K, 3, NULL, "failed") < 0 ||
         get_mat(o_uo, &b_uo, "u_obj", K_F64, 0, K, 3, NULL, "failed") < 0 ||
         get_vec(o_edges, &b_edges, "edges", K_F64, 0, NBINS + 1, NULL, NULL) < 0 ||
-        get_vec(o_par, &b_par, "params", K_F64, 0, 10, NULL, NULL) < 0 ||
+        get_mat(o_lp, &b_lp, "line_params", K_F64, 0, K, 4, NULL, "failed") < 0 ||
+        get_vec(o_par, &b_par, "params", K_F64, 0, 6, NULL, NULL) < 0 ||
         get_mat(o_h, &b_h, "heights", K_F64, 1, K, NBINS, NULL, "failed") < 0)
         goto done;
-    if (check_offsets((const int64_t *)b_off.buf, ncell, M, "offsets", "xyz") < 0)
+    if (check_offsets((const int64_t *)b_off.buf, ncell, M, "offsets", "xyz") < 0 ||
+        check_finite((const double *)b_lp.buf, 4 * K, "line_params") < 0)
         goto done;
 
     const double *par = (const double *)b_par.buf;
@@ -711,22 +715,14 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     g.strides[2] = 1;
     g.cell = cell;
     g.half_diag = cell * sqrt(3.0) / 2;
-    g.T = (const double *)b_T.buf;
     g.edges = (const double *)b_edges.buf;
-    g.rho = par[0];
-    g.ring_min = par[1];
-    g.above = par[2];
-    g.margin = par[3];
-    g.z_off = par[4];
-    g.inside_h = par[5];
-    g.radius = par[6];
-    g.ring_in = par[7];
-    g.ring_out = par[8];
-    g.float32 = par[9] != 0;
-    g.r_vox = g.rho + g.half_diag + 1e-9;
-    g.r_vox2 = g.r_vox * g.r_vox;
-    g.rho2 = g.rho * g.rho;
-    g.ring_min2 = g.ring_min * g.ring_min;
+    g.z_off = par[0];
+    g.inside_h = par[1];
+    g.radius = par[2];
+    g.ring_in = par[3];
+    g.ring_out = par[4];
+    g.float32 = par[5] != 0;
+    const double *TT = (const double *)b_T.buf, *LP = (const double *)b_lp.buf;
     const double *PC = (const double *)b_pc.buf, *FF = (const double *)b_F.buf;
     const double *PO = (const double *)b_po.buf, *UO = (const double *)b_uo.buf;
     double *H = (double *)b_h.buf;
@@ -740,7 +736,8 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
     for (Py_ssize_t k = 0; k < K; k++) {
         const double *u = UO + 3 * k;
         double ua = fmax(fabs(u[0]), fmax(fabs(u[1]), fabs(u[2])));
-        double wk = 2 * (g.r_vox / ua + 1e-9) / cell + 2; /* +inf for ua = 0; NaN rows are skipped */
+        double r_vox = LP[4 * k] + g.half_diag + 1e-9; /* as set for the suction below */
+        double wk = 2 * (r_vox / ua + 1e-9) / cell + 2; /* +inf for ua = 0; NaN rows are skipped */
         w = wk > w ? wk : w;
     }
     Py_ssize_t plane = dims[0] * dims[1];
@@ -764,6 +761,17 @@ static PyObject *seal_profiles(PyObject *self, PyObject *args)
             finite &= isfinite(F[i]);
         if (!finite)
             continue; /* NaN frame or direction: seal 0 (decided by the caller) */
+        /* this suction's pose and pre-selection radii (with their margin) */
+        const double *lp = LP + 4 * k;
+        g.T = TT + 16 * k;
+        g.rho = lp[0];
+        g.ring_min = lp[1];
+        g.above = lp[2];
+        g.margin = lp[3];
+        g.r_vox = g.rho + g.half_diag + 1e-9;
+        g.r_vox2 = g.r_vox * g.r_vox;
+        g.rho2 = g.rho * g.rho;
+        g.ring_min2 = g.ring_min * g.ring_min;
         int r = seal_one(&g, p, u, pc, F, H + NBINS * k, near, n_near);
         overflow |= r == 2;
         failed[k] = (uint8_t)(r == 1);

@@ -49,6 +49,9 @@ def _table_axes(table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _TABLE_AXES[0][1]
 
 
+#: views scored together by :func:`score_scene` (their rim profiles in one compiled call per object)
+VIEW_BATCH = 64
+
 #: outcome labels of a scored suction, best first (see :func:`classify_outcomes`; defined in protocol)
 OUTCOMES = P.OUTCOMES
 
@@ -222,7 +225,8 @@ class _ScenePlan:
         self.n_obj = len(objs)
         self._clusters: tuple[np.ndarray, np.ndarray] | None = None
         self.camera_to_table = np.linalg.inv(gt.table_to_camera)
-        poses64 = gt.poses.astype(np.float64)
+        #: (V,n,4,4) the poses as float64 (the same values)
+        self.poses64 = poses64 = gt.poses.astype(np.float64)
         self.pose_inv = np.linalg.inv(poses64) if poses64.size else poses64
         self.float32 = [o.float32_cloud for o in objs]
         self._centers: dict[int, np.ndarray] = {}
@@ -279,6 +283,61 @@ def _plan(gt: SceneGT) -> _ScenePlan:
 
 def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool = False) -> ViewDetail:
     """Score one view's suctions (N,≥7): score, direction, point (camera frame, metres)."""
+    return _score_views(gt, [(view, suctions)], keep_nms)[0]
+
+
+def _score_views(gt: SceneGT, batch: Sequence[tuple[int, np.ndarray]], keep_nms: bool) -> list[ViewDetail]:
+    """Score several views of a scene, ``batch`` = (view, suctions) pairs: each view up to its
+    rim profiles (:func:`_until_rims`), then every view's rim profiles object by object in one
+    compiled call per object (:func:`_rim_profiles_batch`: neighbouring suctions of all the views
+    together, the object's points then read once from memory), then each view's seal, knife-edge
+    re-check and precision (:func:`_finish`). Each view's result is what scoring it alone gives."""
+    plan = _plan(gt)
+    kernel = kernels.active()
+    staged = [_until_rims(suctions, gt, plan, kernel, view, keep_nms) for view, suctions in batch]
+    pending = [s for s in staged if isinstance(s, _PendingView) and s.rows.size]
+    if pending:
+        if kernel is not None:
+            _rim_profiles_batch(kernel, gt, plan, pending)
+        else:
+            for pv in pending:
+                pv.heights, pv.failed, pv.frame_ok = _rim_profiles_numpy(gt, gt.poses[pv.view], pv.lines, pv.p_act,
+                                                                         pv.d_act)
+    return [_finish(gt, s) if isinstance(s, _PendingView) else s for s in staged]
+
+
+@dataclass
+class _PendingView:
+    """A view scored up to its rim profiles (see :func:`_score_views`): its kept rows and
+    collisions, and for the non-colliding rows (``rows``, positions among the kept ones; camera
+    frame ``p_act``/``d_act``) their wrench, centres (``centers``, ``center_err`` their rounding
+    bound) and lines in each object's frame (``lines``); ``heights``/``failed``/``frame_ok`` are
+    filled by the rim-profile step."""
+
+    view: int
+    n_rows: int
+    kept: np.ndarray
+    kept_obj: np.ndarray
+    collision: np.ndarray
+    surv: np.ndarray
+    keep_nms: bool
+    T_tc: np.ndarray
+    rows: np.ndarray
+    p_act: np.ndarray
+    d_act: np.ndarray
+    wrench: np.ndarray
+    centers: np.ndarray
+    center_err: np.ndarray
+    lines: list
+    heights: np.ndarray | None = None
+    failed: np.ndarray | None = None
+    frame_ok: np.ndarray | None = None
+
+
+def _until_rims(suctions: np.ndarray, gt: SceneGT, plan: "_ScenePlan", kernel, view: int,
+                keep_nms: bool) -> "ViewDetail | _PendingView":
+    """§4.1–§4.4 and §4.6 of one view, and the lines its seal needs (a :class:`_PendingView`), or
+    its final :class:`ViewDetail` when no seal is needed (no rows, no models)."""
     arr = np.asarray(suctions)
     if arr.ndim != 2 or (arr.shape[0] > 0 and arr.shape[1] < P.MIN_COLUMNS):
         raise ValueError(f"view {view}: expected an (N, >=7) array, got shape {arr.shape}")
@@ -289,8 +348,6 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     rows = rows[order_by_score(rows[:, P.COL_SCORE])]
     surv = rows[nms(rows)]  # §4.1
 
-    plan = _plan(gt)
-    kernel = kernels.active()
     scene = _ViewScene.of(plan, plan.poses_t3[view], kernel)
     if scene.points.shape[0] == 0:
         return _empty_detail(view, n_rows, keep_nms)
@@ -301,14 +358,18 @@ def score_view(suctions: np.ndarray, gt: SceneGT, view: int, *, keep_nms: bool =
     pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     T_tc = gt.table_to_camera[view]
     collision = _collide(kernel, gt, plan, pts, dirs, kept_obj, scene, T_tc, plan.camera_to_table[view])  # §4.4
-    # §4.5 seal and §4.6 wrench, for the rows that do not collide; knife edges re-checked (§7)
-    seal, wrench, rechecked = _seal_and_wrench(gt, plan, view, pts, dirs, kept_obj, ~collision, T_tc)
+    # §4.6 wrench and the lines §4.5 needs, for the rows that do not collide
+    return _lines_and_wrench(gt, plan, view, n_rows, kept, kept_obj, collision, surv, keep_nms, T_tc)
 
+
+def _finish(gt: SceneGT, pv: _PendingView) -> ViewDetail:
+    """§4.5 seal from the view's rim profiles, the knife-edge re-check (§7) and §4.7 precision."""
+    seal, wrench, rechecked = _seal_and_recheck(gt, pv)
     with np.errstate(invalid="ignore"):
         quality = seal * wrench
-    precision = precision_at_k(kept[:, P.COL_SCORE], quality)  # §4.7
-    return ViewDetail(view, n_rows, kept, kept_obj, seal, wrench, collision, precision,
-                      int(surv.shape[0]), surv if keep_nms else None, rechecked)
+    precision = precision_at_k(pv.kept[:, P.COL_SCORE], quality)  # §4.7
+    return ViewDetail(pv.view, pv.n_rows, pv.kept, pv.kept_obj, seal, wrench, pv.collision, precision,
+                      int(pv.surv.shape[0]), pv.surv if pv.keep_nms else None, rechecked)
 
 
 def _associate(kernel, gt: SceneGT, plan: _ScenePlan, points: np.ndarray, scene: _ViewScene) -> np.ndarray:
@@ -342,35 +403,33 @@ def _collide(kernel, gt: SceneGT, plan: _ScenePlan, pts: np.ndarray, dirs: np.nd
     return collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
 
-def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, dirs: np.ndarray,
-                     kept_obj: np.ndarray, active: np.ndarray, T_tc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Seal and wrench of the ``active`` kept rows (0 elsewhere), all objects of a view at once,
-    and how many rows the knife-edge re-check recomputed.
+def _lines_and_wrench(gt: SceneGT, plan: "_ScenePlan", view: int, n_rows: int, kept: np.ndarray,
+                      kept_obj: np.ndarray, collision: np.ndarray, surv: np.ndarray, keep_nms: bool,
+                      T_tc: np.ndarray) -> _PendingView:
+    """Wrench (§4.6) of the kept rows that do not collide, and their lines in each object's frame
+    for the seal (§4.5): a :class:`_PendingView`.
 
-    Each object's suction lines are mapped into its frame, where its cached voxel index finds
-    the dense points near them (:func:`_rim_profiles_compiled` or :func:`_rim_profiles_numpy`);
-    those are tested exactly in the camera frame, with the official arithmetic (float32 clouds
-    transformed in float32). The wrench centre is the official one (mean of the transformed cloud)
-    for float32 clouds and the transform of the object-frame mean for float64 clouds; rows whose
-    quality then lies within :func:`evaluator.exact.quality_margin` of a threshold are recomputed
-    in the official order (:func:`_recheck_knife_edges`).
-    """
+    The wrench centre is the official one (mean of the transformed cloud) for float32 clouds and
+    the transform of the object-frame mean for float64 clouds (its rounding bound kept for the
+    knife-edge re-check)."""
+    pts, dirs = kept[:, P.COL_POINT], kept[:, P.COL_DIR]
     K = pts.shape[0]
-    seal, wrench = np.zeros(K), np.zeros(K)
-    rows = np.flatnonzero(active)
-    if rows.size == 0:
-        return seal, wrench, 0
-    poses = gt.poses[view]
-    invs = plan.pose_inv[view]
-    gravity = plan.gravity(view)
+    wrench = np.zeros(K)
+    rows = np.flatnonzero(~collision)
     n = rows.size
     centers = np.empty((n, 3))
     center_err = np.zeros(n)
     lines: list[_ObjectLines] = []
+    p_act, d_act = pts[rows], dirs[rows]
+    pv = _PendingView(view, n_rows, kept, kept_obj, collision, surv, keep_nms, T_tc, rows, p_act, d_act, wrench,
+                      centers, center_err, lines)
+    if n == 0:
+        return pv
+    poses = gt.poses[view]
+    invs = plan.pose_inv[view]
     ko = kept_obj[rows]
     # kept rows come object by object: one run per object, its bounds from where the label changes
     cuts = (np.flatnonzero(ko[1:] != ko[:-1]) + 1).tolist()
-    p_act, d_act = pts[rows], dirs[rows]
     u_all = np.empty((n, 3))
     for a, b in zip([0] + cuts, cuts + [n]):
         o = int(ko[a])
@@ -388,18 +447,27 @@ def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, 
         lines.append(_ObjectLines(o, at_o, pts[r_o] @ R_T + inv[:3, 3], u_all[at_o]))
     with np.errstate(invalid="ignore", divide="ignore"):
         u_all /= np.sqrt(np.add.reduce(u_all * u_all, axis=1, keepdims=True))  # unit, as norm(axis=1) does it
-    wrench[rows] = wrench_scores(p_act, d_act, centers, gravity)
-    kernel = kernels.active()
-    if kernel is not None:
-        heights, failed, frame_ok = _rim_profiles_compiled(kernel, gt, plan, view, lines, p_act, d_act)
-    else:
-        heights, failed, frame_ok = _rim_profiles_numpy(gt, poses, lines, p_act, d_act)
+    wrench[rows] = wrench_scores(p_act, d_act, centers, plan.gravity(view))
+    return pv
+
+
+def _seal_and_recheck(gt: SceneGT, pv: _PendingView) -> tuple[np.ndarray, np.ndarray, int]:
+    """Seal (§4.5) of the view's non-colliding rows from their rim profiles (0 elsewhere), its
+    wrench, and how many rows the knife-edge re-check recomputed: rows whose quality lies within
+    :func:`evaluator.exact.quality_margin` of a threshold are recomputed in the official order
+    (:func:`_recheck_knife_edges`)."""
+    K = pv.kept.shape[0]
+    seal, wrench, rows = np.zeros(K), pv.wrench, pv.rows
+    if rows.size == 0:
+        return seal, wrench, 0
+    heights, failed, frame_ok = pv.heights, pv.failed, pv.frame_ok
     seal_act = seal_from_heights(heights, failed, frame_ok)
     seal[rows] = seal_act
     if not recheck_enabled():
         return seal, wrench, 0
     good = frame_ok & ~failed  # a failed or degenerate suction scores 0 in both orders
     wrench_act = wrench[rows]
+    centers, center_err, p_act = pv.centers, pv.center_err, pv.p_act
     with np.errstate(invalid="ignore"):
         quality = seal_act * wrench_act
         scored = np.flatnonzero(good & (quality > 0))  # complete rim profiles, finite wrench
@@ -419,7 +487,8 @@ def _seal_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, pts: np.ndarray, 
                                 seal_rounding(heights[cand], seal_act[cand]))
         edge = cand[near_threshold(quality[cand], margin)]
     if edge.size:
-        _recheck_knife_edges(gt, poses, T_tc, rows[edge], pts, dirs, kept_obj, seal, wrench)
+        pts, dirs = pv.kept[:, P.COL_POINT], pv.kept[:, P.COL_DIR]
+        _recheck_knife_edges(gt, gt.poses[pv.view], pv.T_tc, rows[edge], pts, dirs, pv.kept_obj, seal, wrench)
     return seal, wrench, int(edge.size)
 
 
@@ -461,28 +530,59 @@ class _ObjectLines:
     dirs: np.ndarray
 
 
-def _rim_profiles_compiled(kernel, gt: SceneGT, plan: _ScenePlan, view: int, lines: list[_ObjectLines],
-                           pts: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`evaluator.seal.rim_heights` of the active suctions (``pts``/``dirs`` (K,3), camera
-    frame) with the compiled kernel, one object at a time, written in place; the pre-selection
-    margins come from each pose's deviation from orthonormal (per scene, :attr:`_ScenePlan.pose_eps`)."""
-    F = seal_frames(dirs)
+#: suction points are grouped into cubes of this edge (m, object frame) before the batched rim
+#: profiles, so that neighbouring suctions of different views run one after the other
+_RIM_ORDER_CELL = 0.008
+
+
+def _rim_profiles_batch(kernel, gt: SceneGT, plan: "_ScenePlan", views: list[_PendingView]) -> None:
+    """:func:`evaluator.seal.rim_heights` of the non-colliding rows of several views, with the
+    compiled kernel, written into each :class:`_PendingView`: every view's rows concatenated, then
+    one kernel call per object over all its suctions (each with its view's pose and pre-selection
+    margins — from that pose's deviation from orthonormal, :attr:`_ScenePlan.pose_eps`), in order
+    of their cube of :data:`_RIM_ORDER_CELL` in the object frame. Each suction's profile is
+    independent of the others, so the values are those of one call per view and object."""
+    p_cam = np.concatenate([pv.p_act for pv in views])
+    d_cam = np.concatenate([pv.d_act for pv in views])
+    p_obj = np.concatenate([ln.points for pv in views for ln in pv.lines])
+    u_obj = np.concatenate([ln.dirs for pv in views for ln in pv.lines])
+    segs = [(pv.view, ln.obj, ln.at.stop - ln.at.start) for pv in views for ln in pv.lines]
+    seg_view = np.array([s[0] for s in segs])
+    seg_obj = np.array([s[1] for s in segs])
+    counts = np.array([s[2] for s in segs])
+    starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    indexes = [gt.objects[o].dense_index for o in range(plan.n_obj)]
+    margins = np.repeat(frame_margins(plan.pose_eps[seg_view, seg_obj], p_obj, starts,
+                                      np.array([indexes[o].center for o in seg_obj.tolist()]),
+                                      [indexes[o].radius for o in seg_obj.tolist()]), counts)
+    obj = np.repeat(seg_obj, counts)
+    poses = plan.poses64[np.repeat(seg_view, counts), obj]
+    F = seal_frames(d_cam)
     frame_ok = np.isfinite(F).all(axis=(1, 2))
-    heights = np.full((pts.shape[0], P.SEAL_BINS), -np.inf)
-    failed = np.zeros(pts.shape[0], dtype=np.uint8)  # written through rim_heights_object's bool view
-    p_rows = np.ascontiguousarray(pts)
-    poses = gt.poses[view]
-    objs = [ln.obj for ln in lines]
-    indexes = [gt.objects[o].dense_index for o in objs]
-    eps = plan.pose_eps[view, objs]
-    margins = frame_margins(eps, np.concatenate([ln.points for ln in lines]), [0] + [ln.at.stop for ln in lines],
-                            np.array([ix.center for ix in indexes]), [ix.radius for ix in indexes])
-    for ln, index, m in zip(lines, indexes, margins):
-        rim_heights_object(index, poses[ln.obj], p_rows[ln.at], F[ln.at], ln.points, ln.dirs, kernel,
+    # by object, then by cube of the suction point (non-finite points anywhere: they are skipped)
+    cube = np.floor(np.nan_to_num(p_obj, nan=0.0, posinf=0.0, neginf=0.0) / _RIM_ORDER_CELL)
+    cube = np.clip(cube, -(2**20), 2**20 - 1).astype(np.int64) + 2**20
+    order = np.lexsort((cube[:, 2], cube[:, 1], cube[:, 0], obj))
+    obj_s = obj[order]
+    cuts = (np.flatnonzero(obj_s[1:] != obj_s[:-1]) + 1).tolist()
+    N = p_cam.shape[0]
+    heights = np.full((N, P.SEAL_BINS), -np.inf)
+    failed = np.zeros(N, dtype=np.uint8)  # written through rim_heights_object's bool view
+    P_s, F_s, po_s, uo_s, T_s, m_s = (a[order] for a in (p_cam, F, p_obj, u_obj, poses, margins))
+    for a, b in zip([0] + cuts, cuts + [N]):
+        o = int(obj_s[a])
+        m = m_s[a:b]
+        rim_heights_object(indexes[o], T_s[a:b], P_s[a:b], F_s[a:b], po_s[a:b], uo_s[a:b], kernel,
                            rho=P.SEAL_RING_OUTER + m, ring_min=P.SEAL_RING_INNER - m, above=P.SEAL_INSIDE_HEIGHT - m,
-                           margin=m, heights=heights[ln.at], failed=failed[ln.at],
-                           float32=gt.objects[ln.obj].float32_cloud)
-    return heights, failed.view(bool), frame_ok
+                           margin=m, heights=heights[a:b], failed=failed[a:b],
+                           float32=gt.objects[o].float32_cloud)
+    h_all, f_all = np.empty_like(heights), np.empty(N, dtype=bool)
+    h_all[order], f_all[order] = heights, failed.view(bool)
+    at = 0
+    for pv in views:
+        n = pv.rows.size
+        pv.heights, pv.failed, pv.frame_ok = h_all[at:at + n], f_all[at:at + n], frame_ok[at:at + n]
+        at += n
 
 
 def _rim_profiles_numpy(gt: SceneGT, poses: np.ndarray, lines: list[_ObjectLines], pts: np.ndarray,
@@ -604,10 +704,11 @@ def score_scene(gt: SceneGT, suctions: Mapping[int, np.ndarray] | Callable[[int]
     get = suctions.__getitem__ if isinstance(suctions, Mapping) else suctions
     details = []
     res = np.zeros((len(views), P.TOP_K, len(P.THRESHOLDS)))
-    for i, v in enumerate(views):
-        d = score_view(get(v), gt, v, keep_nms=keep_nms)
-        details.append(d)
-        res[i] = d.precision
-        if on_view is not None:
-            on_view(v)
+    for b in range(0, len(views), VIEW_BATCH):  # batches of views share the rim-profile step
+        batch = views[b:b + VIEW_BATCH]
+        for i, d in enumerate(_score_views(gt, [(v, get(v)) for v in batch], keep_nms), start=b):
+            details.append(d)
+            res[i] = d.precision
+            if on_view is not None:
+                on_view(d.view)
     return SceneResult(gt.scene_id, gt.camera, list(gt.obj_ids), res, details)

@@ -206,17 +206,18 @@ def frame_margins(eps: np.ndarray, points_obj: np.ndarray, starts: list[int], ce
 
 
 def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndarray,
-                       points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho: float,
-                       ring_min: float, above: float, margin: float, heights: np.ndarray | None = None,
-                       failed: np.ndarray | None = None, float32: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                       points_obj: np.ndarray, dirs_obj: np.ndarray, kernel, *, rho, ring_min, above, margin,
+                       heights: np.ndarray | None = None, failed: np.ndarray | None = None,
+                       float32: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The rim profile (``heights`` (K,72), ``failed`` (K,)) of K suctions on one object, with
     the compiled kernel (see :mod:`evaluator.kernels`).
 
-    ``index`` the object's :class:`evaluator.spatial.VoxelIndex` (object frame); ``T`` (4,4)
-    object → camera; ``points`` (K,3) and ``frames`` (K,3,3) (from :func:`seal_frames`) in the
-    camera frame; ``points_obj``/``dirs_obj`` (K,3) the same lines in the object frame (unit
-    directions). ``rho``/``ring_min``/``above`` the object-frame pre-selection radii (m) with
-    their safety ``margin`` built in. Same result as :func:`rim_heights` over every dense point.
+    ``index`` the object's :class:`evaluator.spatial.VoxelIndex` (object frame); ``T`` (4,4), or
+    (K,4,4) one per suction (suctions of several views), object → camera; ``points`` (K,3) and
+    ``frames`` (K,3,3) (from :func:`seal_frames`) in the camera frame; ``points_obj``/``dirs_obj``
+    (K,3) the same lines in the object frame (unit directions). ``rho``/``ring_min``/``above`` the
+    object-frame pre-selection radii (m) with their safety ``margin`` built in, each a number or
+    (K,) per suction. Same result as :func:`rim_heights` over every dense point.
     ``heights`` ((K,72) float64, initially ``-inf``) and ``failed`` ((K,) uint8), C-contiguous,
     are written in place when given; ``failed`` is returned as a bool view of that array.
     ``float32``: the cloud is stored as float32 and ``T`` is float32 — the camera-frame points are
@@ -227,11 +228,15 @@ def rim_heights_object(index, T: np.ndarray, points: np.ndarray, frames: np.ndar
     failed = np.zeros(K, dtype=np.uint8) if failed is None else failed
     if K == 0 or index.xyz.shape[1] == 0:
         return heights, failed.view(bool)
-    params = np.array([rho, ring_min, above, margin, P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT,
-                       P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER, 1.0 if float32 else 0.0])
+    line_params = np.empty((K, 4))
+    line_params[:, 0], line_params[:, 1], line_params[:, 2], line_params[:, 3] = rho, ring_min, above, margin
+    params = np.array([P.SEAL_Z_OFFSET, P.SEAL_INSIDE_HEIGHT, P.SEAL_RADIUS, P.SEAL_RING_INNER, P.SEAL_RING_OUTER,
+                       1.0 if float32 else 0.0])
     c = np.ascontiguousarray
-    kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims,
-                         c(T, dtype=np.float64), c(points, dtype=np.float64), c(frames, dtype=np.float64),
-                         c(points_obj, dtype=np.float64), c(dirs_obj, dtype=np.float64), BIN_EDGES, params,
-                         heights, failed)
+    T = np.asarray(T, dtype=np.float64)
+    poses = c(np.broadcast_to(T, (K, 4, 4))) if T.ndim == 2 else c(T)
+    kernel.seal_profiles(index.xyz, index.offsets, index.lo, float(index.cell), index.dims, poses,
+                         c(points, dtype=np.float64), c(frames, dtype=np.float64),
+                         c(points_obj, dtype=np.float64), c(dirs_obj, dtype=np.float64), BIN_EDGES, line_params,
+                         params, heights, failed)
     return heights, failed.view(bool)

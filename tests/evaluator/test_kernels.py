@@ -8,6 +8,7 @@ rounded the same way, so they agree far below the protocol's 1e-9).
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
@@ -405,3 +406,50 @@ def test_frame_margins_equal_one_frame_margin_per_object():
     got = frame_margins(eps, np.concatenate(pts), starts, np.array([ix.center for ix in idx]), [ix.radius for ix in idx])
     want = [frame_margin(e, p, ix) for e, p, ix in zip(eps, pts, idx)]
     assert [float(g).hex() for g in got] == [float(w).hex() for w in want]
+
+
+@needs_kernels
+@pytest.mark.parametrize("float32", [False, True])
+def test_score_scene_batches_give_each_views_own_result(monkeypatch, float32):
+    """``score_scene`` scores batches of views together (their rim profiles in one kernel call per
+    object, suctions of all the views sorted by place): every view's details equal scoring that
+    view alone, bit for bit — batches of 3 over 8 views (a short last batch), views with no rows,
+    with every row colliding or in the air, float64 and float32 clouds, and on the numpy path."""
+    from evaluator import scene as S
+
+    _, shapes = dense_scene()
+    eyes = [(0.0, -0.3, 0.5), (0.25, 0.1, 0.45), (-0.2, 0.2, 0.4), (0.1, 0.3, 0.35), (-0.3, -0.1, 0.3),
+            (0.05, 0.05, 0.6), (0.3, -0.25, 0.3), (-0.1, -0.3, 0.45)]
+    o2t = [H.rigid(H.rot_z(0.4), (-0.03, 0.0, 0.0)), H.rigid(None, (0.04, 0.02, 0.02))]  # as dense_scene's
+    gt = H.make_scene(shapes, o2t, [H.look_at(e, (0.0, 0.0, 0.02)) for e in eyes], float32=float32)
+    rng = np.random.default_rng(5)
+    arrays = {}
+    for v in range(8):  # points on the objects' surfaces along their normals (tilted), a few in the air
+        n = int(rng.integers(20, 70))
+        o = rng.integers(len(shapes), size=n)
+        rows = np.zeros((n, 7))
+        for i in range(n):
+            s, pose = shapes[o[i]], gt.poses[v, o[i]].astype(np.float64)
+            j = int(rng.integers(len(s.dense)))
+            rows[i, 4:7] = H.to_camera(s.dense[j][None], pose)[0]
+            d = pose[:3, :3] @ (s.normals[j] + rng.normal(scale=0.05, size=3))
+            rows[i, 1:4] = d / np.linalg.norm(d)
+        air = rng.random(n) < 0.15
+        rows[air, 4:7] += rng.normal(scale=0.05, size=(int(air.sum()), 3))
+        rows[:, 0] = rng.permutation(n) / n
+        arrays[v] = rows
+    arrays[3] = np.zeros((0, 7))
+    arrays[5] = arrays[5][:1]
+    monkeypatch.setattr(S, "VIEW_BATCH", 3)
+    for numpy_path in (False, True):
+        ctx = kernels.disabled() if numpy_path else contextlib.nullcontext()
+        with ctx:
+            batched = S.score_scene(gt, arrays, keep_nms=True)
+            alone = [S.score_view(arrays[v], gt, v, keep_nms=True) for v in range(8)]
+        assert [d.view for d in batched.views] == list(range(8))
+        assert sum(int((d.seal > 0).sum()) for d in alone) >= 15  # seals were computed
+        for a, b in zip(batched.views, alone):
+            for name in ("rows", "obj_index", "seal", "wrench", "collision", "precision", "nms"):
+                assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (numpy_path, a.view, name)
+            assert (a.n_rows, a.n_survivors, a.rechecked) == (b.n_rows, b.n_survivors, b.rechecked)
+        np.testing.assert_array_equal(batched.res, np.stack([d.precision for d in alone]))

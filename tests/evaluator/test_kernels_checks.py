@@ -46,9 +46,11 @@ def seal_args() -> dict:
     k = 2
     return dict(
         xyz=np.ascontiguousarray(pts[order].T), offsets=offsets, lo=np.zeros(3), cell=0.01, dims=dims,
-        T=np.eye(4), p_cam=np.array([[0.01, 0.01, 0.0], [0.005, 0.01, 0.0]]), F=np.tile(np.eye(3), (k, 1, 1)),
+        T=np.tile(np.eye(4), (k, 1, 1)), p_cam=np.array([[0.01, 0.01, 0.0], [0.005, 0.01, 0.0]]),
+        F=np.tile(np.eye(3), (k, 1, 1)),
         p_obj=np.array([[0.01, 0.01, 0.0], [0.005, 0.01, 0.0]]), u_obj=np.tile([0.0, 0.0, 1.0], (k, 1)),
-        edges=BIN_EDGES.copy(), params=np.array([0.012, 0.007, 0.0, 1e-6, 0.0, 0.003, 0.01, 0.008, 0.011, 0.0]),
+        edges=BIN_EDGES.copy(), line_params=np.tile([0.012, 0.007, 0.0, 1e-6], (k, 1)),
+        params=np.array([0.0, 0.003, 0.01, 0.008, 0.011, 0.0]),
         heights=np.full((k, NBINS), -np.inf), failed=np.zeros(k, dtype=np.uint8),
     )
 
@@ -323,6 +325,8 @@ INDEX_CASES: list[tuple[str, str, str, Callable[[dict], None]]] = [
     ("nearest_points", "clusters", "negative_start", _put("clusters", np.array([-1, 4, 10], dtype=np.int64))),
     ("nearest_points", "clusters", "no_cluster", _put("clusters", np.array([0], dtype=np.int64))),
     ("seal_profiles", "offsets", "not_monotone", _set("offsets", 4, -1)),
+    ("seal_profiles", "line_params", "nan_radius", _set("line_params", 0, float("nan"))),
+    ("seal_profiles", "line_params", "infinite_margin", _set("line_params", 7, float("inf"))),
     ("seal_profiles", "offsets", "past_the_end", _set("offsets", 8, 17)),
     ("seal_profiles", "offsets", "huge", _set("offsets", 8, 2**62)),
     ("seal_profiles", "offsets", "negative_start", _set("offsets", 0, -1)),
