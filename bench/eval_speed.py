@@ -6,8 +6,10 @@ another dataset. The literal reference is slow (seconds per view), so it scores 
 
 ``--case dense``: a kinect-like dense scene (6 objects, dense clouds of 100k–300k points, 256 views,
 a surface-noise submission of 1,024 rows per view), generated with the synth code on first use and
-cached under ``--tmp``. Its figure is ms/view INCLUDING the per-scene setup (dataset open, scene
-load, per-object indexes), measured three ways in the same run: with the on-disk index cache
+cached under ``--tmp``. The scene is scored as ``evaluate()`` and the worker score one
+(:func:`evaluator.scene.score_scene`: views in batches, each batch's rim profiles in one kernel call
+per object). Its figure is ms/view INCLUDING the per-scene setup (dataset open, scene load,
+per-object indexes), measured three ways in the same run: with the on-disk index cache
 (:mod:`evaluator.index_cache`, built beforehand, the build timed apart), without it (the previous
 path: indexes built in memory per process) and on the numpy path; ``--profile`` prints a cProfile
 of the cached run.
