@@ -218,15 +218,15 @@ class _ScenePlan:
         sizes = [h.shape[0] for h in self.homo]
         self.starts = np.cumsum([0] + sizes)
         self.bounds = self.starts.tolist()
+        #: (V,n,4,4) the poses as float64 (the same values)
+        self.poses64 = poses64 = gt.poses.astype(np.float64)
         #: (V,n,4,3) float64: the first three columns of each pose's transpose (see _ViewScene.of)
-        self.poses_t3 = np.ascontiguousarray(np.swapaxes(gt.poses.astype(np.float64), -1, -2)[..., :3])
+        self.poses_t3 = np.ascontiguousarray(np.swapaxes(poses64, -1, -2)[..., :3])
         self.all_nonempty = bool(len(sizes) and min(sizes) > 0)
         self.labels = np.repeat(np.arange(len(sizes)), sizes)
         self.n_obj = len(objs)
         self._clusters: tuple[np.ndarray, np.ndarray] | None = None
         self.camera_to_table = np.linalg.inv(gt.table_to_camera)
-        #: (V,n,4,4) the poses as float64 (the same values)
-        self.poses64 = poses64 = gt.poses.astype(np.float64)
         self.pose_inv = np.linalg.inv(poses64) if poses64.size else poses64
         self.float32 = [o.float32_cloud for o in objs]
         self._centers: dict[int, np.ndarray] = {}
