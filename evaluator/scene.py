@@ -551,7 +551,7 @@ def _rim_profiles_batch(kernel, gt: SceneGT, plan: "_ScenePlan", views: list[_Pe
     seg_obj = np.array([s[1] for s in segs])
     counts = np.array([s[2] for s in segs])
     starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
-    indexes = [gt.objects[o].dense_index for o in range(plan.n_obj)]
+    indexes = {o: gt.objects[o].dense_index for o in set(seg_obj.tolist())}  # built on first use: only those needed
     margins = np.repeat(frame_margins(plan.pose_eps[seg_view, seg_obj], p_obj, starts,
                                       np.array([indexes[o].center for o in seg_obj.tolist()]),
                                       [indexes[o].radius for o in seg_obj.tolist()]), counts)
