@@ -213,46 +213,33 @@ static void release_all(Py_buffer **bufs, size_t n)
 
 /* [x, y, z, 1] @ T.T for a row-major 4x4 T, rounded as OpenBLAS's dgemm kernels do it (the
  * official code and evaluator.geometry.transform_points go through numpy's matmul): one FMA
- * chain over the three coordinates, then the translation. fma() is exact on every CPU. */
-static inline void to_camera(const double *T, double x, double y, double z, double *out)
-{
-    for (int i = 0; i < 3; i++)
-        out[i] = fma(z, T[4 * i + 2], fma(y, T[4 * i + 1], x * T[4 * i])) + T[4 * i + 3];
-}
-
-/* The same product for a float32 cloud and a float32 pose (PROTOCOL §2.2): float32 throughout,
- * t0·x, then fmaf(t1, y, ·), fmaf(t2, z, ·), + t3, each rounded to float32 (the reference
- * machine's float32 matmul). The inputs are float32 values held in doubles; fmaf() is exact on
- * every CPU. */
-static inline void to_camera_f32(const double *T, double x, double y, double z, double *out)
-{
-    for (int i = 0; i < 3; i++) {
-        float acc = (float)x * (float)T[4 * i];
-        acc = fmaf((float)T[4 * i + 1], (float)y, acc);
-        acc = fmaf((float)T[4 * i + 2], (float)z, acc);
-        acc = acc + (float)T[4 * i + 3];
-        out[i] = (double)acc;
-    }
-}
-
-/* to_camera and to_camera_f32 with the three coordinates written apart (the seal kernel's loops,
- * which the compiler vectorises); the same operations. */
-static ALWAYS_INLINE void to_camera_xyz(const double *T, double x, double y, double z, double *ox, double *oy,
-                                    double *oz)
+ * chain over the three coordinates, then the translation. fma() is exact on every CPU. The three
+ * coordinates are written apart (the seal kernel's loops over them vectorise). */
+static ALWAYS_INLINE void to_camera(const double *T, double x, double y, double z, double *ox, double *oy, double *oz)
 {
     *ox = fma(z, T[2], fma(y, T[1], x * T[0])) + T[3];
     *oy = fma(z, T[6], fma(y, T[5], x * T[4])) + T[7];
     *oz = fma(z, T[10], fma(y, T[9], x * T[8])) + T[11];
 }
 
-/* Tf: the pose's first three rows as float32 */
-static ALWAYS_INLINE void to_camera_xyz_f32(const float *Tf, double x, double y, double z, double *ox, double *oy,
+/* The same product for a float32 cloud and a float32 pose (PROTOCOL §2.2): float32 throughout,
+ * t0·x, then fmaf(t1, y, ·), fmaf(t2, z, ·), + t3, each rounded to float32 (the reference
+ * machine's float32 matmul). Tf the pose's first three rows as float32 (pose_f32); x, y, z
+ * float32 values held in doubles. fmaf() is exact on every CPU. */
+static ALWAYS_INLINE void to_camera_f32(const float *Tf, double x, double y, double z, double *ox, double *oy,
                                         double *oz)
 {
     float fx = (float)x, fy = (float)y, fz = (float)z;
     *ox = (double)(fmaf(Tf[2], fz, fmaf(Tf[1], fy, fx * Tf[0])) + Tf[3]);
     *oy = (double)(fmaf(Tf[6], fz, fmaf(Tf[5], fy, fx * Tf[4])) + Tf[7]);
     *oz = (double)(fmaf(Tf[10], fz, fmaf(Tf[9], fy, fx * Tf[8])) + Tf[11]);
+}
+
+/* A pose (4,4) float64 holding float32 values, as the float32 rows to_camera_f32 takes. */
+static inline void pose_f32(const double *T, float *Tf)
+{
+    for (int i = 0; i < 12; i++)
+        Tf[i] = (float)T[i];
 }
 
 /* The rim bin of an angle, exactly as evaluator.seal.bin_of (−1 on an edge). */
@@ -278,17 +265,6 @@ static inline int bin_of(double theta, const double *edges)
 #define ATAN_GUARD 1e-6
 /* points of a cell handled per batch in the seal kernel */
 #define CHUNK 128
-/* prefetch the points of a near cell when it is listed (see seal_one) */
-#if defined(__GNUC__)
-#define PREFETCH_CELL                                                                                   \
-    for (int64_t j = j0; j < j1; j += 8) {                                                              \
-        __builtin_prefetch(X + j, 0, 2);                                                                \
-        __builtin_prefetch(Y + j, 0, 2);                                                                \
-        __builtin_prefetch(Z + j, 0, 2);                                                                \
-    }
-#else
-#define PREFETCH_CELL
-#endif
 
 /* tan(5°·k), k = 0…9 (tan 0 = 0 and tan 45° = 1 exactly): the bin edges within one octant (the 72
  * bins are 5° wide and every octant boundary is a bin edge). Filled at module init. */
@@ -337,6 +313,21 @@ struct near_cell {
     int64_t j0, j1;
     double V0, V1, V2, va;
 };
+
+/* Prefetch (into L2) the coordinates of points [j0, j1) of a near cell when it is listed (see
+ * seal_one_body), eight doubles (a cache line) at a time. */
+static ALWAYS_INLINE void prefetch_points(const double *X, const double *Y, const double *Z, int64_t j0, int64_t j1)
+{
+#if defined(__GNUC__)
+    for (int64_t j = j0; j < j1; j += 8) {
+        __builtin_prefetch(X + j, 0, 2);
+        __builtin_prefetch(Y + j, 0, 2);
+        __builtin_prefetch(Z + j, 0, 2);
+    }
+#else
+    (void)X, (void)Y, (void)Z, (void)j0, (void)j1;
+#endif
+}
 
 struct seal_grid {
     const double *X, *Y, *Z; /* object-frame points, cell by cell */
@@ -417,8 +408,7 @@ static ALWAYS_INLINE int seal_one_body(const struct seal_grid *g, const double *
     const double pc0 = pc[0], pc1 = pc[1], pc2 = pc[2];
     const double F0 = F[0], F1 = F[1], F2 = F[2], F3 = F[3], F4 = F[4], F5 = F[5], F6 = F[6], F7 = F[7], F8 = F[8];
     float Tf[12]; /* the pose as float32 (its values are float32 when g->float32) */
-    for (int i = 0; i < 12; i++)
-        Tf[i] = (float)T[i];
+    pose_f32(T, Tf);
     int filled = 0;
     for (int b = 0; b < NBINS; b++)
         filled += h[b] > -INFINITY;
@@ -479,14 +469,8 @@ static ALWAYS_INLINE int seal_one_body(const struct seal_grid *g, const double *
                 int64_t j0 = off[lin], j1 = off[lin + 1];
                 if (j0 == j1)
                     continue;
-                struct near_cell *nc = near + n_near++;
-                nc->j0 = j0;
-                nc->j1 = j1;
-                nc->V0 = V0;
-                nc->V1 = V1;
-                nc->V2 = V2;
-                nc->va = va;
-                PREFETCH_CELL
+                near[n_near++] = (struct near_cell){j0, j1, V0, V1, V2, va};
+                prefetch_points(X, Y, Z, j0, j1);
             }
         }
         for (int k = 0; k < n_near; k++) {
@@ -549,10 +533,10 @@ static ALWAYS_INLINE int seal_one_body(const struct seal_grid *g, const double *
                     double QX[CHUNK], QY[CHUNK], QZ[CHUNK];
                     if (g->float32)
                         for (int i = 0; i < n; i++)
-                            to_camera_xyz_f32(Tf, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
+                            to_camera_f32(Tf, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
                     else
                         for (int i = 0; i < n; i++)
-                            to_camera_xyz(T, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
+                            to_camera(T, SX[i], SY[i], SZ[i], QX + i, QY + i, QZ + i);
                     double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
                     for (int i = 0; i < n; i++) {
                         double rx = QX[i] - pc0, ry = QY[i] - pc1, rz = QZ[i] - pc2;
@@ -824,12 +808,14 @@ __attribute__((target_clones("fma", "default")))
 #endif
 static void transform_block_f32(const float *xyz, Py_ssize_t n, const double *T, float *cx, float *cy, float *cz)
 {
+    float Tf[12];
+    pose_f32(T, Tf);
     for (Py_ssize_t j = 0; j < n; j++) {
-        double q[3];
-        to_camera_f32(T, xyz[3 * j], xyz[3 * j + 1], xyz[3 * j + 2], q);
-        cx[j] = (float)q[0];
-        cy[j] = (float)q[1];
-        cz[j] = (float)q[2];
+        double qx, qy, qz;
+        to_camera_f32(Tf, xyz[3 * j], xyz[3 * j + 1], xyz[3 * j + 2], &qx, &qy, &qz);
+        cx[j] = (float)qx;
+        cy[j] = (float)qy;
+        cz[j] = (float)qz;
     }
 }
 
@@ -1163,9 +1149,8 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
                             double gz = TZ[iz] - tz;
                             if (sxy + gz * gz > tr2)
                                 continue;
-                            double qc[3];
-                            to_camera(Ttc, TX[ix], TY[iy], TZ[iz], qc);
-                            double qx = qc[0], qy = qc[1], qz = qc[2];
+                            double qx, qy, qz;
+                            to_camera(Ttc, TX[ix], TY[iy], TZ[iz], &qx, &qy, &qz);
                             if (!(qx > lo[0] && qx < hi[0] && qy > lo[1] && qy < hi[1] && qz > lo[2] && qz < hi[2]))
                                 continue;
                             CUP_TEST(qx, qy, qz);
@@ -1183,6 +1168,15 @@ static PyObject *cup_collisions(PyObject *self, PyObject *args)
 done:
     release_all(all, sizeof(all) / sizeof(all[0]));
     return ret;
+}
+
+/* Whether every point of the sphere sp (centre, radius) is farther than `best` from x: its centre
+ * is farther than best + radius (compared squared, with room for rounding). */
+static inline int beyond_sphere(const double *x, const double *sp, double best)
+{
+    double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
+    double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
+    return ex * ex + ey * ey + ez * ez > reach * reach;
 }
 
 /* Scan scene points order[j0..j1-1] for the nearest to x by sqrt((dx² + dy²) + dz²), lowest
@@ -1286,22 +1280,10 @@ static PyObject *nearest_points(PyObject *self, PyObject *args)
         nn_scan(S, order, cl[first], cl[first + 1], x, &best, &best2, &bi);
         for (Py_ssize_t k = 0; k < G; k++) {
             Py_ssize_t g = k == 0 ? g0 : (k <= g0 ? k - 1 : k); /* g0 first, then the others in order */
-            if (g != g0) {
-                /* every point of the group is farther than best when its centre is farther than
-                 * best + radius (compared squared, with room for rounding) */
-                const double *sp = gsph + 4 * g;
-                double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
-                double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
-                if (ex * ex + ey * ey + ez * ez > reach * reach)
-                    continue;
-            }
+            if (g != g0 && beyond_sphere(x, gsph + 4 * g, best))
+                continue;
             for (Py_ssize_t c = gr[g]; c < gr[g + 1]; c++) {
-                if (c == first)
-                    continue;
-                const double *sp = sph + 4 * c;
-                double ex = x[0] - sp[0], ey = x[1] - sp[1], ez = x[2] - sp[2];
-                double reach = (best + sp[3]) * (1 + 1e-12) + 1e-15;
-                if (ex * ex + ey * ey + ez * ez > reach * reach)
+                if (c == first || beyond_sphere(x, sph + 4 * c, best))
                     continue;
                 nn_scan(S, order, cl[c], cl[c + 1], x, &best, &best2, &bi);
             }
