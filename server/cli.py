@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
     ab.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
+    ab.add_argument("--allow-hidden-overlap", action="store_true",
+                    help="register even if its scenes overlap another benchmark's hidden scenes over the same data "
+                         "(prints a warning per overlap; the other benchmark's hidden scenes lose protection)")
     ab.add_argument("--build-index", action="store_true",
                     help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
@@ -141,14 +144,18 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     from server.db import session_scope
     from server.settings import get_settings
 
+    warnings: list[str] = []
     try:
         with session_scope(get_settings()) as s:
-            bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update)
+            bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update,
+                                       allow_overlap=args.allow_hidden_overlap, warnings=warnings)
             summary = (f"benchmark {bench.name!r}: cameras {', '.join(bench.cameras)}; "
                        + ", ".join(f"{k} {len(v)} scenes" for k, v in bench.splits.items())
                        + f"; {bench.views_per_scene} views/scene; gt {bench.gt_sha256}")
     except BenchmarkError as exc:
         return _err(str(exc))
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     print(summary)
     if args.build_index:
         from evaluator.index_cache import prebuild

@@ -166,6 +166,8 @@ class BenchmarkRegisterIn(BaseModel):
     root: str = Field(min_length=1, max_length=4096, description="dataset folder on the server")
     detail_level: DetailLevel = DEFAULT_DETAIL_LEVEL
     update: bool = False
+    allow_overlap: bool = Field(False, description="register even if its scenes overlap another benchmark's hidden "
+                                                   "scenes over the same data (audited with the overlaps)")
 
 
 class BenchmarkPatch(BaseModel):

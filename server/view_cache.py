@@ -45,22 +45,27 @@ class OutcomeKey:
     view: int
     submission_id: int | None = None
     run: int = 0
+    #: the admin a hidden scene is scored for (None: the public view); the worker checks this user
+    #: is an admin itself, and an admin's entry is kept apart from the public one
+    requester: int | None = None
 
     def file_name(self) -> str:
         who = "baseline" if self.submission_id is None else f"s{self.submission_id}-r{self.run}"
+        if self.requester is not None:
+            who += f"-u{self.requester}"
         safe_bench = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.benchmark)[:64]
         return f"v{CACHE_VERSION}-{safe_bench}-{who}-{self.scene_id}-{self.camera}-{self.view}.json"
 
     def to_dict(self) -> dict[str, Any]:
         return {"benchmark": self.benchmark, "scene_id": self.scene_id, "camera": self.camera, "view": self.view,
-                "submission_id": self.submission_id, "run": self.run}
+                "submission_id": self.submission_id, "run": self.run, "requester": self.requester}
 
     @classmethod
     def from_dict(cls, key: dict[str, Any]) -> "OutcomeKey":
         """The key sent to the worker (:meth:`to_dict`), with its types checked."""
-        sid = key.get("submission_id")
+        sid, who = key.get("submission_id"), key.get("requester")
         return cls(str(key["benchmark"]), int(key["scene_id"]), str(key["camera"]), int(key["view"]),
-                   None if sid is None else int(sid), int(key.get("run") or 0))
+                   None if sid is None else int(sid), int(key.get("run") or 0), None if who is None else int(who))
 
 
 def note_entry(text: str) -> dict[str, Any]:

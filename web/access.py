@@ -3,6 +3,8 @@ this name stays for the web layer's imports."""
 
 from __future__ import annotations
 
-from server.access import DETAIL_LEVELS, BenchmarkInfo, SubmissionInfo, Viewer, may_inspect_scene, split_of
+from server.access import (
+    DETAIL_LEVELS, TRAIN_SPLIT, BenchmarkInfo, SubmissionInfo, Viewer, may_inspect_scene, split_of,
+)
 
-__all__ = ["DETAIL_LEVELS", "BenchmarkInfo", "SubmissionInfo", "Viewer", "may_inspect_scene", "split_of"]
+__all__ = ["DETAIL_LEVELS", "TRAIN_SPLIT", "BenchmarkInfo", "SubmissionInfo", "Viewer", "may_inspect_scene", "split_of"]

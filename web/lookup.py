@@ -68,6 +68,7 @@ class ServerLookup:
     def benchmark(self, name: str) -> BenchmarkInfo | None:
         from sqlalchemy import select
 
+        from server.access import train_scenes_of
         from server.models import Benchmark
 
         with self.sessionmaker() as s:
@@ -80,6 +81,7 @@ class ServerLookup:
                 detail_level=str(b.detail_level),
                 cameras=tuple(b.cameras or ()),
                 test_splits={k: [int(x) for x in v] for k, v in dict(b.splits or {}).items() if k != "train"},
+                train_scenes=train_scenes_of(b.manifest),
             )
 
     def viewer(self, token: str | None) -> Viewer | None:

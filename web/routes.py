@@ -19,7 +19,7 @@ from fastapi.templating import Jinja2Templates
 
 from evaluator.protocol import DEFAULT_MAX_ROWS, PAPER_METRICS, THRESHOLDS
 from server.leaderboard import RULE as LEADERBOARD_RULE, SORT_FIELDS as LEADERBOARD_SORTS
-from web.access import may_inspect_scene, split_of
+from web.access import TRAIN_SPLIT, may_inspect_scene, split_of
 from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
@@ -274,12 +274,18 @@ def view3d_data(
         raise HTTPException(404, f"unknown benchmark {benchmark!r}")
     if bench.cameras and camera not in bench.cameras:
         raise HTTPException(404, f"benchmark {benchmark!r} has no camera {camera!r}")
+    split = split_of(bench, scene_id)
     if not may_inspect_scene(bench, scene_id, viewer):
+        if split is None:
+            raise HTTPException(403, f"scene {scene_id} is not a scene of benchmark {benchmark!r} (its public "
+                                     "scenes are the ones its manifest lists as train)")
         raise HTTPException(
             403,
             f"scene {scene_id} is a hidden test scene and benchmark {benchmark!r} does not allow the 3-D view "
             f"(detail level {bench.detail_level!r})",
         )
+    # a hidden scene shown to an admin is scored for that admin only (the worker checks who asked)
+    requester = viewer.user_id if viewer is not None and viewer.is_admin and split != TRAIN_SPLIT else None
     req = ViewRequest(Path(bench.root), scene_id, camera, view, max_points=max_points, top=top)
     try:
         require_view_images(req)  # before anything is asked of the worker
@@ -302,16 +308,17 @@ def view3d_data(
             raise HTTPException(404, f"submission {submission} has no stored archive")
         max_rows = int(_setting(request, "max_rows_per_view", DEFAULT_MAX_ROWS))
         try:
-            rows = load_view_rows(sub.archive_path, scene_id, camera, view, split_of(bench, scene_id), max_rows)
+            rows = load_view_rows(sub.archive_path, scene_id, camera, view, split, max_rows)
         except (OSError, ValueError) as exc:
             raise HTTPException(422, f"submission {submission}: cannot show scene {scene_id} view {view}: {exc}") from exc
         if rows is None:
             raise HTTPException(404, f"submission {submission} has no file for scene {scene_id} view {view}")
         source = f"submission {submission}"
         if len(rows):
-            entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view, sub.id, sub.run))
+            entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view, sub.id, sub.run,
+                                                                  requester))
     if submission is None:
-        entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view))
+        entry, note = cached_outcomes(request, OutcomeKey(bench.name, scene_id, camera, view, requester=requester))
         source = "the Normal-STD baseline"
         if entry is not None:
             rows = np.asarray(entry.get("rows") or [], dtype=np.float64).reshape(-1, 7)
@@ -319,5 +326,5 @@ def view3d_data(
         payload = build_view_payload(req, rows, scored=scored_from_cache(entry) if entry else None, note=note)
     except ViewDataMissing as exc:
         raise HTTPException(404, str(exc)) from exc
-    payload.update(benchmark=bench.name, split=split_of(bench, scene_id), source=source, pending=note == PENDING_NOTE)
+    payload.update(benchmark=bench.name, split=split or "hidden", source=source, pending=note == PENDING_NOTE)
     return JSONResponse(payload)

@@ -105,8 +105,9 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
 
     from evaluator.submission import SubmissionError, open_submission, view_member
     from evaluator.validate import check_rows
+    from server.access import may_score_hidden, scene_split, train_scenes_of
     from server.db import session_scope
-    from server.models import Benchmark, Submission
+    from server.models import Benchmark, Submission, User
 
     k = OutcomeKey.from_dict(key)
     with session_scope(settings) as s:
@@ -114,7 +115,15 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
         if bench is None or k.camera not in (bench.cameras or []):
             return None
         root = Path(bench.root)
-        split = next((name for name, ids in dict(bench.splits or {}).items() if k.scene_id in ids), "train")
+        split = scene_split(dict(bench.splits or {}), train_scenes_of(bench.manifest), k.scene_id)
+        # the worker decides itself, from the database, whether this scene may be scored for the
+        # requester: a task on the queue is no proof that the web layer checked anything
+        requester = s.get(User, k.requester) if k.requester is not None else None
+        is_admin = requester is not None and bool(requester.is_admin) and requester.is_active
+        if not may_score_hidden(bench.detail_level, split, is_admin):
+            log.warning("3-D view outcomes refused: scene %s of benchmark %s is hidden (split %s, detail level %s, "
+                        "requester %s is no admin)", k.scene_id, k.benchmark, split, bench.detail_level, k.requester)
+            return None
         archive = None
         if k.submission_id is not None:
             sub = s.get(Submission, k.submission_id)

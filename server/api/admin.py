@@ -117,16 +117,19 @@ def add_benchmark(
     session: Session = Depends(get_session),
 ) -> BenchmarkOut:
     """Register (or with ``update``, refresh) a benchmark from a dataset folder on the server."""
+    overlaps: list[str] = []
     try:
-        bench = register_benchmark(session, body.name, body.root, body.detail_level, update=body.update)
+        bench = register_benchmark(session, body.name, body.root, body.detail_level, update=body.update,
+                                   allow_overlap=body.allow_overlap, warnings=overlaps)
     except BenchmarkError as exc:
         session.rollback()
-        raise HTTPException(409 if "already exists" in str(exc) else 422, detail=str(exc)) from None
+        raise HTTPException(409 if "already exists" in str(exc) or "would reveal" in str(exc) else 422,
+                            detail=str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:
         session.rollback()
         raise HTTPException(422, detail=f"cannot read the dataset at {body.root!r}: {exc}") from None
     audit.record(session, admin, "benchmark.update" if body.update else "benchmark.register", f"benchmark:{bench.name}",
-                 root=bench.root, detail_level=bench.detail_level)
+                 root=bench.root, detail_level=bench.detail_level, **({"hidden_overlaps": overlaps} if overlaps else {}))
     session.commit()
     boards_changed(request)
     return benchmark_out(bench, get_app_settings(request))

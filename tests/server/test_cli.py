@@ -121,8 +121,13 @@ def test_add_benchmark_build_index(cli_env: str, golden_dir: Path, tmp_path: Pat
     assert main(["db", "upgrade"]) == 0
     assert main(["admin", "add-benchmark", "--name", "plain", "--root", str(ds)]) == 0
     assert not (tmp_path / "ic").exists() or not any((tmp_path / "ic").iterdir())
-    assert main(["admin", "add-benchmark", "--name", "g", "--root", str(ds), "--build-index"]) == 0
-    out = capsys.readouterr().out
+    assert main(["admin", "add-benchmark", "--name", "g", "--root", str(ds), "--build-index"]) == 1  # same data
+    assert "would reveal hidden scenes" in capsys.readouterr().err
+    assert main(["admin", "add-benchmark", "--name", "g", "--root", str(ds), "--build-index",
+                 "--allow-hidden-overlap"]) == 0
+    captured = capsys.readouterr()
+    assert "warning: scene(s)" in captured.err and "'plain'" in captured.err
+    out = captured.out
     assert f"index cache {tmp_path / 'ic'}" in out and "unreadable" not in out
     names = [p.name for p in (tmp_path / "ic").iterdir()]
     assert any(n.startswith("object-") for n in names) and any(n.startswith("scene-") for n in names)

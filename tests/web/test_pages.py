@@ -22,7 +22,8 @@ def site(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-d
     root = tmp_path_factory.mktemp("webdata")
     write_view_images(root, 0, "realsense", 0)
     write_view_images(root, 100, "realsense", 0)
-    bench = BenchmarkInfo(BENCHMARK, str(root), "per_scene", ("realsense", "kinect"), {"test_seen": [100]})
+    bench = BenchmarkInfo(BENCHMARK, str(root), "per_scene", ("realsense", "kinect"), {"test_seen": [100]},
+                          frozenset({0}))
     state = FakeApi()
     with ServerThread(build_app(state, StaticLookup({BENCHMARK: bench}))) as server:
         server.state = state  # type: ignore[attr-defined]

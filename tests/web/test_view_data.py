@@ -21,6 +21,7 @@ from web.pointcloud import sample_point_map, stride_for_budget
 from worker.view3d import baseline_rows, compute_outcomes
 
 SPLITS = {"test_seen": [100], "test_similar": [130], "test_novel": [160]}
+TRAIN = frozenset({0})  # the tiny preset's manifest lists scene 0 as train
 ALICE, BOB, ADMIN = Viewer(1, "alice"), Viewer(2, "bob"), Viewer(3, "root", is_admin=True)
 
 
@@ -40,14 +41,16 @@ def test_stride_and_sampling_respect_the_budget_and_geometry() -> None:
 
 
 def test_access_rules() -> None:
-    per_scene = BenchmarkInfo("b", "/x", "per_scene", ("realsense",), SPLITS)
-    full = BenchmarkInfo("b", "/x", "full", ("realsense",), SPLITS)
+    per_scene = BenchmarkInfo("b", "/x", "per_scene", ("realsense",), SPLITS, TRAIN)
+    full = BenchmarkInfo("b", "/x", "full", ("realsense",), SPLITS, TRAIN)
     assert split_of(per_scene, 0) == "train" and split_of(per_scene, 130) == "test_similar"
+    assert split_of(per_scene, 1) is None  # listed nowhere: hidden, not "train"
     for viewer in (None, ALICE):
         assert may_inspect_scene(per_scene, 0, viewer)
         assert not may_inspect_scene(per_scene, 100, viewer)
         assert may_inspect_scene(full, 160, viewer)
-    assert may_inspect_scene(per_scene, 100, ADMIN)
+        assert not may_inspect_scene(full, 1, viewer) and not may_inspect_scene(per_scene, 120, viewer)
+    assert may_inspect_scene(per_scene, 100, ADMIN) and may_inspect_scene(per_scene, 1, ADMIN)
 
 
 def test_worker_cache_counts_match_the_evaluator_failure_counts(tiny_dataset: Path) -> None:
@@ -118,8 +121,8 @@ def _rule(seal: float | None, wrench: float | None, collided: bool) -> str:
 def client(tiny_dataset: Path, tiny_submission: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
     lookup = StaticLookup(
         benchmarks={
-            "tiny": BenchmarkInfo("tiny", str(tiny_dataset), "per_scene", ("realsense", "kinect"), SPLITS),
-            "tiny-full": BenchmarkInfo("tiny-full", str(tiny_dataset), "full", ("realsense", "kinect"), SPLITS),
+            "tiny": BenchmarkInfo("tiny", str(tiny_dataset), "per_scene", ("realsense", "kinect"), SPLITS, TRAIN),
+            "tiny-full": BenchmarkInfo("tiny-full", str(tiny_dataset), "full", ("realsense", "kinect"), SPLITS, TRAIN),
         },
         submissions={
             10: SubmissionInfo(10, ALICE.user_id, "tiny-full", "realsense", str(tiny_submission), is_public=False),
