@@ -32,7 +32,9 @@ from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
 from evaluator.results import ALL_SPLIT
 from server import pins
+from server.disclosure import Policy, metric_cell
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
+from server.settings import Settings
 
 SORT_FIELDS: tuple[str, ...] = (*METRIC_NAMES, "submitted_at", "method_name")
 #: columns of every split in a row
@@ -56,12 +58,6 @@ class Rendered:
     media_type: str
     etag: str
     gzip_body: bytes | None = None  # compressed once, served to clients sending Accept-Encoding: gzip
-
-
-def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, name: str) -> dict[str, Any]:
-    interval = (ci or {}).get(name)
-    return {"value": finite_or_none(metrics.get(name)),
-            "ci": None if not interval else [finite_or_none(interval[0]), finite_or_none(interval[-1])]}
 
 
 #: the rule of a board, in one sentence (the page and the JSON state it)
@@ -149,25 +145,29 @@ def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str
     return out
 
 
-def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
+def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str,
+               policy: Policy | None = None) -> list[dict[str, Any]]:
     """Leaderboard rows (dicts, ranked) for ``benchmark``/``camera``, the rule of :data:`RULE`.
 
     Which submission a method shows is chosen once (:func:`choose_shown`), whatever ``sort``,
-    ``split`` and ``order`` are; those only order and rank the rows (:func:`order_and_rank`).
+    ``split`` and ``order`` are; those only order and rank the rows (:func:`order_and_rank`, on
+    the stored values). The cells show what the benchmark's detail level shows to everybody
+    (``policy``, :mod:`server.disclosure`: rounded values, intervals withheld for few scenes).
     """
+    policy = policy or Policy.of(benchmark.detail_level, None, None)
     shown = choose_shown(session, benchmark, camera)
     if not shown:
         return []
     q = (
         select(Submission.id, User.name, Submission.method_name, Submission.paper_url, Submission.code_url,
                Submission.is_baseline, Submission.submitted_at, Submission.evaluator_version,
-               SplitResult.split, SplitResult.metrics, SplitResult.ci)
+               SplitResult.split, SplitResult.metrics, SplitResult.ci, SplitResult.n_scenes)
         .join(User, User.id == Submission.owner_id)
         .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
         .where(Submission.id.in_(list(shown)), _eligible(benchmark, camera))  # still eligible (no race)
     )
     subs: dict[int, dict[str, Any]] = {}
-    for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
+    for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci, n_scenes) in session.execute(q):
         row = subs.get(sid)
         if row is None:
             row = subs[sid] = {
@@ -178,7 +178,7 @@ def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, 
             }
         if sp is not None:
             row["_raw"][sp] = metrics or {}
-            row["splits"][sp] = {name: _metric_cell(metrics or {}, ci, name) for name in COLUMNS}
+            row["splits"][sp] = {name: metric_cell(metrics or {}, ci, n_scenes, name, policy) for name in COLUMNS}
     ranked = order_and_rank(list(subs.values()), sort, split, order)
     for row in ranked:
         row.pop("_raw")
@@ -246,7 +246,8 @@ class LeaderboardCache:
     recently used goes first). ``ttl_seconds`` stays a plain attribute, read at every lookup.
     """
 
-    def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512) -> None:
+    def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512, settings: Settings | None = None) -> None:
+        self.settings = settings  # the precision of the public cells (server.disclosure)
         self._data: LRUCache[Query, tuple[tuple[Any, ...], float, Rendered]] = LRUCache(maxsize=max_entries)
         self._aliases: LRUCache[Query, tuple[float, Rendered]] = LRUCache(maxsize=max_entries)
         self._lock = threading.Lock()
@@ -292,7 +293,8 @@ class LeaderboardCache:
                 self._data[query] = (current, now, entry[2])
             return entry[2]
         self.misses += 1
-        rows = build_rows(session, benchmark, query.camera, query.split, query.sort, query.order)
+        rows = build_rows(session, benchmark, query.camera, query.split, query.sort, query.order,
+                          Policy.of(benchmark.detail_level, None, self.settings))
         if query.format == "csv":
             body, media = render_csv(rows), "text/csv; charset=utf-8"
         else:

@@ -57,7 +57,7 @@ def create_app(settings: Settings | None = None, *, include_web: bool = True) ->
     app.state.settings = settings
     app.state.sessionmaker = sessionmaker(bind=get_engine(settings), expire_on_commit=False)
     app.state.enqueuer = make_enqueuer(settings)
-    app.state.leaderboard_cache = LeaderboardCache(ttl_seconds=settings.leaderboard_cache_seconds)
+    app.state.leaderboard_cache = LeaderboardCache(ttl_seconds=settings.leaderboard_cache_seconds, settings=settings)
     settings.incoming_dir.mkdir(parents=True, exist_ok=True)
 
     @app.exception_handler(RequestValidationError)

@@ -98,6 +98,21 @@ class Settings(BaseSettings):
     view3d_anonymous_per_minute: int = Field(30, ge=1)  # 3-D view requests per client address (anonymous)
     view3d_user_per_minute: int = Field(120, ge=1)  # 3-D view requests per signed-in user
 
+    # the hidden test set (docs/HIDDEN.md): what a submission's feedback may reveal of hidden scenes
+    hidden_metric_decimals: int = Field(3, ge=0, le=12)  # public metrics of hidden scenes, rounded (3: 0.1 AP points)
+    hidden_ci_decimals: int = Field(2, ge=0, le=12)  # public bootstrap intervals, rounded (2: 1 AP point)
+    ci_min_scenes: int = Field(10, ge=1)  # below this many scenes in a split its public interval is withheld
+    # a submission to a benchmark with hidden scenes is refused (failed) when fewer than this
+    # fraction of its expected views have any row: one probe row among empty views is an oracle
+    min_nonempty_view_fraction: float = Field(0.5, ge=0, le=1)
+    # failed submissions count in the daily quota (probing budget) like finished ones
+    quota_counts_failed: bool = True
+    # the Ladder (Blum & Hardt 2015) of benchmarks that switch it on: a method's shown score moves
+    # only when a new one beats its best shown score by more than this margin (rounded to its precision)
+    ladder_margin: float = Field(0.01, gt=0, le=1)
+    # the private part of a benchmark that switches it on: this fraction of each test split's scenes
+    private_fraction: float = Field(0.5, gt=0, lt=1)
+
     # leaderboard cache
     leaderboard_cache_seconds: float = Field(1.0, ge=0)  # max staleness for worker-written results
 

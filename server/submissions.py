@@ -22,6 +22,7 @@ from starlette.concurrency import run_in_threadpool
 from evaluator.protocol import PROTOCOL_ID
 from evaluator.results import Results, SceneResults, SplitResults, split_order
 from server import access
+from server.disclosure import Policy, disclose
 from server.models import (
     ACTIVE_STATUSES,
     Benchmark,
@@ -53,23 +54,23 @@ def check_quota(session: Session, user: User, benchmark: Benchmark, settings: Se
                 now: dt.datetime | None = None) -> None:
     """Raise ``QuotaExceeded`` if ``user`` used today's quota on ``benchmark`` or has too many in flight.
 
-    Failed submissions count for neither; admins are exempt.
+    Failed submissions count in the daily quota too (a failed one is feedback: the probing budget)
+    unless ``settings.quota_counts_failed`` is off; they never count as in flight. Admins are exempt.
     """
     if user.is_admin:
         return
     now = now or utcnow()
     start = day_start(now)
-    used = session.scalar(
-        select(func.count(Submission.id)).where(
-            Submission.owner_id == user.id, Submission.benchmark_id == benchmark.id,
-            Submission.submitted_at >= start, Submission.status != "failed",
-        )
-    ) or 0
+    counted = [Submission.owner_id == user.id, Submission.benchmark_id == benchmark.id, Submission.submitted_at >= start]
+    if not settings.quota_counts_failed:
+        counted.append(Submission.status != "failed")
+    used = session.scalar(select(func.count(Submission.id)).where(*counted)) or 0
     if used >= settings.quota_per_day:
         reset = start + dt.timedelta(days=1)
+        which = "failed ones count too" if settings.quota_counts_failed else "failed ones don't count"
         raise QuotaExceeded(
             f"daily quota of {settings.quota_per_day} submissions on benchmark {benchmark.name!r} reached "
-            f"({used} today; failed ones don't count); it resets at {reset.strftime('%Y-%m-%dT%H:%M:%SZ')}",
+            f"({used} today; {which}); it resets at {reset.strftime('%Y-%m-%dT%H:%M:%SZ')}",
             retry_after=max(1, int((reset - now).total_seconds())),
         )
     in_flight = session.scalar(
@@ -154,31 +155,38 @@ def visible_reuse_source(sub: Submission, user: User | None) -> int | None:
     return sub.reused_from_id if source is not None and access.can_view(source, user) else None
 
 
-def brief(sub: Submission, user: User | None = None) -> dict[str, Any]:
+def policy_for(sub: Submission, user: User | None, settings: Settings | None) -> Policy:
+    """What ``user`` may see of ``sub``'s results (:mod:`server.disclosure`)."""
+    return Policy.of(sub.benchmark.detail_level, user, settings)
+
+
+def brief(sub: Submission, user: User | None = None, settings: Settings | None = None) -> dict[str, Any]:
     """List-view JSON of a submission as ``user`` may see it."""
     return {
         "id": sub.id, "status": sub.status, "status_reason": sub.status_reason, "progress": _progress(sub),
         "benchmark": sub.benchmark.name, "camera": sub.camera, "owner": sub.owner.name,
         "method_name": sub.method_name, "is_public": sub.is_public, "is_baseline": sub.is_baseline,
         "hidden": sub.hidden, "run": sub.run, "submitted_at": sub.submitted_at, "finished_at": sub.finished_at,
-        "reused_from": visible_reuse_source(sub, user), "summary": summary_of(sub),
+        "reused_from": visible_reuse_source(sub, user), "summary": summary_of(sub, policy_for(sub, user, settings)),
     }
 
 
-def summary_of(sub: Submission) -> dict[str, Any] | None:
-    """The stored list-view summary (:meth:`evaluator.results.Results.brief`) of the latest run,
-    or None (not finished, or a summary stored in the layout used before ``Results``)."""
+def summary_of(sub: Submission, policy: Policy) -> dict[str, Any] | None:
+    """The stored list-view summary (:meth:`evaluator.results.Results.brief`) of the latest run as
+    ``policy`` shows it, or None (not finished, or a summary stored in the layout used before ``Results``)."""
     if not sub.summary:
         return None
     try:
-        return Results.model_validate(sub.summary).model_dump(mode="json")
+        return disclose(Results.model_validate(sub.summary), policy).model_dump(mode="json")
     except ValidationError:
         return None
 
 
-def results_of(session: Session, sub: Submission, with_scenes: bool) -> dict[str, Any] | None:
+def results_of(session: Session, sub: Submission, policy: Policy) -> dict[str, Any] | None:
     """The current run's :class:`evaluator.results.Results` (JSON) read back from the worker's
-    ``SplitResult``/``SceneResult`` rows (``scenes`` None unless ``with_scenes``), or None."""
+    ``SplitResult``/``SceneResult`` rows, cut to what ``policy`` shows (:func:`server.disclosure.disclose`),
+    or None."""
+    with_scenes = policy.shows.scenes
     rows = session.scalars(select(SplitResult).where(
         SplitResult.submission_id == sub.id, SplitResult.run == sub.run).order_by(SplitResult.id)).all()
     by_split = {r.split: r for r in rows}
@@ -197,19 +205,19 @@ def results_of(session: Session, sub: Submission, with_scenes: bool) -> dict[str
     if not splits and not scenes:
         return None
     version = next((r.evaluator_version for r in rows), None) or sub.evaluator_version
-    return Results(
+    return disclose(Results(
         protocol_id=sub.protocol_id or PROTOCOL_ID, evaluator_version=version,
         benchmark=sub.benchmark.name, camera=sub.camera, gt_sha256=sub.gt_sha256, run=sub.run,
         splits=splits, scenes=scenes,
-    ).model_dump(mode="json")
+    ), policy).model_dump(mode="json")
 
 
-def detail(session: Session, sub: Submission, user: User | None) -> dict[str, Any]:
+def detail(session: Session, sub: Submission, user: User | None, settings: Settings | None = None) -> dict[str, Any]:
     """Full JSON of one submission as ``user`` may see it (per-suction outcomes never included)."""
     events = session.scalars(
         select(SubmissionEvent).where(SubmissionEvent.submission_id == sub.id).order_by(SubmissionEvent.id)
     ).all()
-    out = brief(sub, user)
+    out = brief(sub, user, settings)
     out.update({
         "splits": list(sub.splits), "description": sub.description, "paper_url": sub.paper_url,
         "code_url": sub.code_url, "sha256": sub.sha256, "size_bytes": sub.size_bytes,
@@ -219,7 +227,7 @@ def detail(session: Session, sub: Submission, user: User | None) -> dict[str, An
         "events": [{"run": e.run, "from_status": e.from_status, "to_status": e.to_status, "reason": e.reason,
                     "at": e.at} for e in events],
         "validation_report": sub.validation_report if access.can_see_report(sub, user) else None,
-        "results": results_of(session, sub, access.can_see_scenes(sub.benchmark, user)),
+        "results": results_of(session, sub, policy_for(sub, user, settings)),
     })
     return out
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from evaluator.jsonsafe import json_safe
 from server.db import session_scope
+from server.disclosure import mostly_empty
 from server.models import AGGREGATION_STEP, TERMINAL_STATUSES, VALIDATION_STEP, Benchmark, SceneResult, Submission, utcnow
 from server.settings import Settings
 from server.states import transition
@@ -330,6 +331,11 @@ def prepare(settings: Settings, submission_id: int, run: int, release: int | Non
                     reason = _validation_reason(report)
                     transition(s, sub, "failed", reason)
                     return reason
+                probe = mostly_empty(sub.validation_report, sub.benchmark.detail_level, settings)
+                if probe is not None:  # the rows were stored for scoring: they go with the run
+                    transition(s, sub, "failed", probe)
+                    _drop_view_store(settings, submission_id, run)
+                    return probe
                 sub.progress_total = len(job.scenes)
                 sub.progress_done = results.count_scene_results(s, submission_id, run)
                 transition(s, sub, "queued")

@@ -116,6 +116,7 @@ def list_submissions(
     offset: int = Query(0, ge=0, le=10_000_000),
     user: User = Depends(require_user),
     session: Session = Depends(get_session),
+    settings: Settings = Depends(get_app_settings),
 ) -> Any:
     """My submissions, newest first (admins: everyone's with ``all=true`` or ``owner=``)."""
     q = select(Submission).join(Benchmark, Benchmark.id == Submission.benchmark_id).join(User, User.id == Submission.owner_id)
@@ -131,22 +132,25 @@ def list_submissions(
         q = q.where(Submission.status == status)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
     items = session.scalars(q.order_by(Submission.id.desc()).limit(limit).offset(offset)).all()
-    return {"items": [subs_svc.brief(s, user) for s in items], "total": total, "limit": limit, "offset": offset}
+    return {"items": [subs_svc.brief(s, user, settings) for s in items], "total": total, "limit": limit,
+            "offset": offset}
 
 
 @router.get("/submissions/{submission_id}", response_model=SubmissionOut, responses=errors(401, 404))
 def get_submission(
     submission_id: SubmissionId, user: User | None = Depends(optional_user), session: Session = Depends(get_session),
+    settings: Settings = Depends(get_app_settings),
 ) -> Any:
     """Status, reason, progress, events, validation report (owner/admin), results as detail allows."""
     sub = _visible_or_404(session, submission_id, user)
-    return subs_svc.detail(session, sub, user)
+    return subs_svc.detail(session, sub, user, settings)
 
 
 @router.patch("/submissions/{submission_id}", response_model=SubmissionOut, responses=errors(401, 403, 404, 422))
 def patch_submission(
     request: Request, submission_id: SubmissionId, patch: SubmissionPatch,
     user: User = Depends(require_user), session: Session = Depends(get_session),
+    settings: Settings = Depends(get_app_settings),
 ) -> Any:
     """Owner: method metadata and public/private. Admin: also ``is_baseline`` and ``hidden``."""
     sub = _visible_or_404(session, submission_id, user)
@@ -172,7 +176,7 @@ def patch_submission(
         audit.record(session, user, "submission.edit", f"submission:{sub.id}", changes=changed)
     session.commit()
     boards_changed(request)
-    return subs_svc.detail(session, sub, user)
+    return subs_svc.detail(session, sub, user, settings)
 
 
 @router.post("/submissions/{submission_id}/cancel", response_model=SubmissionOut, responses=errors(401, 403, 404, 409))
@@ -195,7 +199,7 @@ def cancel_submission(
     session.commit()
     boards_changed(request)
     revoke_submission(sub.id, sub.run, settings)
-    return subs_svc.detail(session, sub, user)
+    return subs_svc.detail(session, sub, user, settings)
 
 
 @router.post("/submissions/{submission_id}/rerun", response_model=SubmissionOut, responses=errors(401, 403, 404, 409, 503))
@@ -217,4 +221,4 @@ def rerun_submission(
     refused = enqueue_or_fail(session, [sub], enqueue)
     if refused is not None:
         return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], refused)})
-    return subs_svc.detail(session, sub, admin)
+    return subs_svc.detail(session, sub, admin, get_app_settings(request))

@@ -37,7 +37,10 @@ def test_submission_lifecycle_detail_and_results(env: Env) -> None:
     assert d["status"] == "uploaded" and d["progress"] == {"done": 0, "total": 4} and d["results"] is None
     assert d["owner"] == "alice" and d["code_url"] == "https://github.com/x/y" and d["run"] == 1
     fake_finish(env.settings, sid, ap=33.0)
-    d = env.client.get(f"/api/v1/submissions/{sid}", headers=env.auth("alice")).json()
+    # the owner sees what the detail level shows everybody (tests/server/test_hidden_results.py); an admin all of it
+    owner = env.client.get(f"/api/v1/submissions/{sid}", headers=env.auth("alice")).json()["results"]
+    assert owner["splits"]["all"]["curve"] is None and owner["scenes"][0]["failures"] is None
+    d = env.client.get(f"/api/v1/submissions/{sid}", headers=env.auth("admin")).json()
     assert d["status"] == "finished" and d["progress"] == {"done": 4, "total": 4}
     assert [e["to_status"] for e in d["events"]] == ["uploaded", "validating", "queued", "running", "finished"]
     assert d["started_at"] and d["finished_at"] and d["evaluator_version"] == "0.1.0"
@@ -115,6 +118,7 @@ def _board(env: Env, **params) -> dict:  # type: ignore[no-untyped-def,type-arg]
 
 
 def test_leaderboard_best_per_method_sorting_csv_and_visibility(env: Env) -> None:
+    env.settings.ci_min_scenes = 1  # show the (few-scene) intervals
     a_low = _submit(env, seed=1, method_name="MethodA")
     a_high = _submit(env, seed=2, method_name="methoda")  # same method (case-insensitive)
     b = _submit(env, who="bob", seed=3, method_name="Bob Net", paper_url="https://arxiv.org/abs/1")
@@ -197,6 +201,7 @@ def test_non_finite_metrics_are_served_as_null(env: Env, database_url: str) -> N
 
     if not database_url.startswith("sqlite"):
         pytest.skip("PostgreSQL JSON cannot store NaN at all")
+    env.settings.ci_min_scenes = 1  # show the (one-scene) intervals
     sid = _submit(env)
     fake_finish(env.settings, sid, 20.0)
     with env.session() as s:

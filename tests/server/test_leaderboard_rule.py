@@ -79,6 +79,7 @@ def test_a_row_shows_one_submission_whatever_the_sort_until_its_owner_pins_anoth
 
 
 def test_equal_values_share_a_rank_and_rows_without_a_value_come_last(env: Env) -> None:
+    env.settings.ci_min_scenes = 1  # show the (few-scene) intervals: the cells are this test's subject
     top = add(env, method="Top", ap=60.0, ap08=20.0)
     b = add(env, method="Bravo", ap=50.0, ap08=20.0)
     a = add(env, who="bob", method="Alpha", ap=50.0, ap08=10.0)

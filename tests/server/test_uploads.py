@@ -177,7 +177,8 @@ def test_identical_archive_reuses_finished_evaluation(env: Env) -> None:
     assert r.status_code == 202 and r.json()["reused_from"] is None
 
 
-def test_daily_quota_429_says_when_it_resets_and_failed_do_not_count(database_url: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_daily_quota_429_says_when_it_resets_and_failed_count_too(database_url: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A failed submission is feedback too (the probing budget): it keeps its slot in the quota."""
     from fastapi.testclient import TestClient
 
     from server.db import session_scope
@@ -195,8 +196,11 @@ def test_daily_quota_429_says_when_it_resets_and_failed_do_not_count(database_ur
     assert "resets at" in r.json()["detail"] and "T00:00:00Z" in r.json()["detail"]
     assert int(r.headers["Retry-After"]) > 0
     assert env.submission_count() == 2 and len(env.stored_files()) == 2
-    with session_scope(settings) as s:  # a failed one frees its slot
+    with session_scope(settings) as s:  # a failed one keeps its slot
         transition(s, s.get(Submission, ids[0]), "failed", "validation failed: 3 errors")
+    r = env.upload(zip_archive(seed=99))
+    assert r.status_code == 429 and "failed ones count too" in r.json()["detail"]
+    settings.quota_counts_failed = False  # the setting, read at every upload
     assert env.upload(zip_archive(seed=99)).status_code == 202
     # raw-body upload is refused before the body is read
     r = env.client.post("/api/v1/submissions?benchmark=tiny&camera=realsense&method_name=x",
