@@ -43,6 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--build-index", action="store_true",
                     help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
+    bo = a_sub.add_parser("benchmark-options", help="show or set a benchmark's hidden-set options (docs/HIDDEN.md)")
+    bo.add_argument("name")
+    bo.add_argument("--ladder", choices=("on", "off"), help="the Ladder: a method's shown score moves only by more "
+                                                           "than the margin (SUCTIONBOARD_LADDER_MARGIN)")
+    bo.add_argument("--private-split", choices=("on", "off"),
+                    help="public feedback on the public part only; the final ranking on the secret private part")
+    bo.add_argument("--reveal-private", action="store_true", help="make the private ranking public (cannot be undone)")
+    bo.add_argument("--actor", default=None, metavar="ADMIN", help="the admin account the audit log names")
+    bo.set_defaults(func=_benchmark_options)
     bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (new token on the last line), "
                                             "register a benchmark unless it is; safe to repeat")
     bs.add_argument("--admin", default="admin", metavar="NAME", help="the administrator account (default: admin)")
@@ -163,6 +172,49 @@ def _add_benchmark(args: argparse.Namespace) -> int:
         built = prebuild(args.root)
         print(f"index cache {built['dir']}: {built['objects']} objects, {built['scenes']} scene/camera pose sets "
               f"in {built['seconds']} s" + (f"; {built['unreadable']} scene(s) unreadable" if built["unreadable"] else ""))
+    return 0
+
+
+def _benchmark_options(args: argparse.Namespace) -> int:
+    """Set / show the options as the admin API does (same checks, same audit entries)."""
+    from sqlalchemy import select
+
+    from server import audit, holdout
+    from server.db import session_scope
+    from server.models import FULL_DETAIL, Benchmark, User, utcnow
+    from server.settings import get_settings
+
+    settings = get_settings()
+    with session_scope(settings) as s:
+        bench = s.scalar(select(Benchmark).where(Benchmark.name == args.name))
+        if bench is None:
+            return _err(f"no benchmark {args.name!r}")
+        changing = args.ladder is not None or args.private_split is not None or args.reveal_private
+        actor = None
+        if changing:
+            q = select(User).where(User.is_admin.is_(True))
+            actor = s.scalar(q.where(User.name == args.actor) if args.actor else q.order_by(User.id).limit(1))
+            if actor is None:
+                return _err("no admin account to record the change under (--actor NAME)")
+        if args.private_split == "on" and bench.detail_level == FULL_DETAIL:
+            return _err(f"benchmark {bench.name!r} is at detail level 'full': a private part needs a lower level")
+        _, changed = holdout.set_options(
+            s, bench, ladder=None if args.ladder is None else args.ladder == "on",
+            private_split=None if args.private_split is None else args.private_split == "on")
+        if changed and actor is not None:
+            audit.record(s, actor, "benchmark.options", f"benchmark:{bench.name}", changes=changed)
+        row = holdout.options_of(s, bench)
+        if args.reveal_private:
+            if row is None or not row.private_split:
+                return _err(f"benchmark {bench.name!r} has no private part")
+            if row.private_revealed_at is None and actor is not None:
+                row.private_revealed_at = utcnow()
+                audit.record(s, actor, "benchmark.reveal_private", f"benchmark:{bench.name}")
+        private = holdout.private_scenes(bench, row, settings.private_fraction)
+        print(f"benchmark {bench.name!r}: ladder {'on' if row and row.ladder else 'off'} "
+              f"(margin {settings.ladder_margin:g}); private part {'on' if row and row.private_split else 'off'} "
+              f"({len(private)} of {len(bench.scene_ids())} test scenes"
+              + (f", revealed {row.private_revealed_at:%Y-%m-%dT%H:%M:%SZ})" if row and row.private_revealed_at else ")"))
     return 0
 
 

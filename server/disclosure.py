@@ -68,14 +68,19 @@ class Policy:
     metric_decimals: int = 3
     ci_decimals: int = 2
     ci_min_scenes: int = 10
+    admin: bool = False  # admins also see past the hidden-set options (server/holdout.py)
+    private_fraction: float = 0.5
+    ladder_margin: float = 0.01
 
     @classmethod
     def of(cls, level: str, user: User | None, settings: Settings | None) -> "Policy":
         """The policy of a benchmark at detail ``level`` for ``user`` (admins: everything)."""
-        shows = EVERYTHING if user is not None and user.is_admin else LEVELS.get(level, LEVELS["none"])
+        admin = user is not None and bool(user.is_admin)
+        shows = EVERYTHING if admin else LEVELS.get(level, LEVELS["none"])
         if settings is None:
-            return cls(shows)
-        return cls(shows, settings.hidden_metric_decimals, settings.hidden_ci_decimals, settings.ci_min_scenes)
+            return cls(shows, admin=admin)
+        return cls(shows, settings.hidden_metric_decimals, settings.hidden_ci_decimals, settings.ci_min_scenes,
+                   admin, settings.private_fraction, settings.ladder_margin)
 
 
 def rounded(value: float | None, decimals: int) -> float | None:

@@ -31,7 +31,7 @@ from sqlalchemy.orm import Session
 from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
 from evaluator.results import ALL_SPLIT
-from server import pins
+from server import holdout, pins
 from server.disclosure import Policy, metric_cell
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
 from server.settings import Settings
@@ -155,6 +155,9 @@ def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, 
     (``policy``, :mod:`server.disclosure`: rounded values, intervals withheld for few scenes).
     """
     policy = policy or Policy.of(benchmark.detail_level, None, None)
+    options = holdout.options_of(session, benchmark)
+    if options is not None and (options.ladder or options.private_split):
+        return holdout_rows(session, benchmark, camera, split, sort, order, policy, options)
     shown = choose_shown(session, benchmark, camera)
     if not shown:
         return []
@@ -180,6 +183,59 @@ def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, 
             row["_raw"][sp] = metrics or {}
             row["splits"][sp] = {name: metric_cell(metrics or {}, ci, n_scenes, name, policy) for name in COLUMNS}
     ranked = order_and_rank(list(subs.values()), sort, split, order)
+    for row in ranked:
+        row.pop("_raw")
+    return ranked
+
+
+def holdout_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str,
+                 policy: Policy, options: Any, part: str = "public") -> list[dict[str, Any]]:
+    """The board of a benchmark with hidden-set options on (``server/holdout.py``): values on the
+    public part (``part="private"``: on the private part, for admins or once revealed; the same
+    rows, chosen on the public part); under the Ladder each method's row is the submission that
+    last moved its ladder, showing only its ladder AP on all scenes (pins do not apply)."""
+    private = holdout.private_scenes(benchmark, options, policy.private_fraction)
+    q = (select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
+                Submission.pinned_at, User.name, Submission.paper_url, Submission.code_url, Submission.is_baseline,
+                Submission.evaluator_version)
+         .join(User, User.id == Submission.owner_id).where(_eligible(benchmark, camera))
+         .order_by(Submission.submitted_at, Submission.id))
+    subs = {row[0]: row for row in session.execute(q)}
+    scores = holdout.scores_of(session, list(subs), private)  # the public part (all scenes if none private)
+    if options.ladder:
+        by_method: dict[tuple[int, str], list[int]] = {}
+        for sid, row in subs.items():
+            by_method.setdefault(pins.method_key(row[1], row[2]), []).append(sid)
+        shown: dict[int, float | None] = {}
+        for sids in by_method.values():
+            steps = holdout.ladder(((sid, scores[sid].get(ALL_SPLIT, {}).get("metrics", {}).get("AP")) for sid in sids),
+                                   policy.ladder_margin)
+            best = steps[sids[-1]]
+            if best is not None:
+                shown[best[0]] = best[1]
+        chosen = {sid: False for sid in shown}
+    else:
+        chosen = pick_shown((sid, r[1], r[2], r[3], r[4], scores[sid].get(ALL_SPLIT, {}).get("metrics"))
+                            for sid, r in subs.items())
+    if part == "private":
+        scores = holdout.scores_of(session, list(chosen), private, part="private")
+    rows = []
+    for sid, pinned in chosen.items():
+        _, _, method, submitted, _, owner, paper, code, baseline, ev = subs[sid]
+        parts = scores.get(sid, {})
+        if options.ladder and part == "public":
+            raw = {ALL_SPLIT: {"AP": shown[sid]}}
+            cells = {sp: {name: {"value": shown[sid] if (sp, name) == (ALL_SPLIT, "AP") else None, "ci": None}
+                          for name in COLUMNS} for sp in RESULT_SPLITS}
+        else:
+            raw = {sp: p.get("metrics") or {} for sp, p in parts.items()}
+            cells = {sp: {name: metric_cell(p.get("metrics") or {}, p.get("ci"), int(p.get("n_scenes") or 0), name,
+                                            policy) for name in COLUMNS} for sp, p in parts.items()}
+        rows.append({"submission_id": sid, "method_name": method, "owner": owner, "paper_url": paper, "code_url": code,
+                     "is_baseline": bool(baseline), "pinned": pinned,
+                     "submitted_at": submitted.strftime("%Y-%m-%dT%H:%M:%SZ"), "evaluator_version": ev,
+                     "splits": cells, "_raw": raw})
+    ranked = order_and_rank(rows, sort, split, order)
     for row in ranked:
         row.pop("_raw")
     return ranked

@@ -175,6 +175,22 @@ class Benchmark(Base):
         raise KeyError(scene_id)
 
 
+class BenchmarkOptions(Base):
+    """An organiser's hidden-set options of one benchmark (``server/holdout.py``); no row: all off.
+
+    ``split_secret`` decides the secret public/private partition of the test scenes; it is made
+    once, when the private part is first switched on, and never leaves the server."""
+
+    __tablename__ = "benchmark_options"
+
+    benchmark_id: Mapped[int] = mapped_column(ForeignKey("benchmarks.id", ondelete="CASCADE"), primary_key=True)
+    ladder: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false(), nullable=False)
+    private_split: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false(), nullable=False)
+    split_secret: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    private_revealed_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+
+
 class Submission(Base):
     __tablename__ = "submissions"
     __table_args__ = (
@@ -303,7 +319,8 @@ class SceneAttempt(Base):
 
 
 __all__ = [
-    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "DEFAULT_DETAIL_LEVEL",
+    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "BenchmarkOptions",
+    "DEFAULT_DETAIL_LEVEL",
     "DETAIL_LEVELS", "DetailLevel", "FULL_DETAIL", "PER_SCENE_DETAIL", "RESULT_SPLITS", "STATUSES", "SceneAttempt",
     "SceneResult", "SplitResult", "Status", "Submission", "SubmissionEvent", "TERMINAL_STATUSES", "UTCDateTime", "User",
     "VALIDATION_STEP", "WebSession", "detail_at_least", "utcnow",

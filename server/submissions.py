@@ -16,12 +16,12 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 from sqlalchemy import func, or_, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, object_session
 from starlette.concurrency import run_in_threadpool
 
 from evaluator.protocol import PROTOCOL_ID
 from evaluator.results import Results, SceneResults, SplitResults, split_order
-from server import access
+from server import access, holdout
 from server.disclosure import Policy, disclose
 from server.models import (
     ACTIVE_STATUSES,
@@ -176,6 +176,11 @@ def summary_of(sub: Submission, policy: Policy) -> dict[str, Any] | None:
     ``policy`` shows it, or None (not finished, or a summary stored in the layout used before ``Results``)."""
     if not sub.summary:
         return None
+    session = object_session(sub)
+    if not policy.admin and session is not None and holdout.options_of(session, sub.benchmark) is not None:
+        # the stored summary covers every scene: under the hidden-set options it is rebuilt from the rows
+        full = results_of(session, sub, policy)
+        return None if full is None else Results.model_validate(full).brief()
     try:
         return disclose(Results.model_validate(sub.summary), policy).model_dump(mode="json")
     except ValidationError:
@@ -186,7 +191,8 @@ def results_of(session: Session, sub: Submission, policy: Policy) -> dict[str, A
     """The current run's :class:`evaluator.results.Results` (JSON) read back from the worker's
     ``SplitResult``/``SceneResult`` rows, cut to what ``policy`` shows (:func:`server.disclosure.disclose`),
     or None."""
-    with_scenes = policy.shows.scenes
+    hold = None if policy.admin else holdout.options_of(session, sub.benchmark)
+    with_scenes = policy.shows.scenes or (hold is not None and (hold.private_split or hold.ladder))
     rows = session.scalars(select(SplitResult).where(
         SplitResult.submission_id == sub.id, SplitResult.run == sub.run).order_by(SplitResult.id)).all()
     by_split = {r.split: r for r in rows}
@@ -205,11 +211,14 @@ def results_of(session: Session, sub: Submission, policy: Policy) -> dict[str, A
     if not splits and not scenes:
         return None
     version = next((r.evaluator_version for r in rows), None) or sub.evaluator_version
-    return disclose(Results(
+    results = Results(
         protocol_id=sub.protocol_id or PROTOCOL_ID, evaluator_version=version,
         benchmark=sub.benchmark.name, camera=sub.camera, gt_sha256=sub.gt_sha256, run=sub.run,
         splits=splits, scenes=scenes,
-    ), policy).model_dump(mode="json")
+    )
+    if hold is not None:
+        results = holdout.feedback(session, sub, results, policy.private_fraction, policy.ladder_margin)
+    return disclose(results, policy).model_dump(mode="json")
 
 
 def detail(session: Session, sub: Submission, user: User | None, settings: Settings | None = None) -> dict[str, Any]:

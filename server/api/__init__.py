@@ -3,7 +3,7 @@
 from fastapi import APIRouter
 
 from server.api import admin, auth, benchmarks, health, leaderboards, submissions, users
-from server.api import pins
+from server.api import holdout, pins
 
 api_router = APIRouter(prefix="/api/v1")
 api_router.include_router(health.router)
@@ -14,3 +14,4 @@ api_router.include_router(submissions.router)
 api_router.include_router(leaderboards.router)
 api_router.include_router(pins.router)
 api_router.include_router(admin.router)
+api_router.include_router(holdout.router)

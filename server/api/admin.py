@@ -14,7 +14,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query,
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server import accounts, audit
+from server import accounts, audit, holdout
 from server.api.auth import user_out
 from server.api.benchmarks import benchmark_out
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_settings
@@ -142,6 +142,10 @@ def patch_benchmark(
 ) -> BenchmarkOut:
     """Set how much of the per-scene results is public (``none``, ``per_scene``, ``full``)."""
     bench = benchmark_or_404(session, name)
+    options = holdout.options_of(session, bench)
+    if body.detail_level == "full" and options is not None and options.private_split:
+        raise HTTPException(422, detail=f"benchmark {bench.name!r} has a private part: level 'full' would publish "
+                                        "its scenes' per-suction outcomes (switch the private part off first)")
     if bench.detail_level != body.detail_level:
         audit.record(session, admin, "benchmark.detail_level", f"benchmark:{bench.name}",
                      old=bench.detail_level, new=body.detail_level)

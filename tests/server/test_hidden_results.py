@@ -159,11 +159,17 @@ def _routes(routes: list[Any], prefix: str = "") -> list[tuple[str, set[str]]]:
     return out
 
 
-@pytest.mark.parametrize("level", ["none", "per_scene"])
+@pytest.mark.parametrize("level", ["none", "per_scene", "per_scene+options"])
 def test_every_read_route_page_and_export_hides_the_hidden_scenes(database_url: str, tmp_path: Path, level: str) -> None:
-    settings, tokens, sid, app = probe_site(database_url, tmp_path, level, include_web=True)
+    settings, tokens, sid, app = probe_site(database_url, tmp_path, level.split("+")[0], include_web=True)
+    secret = "no secret"
     with session_scope(settings) as s:
         ids = {u.name: u.id for u in s.query(User)}
+        if level.endswith("+options"):  # the Ladder and the private part on: their secret never leaves
+            from server.holdout import set_options
+
+            row, _ = set_options(s, s.query(Benchmark).filter_by(name=BENCH).one(), ladder=True, private_split=True)
+            secret = str(row.split_secret)
     values = _path_values(sid, ids)
     fetched, uncovered = [], []
     with TestClient(app) as client:
@@ -180,7 +186,7 @@ def test_every_read_route_page_and_export_hides_the_hidden_scenes(database_url: 
                     r = client.get(url, params=query, headers=_auth(tokens, who))
                     assert r.status_code < 500, (url, query, who, r.text[:200])
                     body = r.text
-                    leaked = [m for m in (EXACT, *COUNTS, str(CURVE)) if m in body]
+                    leaked = [m for m in (EXACT, *COUNTS, str(CURVE), secret) if m in body]
                     assert not leaked, (url, query, who, leaked, body[:300])
                     fetched.append((path, r.status_code))
     assert uncovered == [], f"GET routes this test cannot fill in (add their parameters): {uncovered}"
