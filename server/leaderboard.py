@@ -241,9 +241,17 @@ def holdout_rows(session: Session, benchmark: Benchmark, camera: str, split: str
     return ranked
 
 
-def render_json(query: Query, rows: list[dict[str, Any]]) -> bytes:
+#: what the rule becomes under the hidden-set options (``server/holdout.py``)
+LADDER_RULE = ("The Ladder is on: a method's row is the submission that last raised its shown AP on all test scenes "
+               "by more than the margin, showing only that AP, rounded to the margin's precision.")
+PUBLIC_PART_RULE = "Values are on the public part of the test scenes; the final ranking is on the private part."
+
+
+def render_json(query: Query, rows: list[dict[str, Any]], options: Any = None) -> bytes:
+    rule = " ".join([LADDER_RULE if options is not None and options.ladder else RULE]
+                    + ([PUBLIC_PART_RULE] if options is not None and options.private_split else []))
     doc = {"benchmark": query.benchmark, "camera": query.camera, "split": query.split, "sort": query.sort,
-           "order": query.order, "rule": RULE, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
+           "order": query.order, "rule": rule, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
@@ -354,7 +362,7 @@ class LeaderboardCache:
         if query.format == "csv":
             body, media = render_csv(rows), "text/csv; charset=utf-8"
         else:
-            body, media = render_json(query, rows), "application/json"
+            body, media = render_json(query, rows, holdout.options_of(session, benchmark)), "application/json"
         rendered = Rendered(body, media, '"' + hashlib.sha256(body).hexdigest()[:32] + '"',
                             gzip.compress(body, compresslevel=6, mtime=0) if len(body) >= GZIP_MIN_BYTES else None)
         with self._lock:

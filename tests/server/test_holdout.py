@@ -107,7 +107,9 @@ def test_ladder_feedback_and_board(site) -> None:  # type: ignore[no-untyped-def
     assert feedback(better) == {"AP": 0.43}
     admin = client.get(f"/api/v1/submissions/{small}", headers=auth["admin"]).json()["results"]
     assert admin["splits"]["all"]["metrics"]["AP"] == pytest.approx(0.4049)  # admins see the stored values
-    rows = client.get(f"/api/v1/leaderboards/{BENCH}").json()["rows"]
+    board = client.get(f"/api/v1/leaderboards/{BENCH}").json()
+    assert board["rule"].startswith("The Ladder is on")
+    rows = board["rows"]
     assert [(r["submission_id"], r["splits"]["all"]["AP"]["value"]) for r in rows] == [(better, 0.43), (bob, 0.33)]
     assert rows[0]["splits"]["all"]["AP_0.8"]["value"] is None and rows[0]["splits"]["test_seen"]["AP"]["value"] is None
     listed = client.get("/api/v1/submissions", headers=auth["alice"]).json()["items"]
