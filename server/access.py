@@ -4,8 +4,9 @@
   it is public and not hidden. Invisible submissions answer 404 (existence is not leaked).
 - Owner: edit method metadata and public/private, cancel. Admin: everything, incl. baseline flag,
   hide, rerun.
-- Per-scene results follow the benchmark's ``detail_level`` (admins always see them); the
-  validation report is shown to the owner and admins only.
+- What a submission's results show follows the benchmark's ``detail_level`` through ONE table,
+  ``server.disclosure.LEVELS`` (admins see everything); the validation report is shown to the
+  owner and admins only.
 - Web pages, 3-D view: per-suction outcomes of hidden scenes only when the benchmark's
   ``detail_level`` is ``"full"`` (admins always). Public are ONLY the scenes the manifest lists as
   ``train`` (the official 0-99 when the folder has no manifest, :func:`train_scenes_of`); every other
@@ -24,9 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from evaluator.protocol import OFFICIAL_SPLITS
-from server.models import (
-    DETAIL_LEVELS, FULL_DETAIL, PER_SCENE_DETAIL, ApiToken, Benchmark, Submission, User, detail_at_least,
-)
+from server.models import DETAIL_LEVELS, FULL_DETAIL, ApiToken, Submission, User
 
 
 def is_owner(sub: Submission, user: User | None) -> bool:
@@ -45,12 +44,6 @@ def can_edit(sub: Submission, user: User | None) -> bool:
 
 def can_see_report(sub: Submission, user: User | None) -> bool:
     return can_edit(sub, user)
-
-
-def can_see_scenes(benchmark: Benchmark, user: User | None) -> bool:
-    if user is not None and user.is_admin:
-        return True
-    return detail_at_least(benchmark.detail_level, PER_SCENE_DETAIL)
 
 
 ADMIN_FIELDS = frozenset({"is_baseline", "hidden"})
@@ -146,6 +139,6 @@ def may_inspect_scene(benchmark: BenchmarkInfo, scene_id: int, viewer: Viewer | 
 
 __all__ = [
     "ADMIN_FIELDS", "BenchmarkInfo", "DETAIL_LEVELS", "SubmissionInfo", "Viewer", "can_edit", "can_manage_token",
-    "can_see_report", "can_see_scenes", "can_view", "is_owner", "may_inspect_scene", "may_score_hidden", "scene_split",
+    "can_see_report", "can_view", "is_owner", "may_inspect_scene", "may_score_hidden", "scene_split",
     "split_of", "TRAIN_SPLIT", "train_scenes_of",
 ]

@@ -29,12 +29,12 @@ def zip_dir(src: Path, dest: Path, splits: list[str] | None = None) -> Path:
     return dest
 
 
-def register_benchmark(settings: Settings, root: Path, name: str = "tiny") -> int:
+def register_benchmark(settings: Settings, root: Path, name: str = "tiny", allow_overlap: bool = False) -> int:
     """Register the dataset at ``root`` as a benchmark, as ``suctionboard admin add-benchmark`` does."""
     from server.benchmarks import register_benchmark as register
 
     with session_scope(settings) as s:
-        return int(register(s, name, root).id)
+        return int(register(s, name, root, allow_overlap=allow_overlap).id)
 
 
 def _get_or_create_user(s, name: str) -> User:  # type: ignore[no-untyped-def]

@@ -32,14 +32,16 @@ def test_submit_wait_json_prints_the_evaluated_ap(sqlite_url: str, redis_url: st
         sub = json.loads(out)
         assert sub["status"] == "finished"
         got = sub["results"]["splits"]["all"]["metrics"]
+        decimals = svc.settings.hidden_metric_decimals  # what the owner sees of hidden scenes: rounded values
         for name, value in reference["summary"]["splits"]["all"]["metrics"].items():
-            assert abs(got[name] - value) < 1e-12, name
+            assert got[name] == round(value, decimals), name
 
         import httpx
 
         listed = httpx.get(f"{server.url}/api/v1/submissions", headers={"Authorization": f"Bearer {token}"}).json()
         item = next(i for i in listed["items"] if i["id"] == sub["id"])
-        assert abs(item["summary"]["splits"]["all"]["metrics"]["AP"] - reference["summary"]["splits"]["all"]["metrics"]["AP"]) < 1e-12
+        assert item["summary"]["splits"]["all"]["metrics"]["AP"] == round(
+            reference["summary"]["splits"]["all"]["metrics"]["AP"], decimals)
 
         assert main(["status", *common, str(sub["id"])]) == 0
         text = capsys.readouterr().out

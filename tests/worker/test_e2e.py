@@ -45,9 +45,9 @@ def test_upload_through_the_api_two_workers_score_like_evaluate(  # type: ignore
     assert body["progress"] == {"done": len(reference["scene_ids"]), "total": len(reference["scene_ids"])}
     assert_finished_like_reference(svc.settings, sid, reference)
     assert_valid_results(body["results"])  # the worker's results, as the API serves them
-    api_all = body["results"]["splits"]["all"]["metrics"]
+    api_all = body["results"]["splits"]["all"]["metrics"]  # the owner sees the hidden scenes' metrics rounded
     for name, value in reference["summary"]["splits"]["all"]["metrics"].items():
-        assert abs(api_all[name] - value) < 1e-12, name
+        assert api_all[name] == round(value, svc.settings.hidden_metric_decimals), name
 
 
 def test_embedded_sqlalchemy_broker_over_sqlite(sqlite_url: str, service_factory, worker_factory,  # type: ignore[no-untyped-def]

@@ -171,7 +171,8 @@ def test_corrupt_archive_and_missing_dataset_file_fail_clearly(sqlite_url: str, 
 
     scene_id = load_manifest(tiny_dataset).splits[ONE_SPLIT[0]][0]
     root, victim = _dataset_missing_a_file(tiny_dataset, tmp_path / "broken-dataset", scene_id)
-    svc.benchmark_id = helpers.register_benchmark(svc.settings, root, name="broken")
+    # a damaged copy of the same data (same declared ground truth): registered knowingly
+    svc.benchmark_id = helpers.register_benchmark(svc.settings, root, name="broken", allow_overlap=True)
     bad_dataset = svc.submit(tiny_zip_of(ONE_SPLIT), splits=ONE_SPLIT)
 
     st = _terminal(svc.settings, bad_archive)
