@@ -248,6 +248,8 @@ def start_stack(tmp: Path, database_url: str, broker_url: str, tiny_dataset: Pat
         "bootstrap_samples": 20, "leaderboard_cache_seconds": 0,
         # short timeouts so slow-client cases take seconds (the memory limits stay at their defaults)
         "http_header_timeout": 2, "upload_idle_timeout": 2, "upload_rate_grace": 2, "http_keep_alive_timeout": 2,
+        # the suite's many refused (failed) uploads of one user are not probes: keep them out of the quota
+        "quota_counts_failed": False,
         **overrides,
     }
     (tmp / "var").mkdir(parents=True, exist_ok=True)

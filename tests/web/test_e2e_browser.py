@@ -43,7 +43,9 @@ def live_site(tmp_path: Path, tiny_dataset: Path, redis_url: str, worker_factory
     settings = Settings(**values)
     db.upgrade(settings.database_url)
     with db.session_scope(settings) as s:
-        register_benchmark(s, "tiny", tiny_dataset, detail_level="per_scene")
+        # level full: the page's curves, failure causes and intervals are all shown (what lower levels
+        # withhold is tests/server/test_hidden_results.py's)
+        register_benchmark(s, "tiny", tiny_dataset, detail_level="full")
         user = User(name="alice")
         s.add(user)
         s.flush()
@@ -81,7 +83,7 @@ def test_upload_through_the_form_reaches_finished_with_plots(live_site, page, ti
     assert page.locator("#plot-ap svg path.series").count() == 2
     labels = set(page.locator("#plot-fail svg rect.bar").evaluate_all("els => els.map(e => e.dataset.label)"))
     assert {"collided", "seal failed", "wrench failed", "below threshold", "success"} <= labels
-    assert page.locator("#plot-scenes svg rect.bar").count() == 3  # detail level per_scene
+    assert page.locator("#plot-scenes svg rect.bar").count() == 3  # per-scene AP (shown from per_scene on)
     ap_text = page.locator('#res-table tbody tr[data-split="all"] td').first.inner_text()
     assert float(ap_text.split()[0]) > 0
     screenshot(page, "e2e-submission-finished")
