@@ -291,12 +291,15 @@ def render_csv(rows: list[dict[str, Any]]) -> bytes:
 
 
 def stamp(session: Session, benchmark: Benchmark, camera: str) -> tuple[Any, ...]:
-    """Cheap change detector of a board: (benchmark id, count, max id, max updated_at)."""
+    """Cheap change detector of a board: (benchmark id, count, max id, max updated_at, detail level,
+    when its hidden-set options last changed: the CLI changes them from another process)."""
     row = session.execute(
         select(func.count(Submission.id), func.max(Submission.id), func.max(Submission.updated_at))
         .where(Submission.benchmark_id == benchmark.id, Submission.camera == camera)
     ).one()
-    return (benchmark.id, *row)
+    options = holdout.options_of(session, benchmark)
+    return (benchmark.id, *row, benchmark.detail_level, None if options is None else options.updated_at,
+            None if options is None else options.private_revealed_at)
 
 
 class LeaderboardCache:

@@ -176,7 +176,7 @@ def summary_of(sub: Submission, policy: Policy) -> dict[str, Any] | None:
     ``policy`` shows it, or None (not finished, or a summary stored in the layout used before ``Results``)."""
     if not sub.summary:
         return None
-    session = object_session(sub)
+    session = object_session(sub) if isinstance(sub, Submission) else None
     if not policy.admin and session is not None and holdout.options_of(session, sub.benchmark) is not None:
         # the stored summary covers every scene: under the hidden-set options it is rebuilt from the rows
         full = results_of(session, sub, policy)

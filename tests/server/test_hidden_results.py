@@ -25,12 +25,13 @@ from server.models import Benchmark, SceneResult, SplitResult, Submission, User
 from server.states import record_created, transition
 from tests.server.helpers import BENCH, SPLITS, make_settings, seed
 
-EXACT = "123456"  # digits every stored value carries beyond the third decimal
-COUNTS = ("7771", "7772")  # split / scene outcome counts
 METRIC = 0.4123456
 SCENE_METRIC = 0.2123456
 CI = [0.3123456, 0.5123456]
 CURVE = 0.6123456
+#: a stored value at full precision (0.[2-6]123456…) or an outcome count, as a number of its own (never
+#: the digits of a timestamp's microseconds or of a token)
+LEAKS = re.compile(r"(?<![\w.])0\.[2-6]123456|(?<![\w.])777[12](?![\w.])")
 
 
 def finish_probe(settings: Any, sid: int) -> None:
@@ -103,13 +104,13 @@ def test_a_probe_submission_at_every_detail_level(database_url: str, tmp_path: P
                 for scene in res["scenes"]:
                     assert (scene["failures"] is not None) == (level == "full")
                     assert scene["metrics"]["AP"] == (SCENE_METRIC if level == "full" else round(SCENE_METRIC, 3))
-            body = r.text
-            assert (EXACT in body) == (level == "full") and (COUNTS[0] in body) == (level == "full")
+            found = set(LEAKS.findall(r.text))
+            assert bool(found) == (level == "full"), found
         mine = client.get("/api/v1/submissions", headers=_auth(tokens, "alice")).json()["items"]
         summary = json.dumps(mine[0]["summary"])
-        assert (EXACT in summary) == (level == "full") and (COUNTS[0] in summary) == (level == "full")
+        assert bool(LEAKS.findall(summary)) == (level == "full")
         admin = client.get(f"/api/v1/submissions/{sid}", headers=_auth(tokens, "admin")).text
-        assert EXACT in admin and all(c in admin for c in COUNTS)  # admins see what was stored
+        assert {"0.4123456", "0.2123456", "0.6123456", "7771", "7772"} <= set(LEAKS.findall(admin))  # all stored
         board = client.get(f"/api/v1/leaderboards/{BENCH}").json()["rows"][0]["splits"]["all"]["AP"]
         assert board == ({"value": METRIC, "ci": CI} if level == "full" else {"value": round(METRIC, 3), "ci": None})
 
@@ -124,7 +125,7 @@ def test_intervals_are_rounded_and_withheld_below_the_scene_minimum(database_url
         row = client.get(f"/api/v1/leaderboards/{BENCH}").json()["rows"][0]["splits"]
         assert row["all"]["AP"]["ci"] == [0.31, 0.51] and row["test_novel"]["AP"]["ci"] is None
         csv = client.get(f"/api/v1/leaderboards/{BENCH}", params={"format": "csv"}).text
-        assert EXACT not in csv and "0.31" in csv
+        assert not LEAKS.findall(csv) and "0.31" in csv
 
 
 #: a value for every path parameter of the app's GET routes (a route with another one fails the test)
@@ -186,7 +187,7 @@ def test_every_read_route_page_and_export_hides_the_hidden_scenes(database_url: 
                     r = client.get(url, params=query, headers=_auth(tokens, who))
                     assert r.status_code < 500, (url, query, who, r.text[:200])
                     body = r.text
-                    leaked = [m for m in (EXACT, *COUNTS, str(CURVE), secret) if m in body]
+                    leaked = LEAKS.findall(body) + ([secret] if secret in body else [])
                     assert not leaked, (url, query, who, leaked, body[:300])
                     fetched.append((path, r.status_code))
     assert uncovered == [], f"GET routes this test cannot fill in (add their parameters): {uncovered}"
