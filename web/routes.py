@@ -23,6 +23,7 @@ from web.access import may_inspect_scene, split_of
 from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
 from web.ratelimit import RateLimiter
+from web.redirects import safe_next
 from server.queue import VIEW_TASK
 from server.view_cache import OutcomeKey, claim_pending, read_cached, scored_from_cache, view_cache_dir as settings_cache_dir
 from web.scene_view import ViewDataMissing, ViewRequest, build_view_payload, require_view_images
@@ -126,7 +127,8 @@ def my_submissions_page(request: Request) -> HTMLResponse:
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request) -> HTMLResponse:
-    return _page(request, "login.html", "Log in", nav="login")
+    """The log-in form; ``next`` (where to go afterwards) is rendered only when it stays on this site."""
+    return _page(request, "login.html", "Log in", nav="login", next=safe_next(request.query_params.get("next")))
 
 
 @router.get("/signup", response_class=HTMLResponse)

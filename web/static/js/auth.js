@@ -5,9 +5,17 @@
   const say = (id, msg, isError) => { const n = $(id); n.textContent = msg; n.classList.toggle("error", !!isError); };
   const retryNote = (e) => (e.status === 429 ? " (too many attempts: wait and try again)" : "");
 
+  /** Where to go after logging in: the server renders only a same-origin ``next`` (web/redirects.py)
+   *  into data-next; the browser's own URL parser checks it again, so nothing reaches location.assign
+   *  that resolves to another origin (a backslash, tab or newline folded into "//host", or "//host"). */
   function safeNext() {
-    const next = SB.param("next") || "/my-submissions";
-    return next.startsWith("/") && !next.startsWith("//") ? next : "/";
+    const form = $("login-form");
+    const raw = (form && form.dataset.next) || "/";
+    try {
+      const url = new URL(raw, location.origin);
+      if (url.origin === location.origin) return url.pathname + url.search + url.hash;
+    } catch (e) { /* unparsable: home */ }
+    return "/";
   }
 
   const loginForm = $("login-form");
