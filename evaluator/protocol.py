@@ -94,6 +94,8 @@ MAX_NPY_RATIO = 200.0
 NPY_RATIO_MIN_BYTES = 1 << 20
 #: most entries accepted in one ``.npz`` (a view file holds one array)
 MAX_NPZ_ENTRIES = 16
+#: most entries accepted in a submission archive's directory (every view of every split fits)
+MAX_ARCHIVE_MEMBERS = 300_000
 
 
 def split_of_scene(scene_id: int) -> str:

@@ -7,6 +7,7 @@ import ast
 import functools
 import io
 import math
+import os
 import struct
 import tarfile
 import zipfile
@@ -16,6 +17,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from . import protocol as P
+from . import zip_directory
 
 
 class SubmissionError(ValueError):
@@ -198,6 +200,11 @@ def _open_npz(data: bytes, name: str, limits: ArrayLimits) -> tuple[zipfile.ZipF
         raise _refuse("unreadable", name, "not a readable .npz file (no zip end-of-central-directory record)")
     if entries > limits.max_entries:
         raise _refuse("bomb", name, f".npz with {entries} entries (limit {limits.max_entries})")
+    try:  # the directory itself, bounded, before zipfile lists whatever it holds
+        zip_directory.scan(io.BytesIO(data), len(data), limits.max_entries)
+    except zip_directory.ZipDirectoryError as exc:
+        code = "bomb" if exc.too_many else "unreadable"
+        raise _refuse(code, name, f"not a readable .npz file ({exc})" if code == "unreadable" else f".npz with {exc}") from None
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
     except Exception as exc:  # noqa: BLE001 - BadZipFile, ValueError, OSError, ...
@@ -355,7 +362,18 @@ class FolderSubmission(SubmissionReader):
 
 
 class ZipSubmission(SubmissionReader):
-    def __init__(self, path: Path) -> None:
+    """A zip, listed by :func:`evaluator.zip_directory.scan` (bounded, streamed) BEFORE ``zipfile``
+    reads its directory: ``ZipFile`` keeps one ``ZipInfo`` per header it finds, however many the
+    end record claims, so a lying directory would otherwise cost memory in proportion to its size."""
+
+    def __init__(self, path: Path, max_members: int = P.MAX_ARCHIVE_MEMBERS) -> None:
+        try:
+            with open(path, "rb") as fh:
+                zip_directory.scan(fh, os.fstat(fh.fileno()).st_size, max_members)
+        except zip_directory.ZipDirectoryError as exc:
+            raise SubmissionError(f"{path.name}: zip archive refused: {exc}") from None
+        except OSError as exc:
+            raise SubmissionError(f"{path.name}: not a readable zip archive ({exc})") from exc
         try:
             self._zip = zipfile.ZipFile(path)
         except (zipfile.BadZipFile, OSError) as exc:
@@ -440,26 +458,28 @@ def archive_kind(path: str | Path) -> str | None:
 
 
 def open_submission(path: str | Path, limits: ArrayLimits | None = None, *,
-                    max_rows: int | None = None) -> SubmissionReader:
+                    max_rows: int | None = None, max_members: int = P.MAX_ARCHIVE_MEMBERS) -> SubmissionReader:
     """Open a submission folder, ``.zip``, ``.tar``, ``.tar.gz``/``.tgz`` (detected by content).
 
     Every :meth:`~SubmissionReader.load` first checks the member's headers against ``limits``
-    (default: the protocol's :class:`ArrayLimits`, with ``max_rows`` if given).
+    (default: the protocol's :class:`ArrayLimits`, with ``max_rows`` if given). A zip whose
+    directory holds more than ``max_members`` entries, or other than its end record claims, is
+    refused (:class:`SubmissionError`) before it is listed.
     """
     if limits is None:
         limits = ArrayLimits() if max_rows is None else ArrayLimits(max_rows=max_rows)
-    reader = _open(Path(path))
+    reader = _open(Path(path), max_members)
     reader.limits = limits
     return reader
 
 
-def _open(path: Path) -> SubmissionReader:
+def _open(path: Path, max_members: int) -> SubmissionReader:
     if path.is_dir():
         return FolderSubmission(path)
     if not path.is_file():
         raise SubmissionError(f"submission not found: {path}")
     if archive_kind(path) == "zip":  # by the leading bytes first (see archive_kind)
-        return ZipSubmission(path)
+        return ZipSubmission(path, max_members)
     # tarfile checks a tar (or tar.gz) in full; offline, beyond what the server accepts, it also
     # reads pre-POSIX and bz2/xz tars, and zipfile zips with a prefix
     try:
@@ -468,7 +488,7 @@ def _open(path: Path) -> SubmissionReader:
     except OSError:
         pass
     if zipfile.is_zipfile(path):  # zips with a prefix (e.g. self-extracting)
-        return ZipSubmission(path)
+        return ZipSubmission(path, max_members)
     raise SubmissionError(f"{path.name}: not a folder, zip or tar archive")
 
 

@@ -112,13 +112,14 @@ _WARN = {
 
 
 def validate_submission(source: str | Path | SubmissionReader, *, camera: str, scenes: Mapping[int, int],
-                        max_rows: int = P.DEFAULT_MAX_ROWS, manifest=None,
+                        max_rows: int = P.DEFAULT_MAX_ROWS, manifest=None, max_members: int = P.MAX_ARCHIVE_MEMBERS,
                         on_file: Callable[[int, int], None] | None = None,
                         on_rows: Callable[[int, int, np.ndarray], None] | None = None) -> ValidationReport:
     """Validate a submission for one camera against the expected ``scenes`` (scene id → views).
 
     ``manifest`` maps scenes to split folders (official ranges without one). ``on_file(done, total)``
-    reports progress. ``on_rows(scene_id, view, array)`` receives every view's array that passed
+    reports progress. ``max_members`` bounds the entries of a zip's directory (listed streamed, before
+    anything else). ``on_rows(scene_id, view, array)`` receives every view's array that passed
     its content checks, as read (the worker's view store is written from it: one pass serves the
     validator and the scorer); the array is the reader's and must not be modified. Never raises
     for bad content: every problem becomes a finding.
@@ -130,7 +131,7 @@ def validate_submission(source: str | Path | SubmissionReader, *, camera: str, s
         report.errors.append(Finding("bad_camera", f"unknown camera {camera!r}; expected one of {', '.join(P.CAMERAS)}", 1))
         return report
     try:
-        reader = source if isinstance(source, SubmissionReader) else open_submission(source)
+        reader = source if isinstance(source, SubmissionReader) else open_submission(source, max_members=max_members)
     except SubmissionError as exc:
         report.errors.append(Finding("unreadable_submission", str(exc), 1))
         return report

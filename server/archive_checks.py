@@ -6,22 +6,21 @@ unsupported/corrupt archive (400), too many members or too much uncompressed dat
 compression-ratio bomb or an oversized tar header record (413), absolute paths, ``..``
 components, symlinks, hard links, devices, duplicate members, names that are too long or hold
 control characters (422). Memory stays bounded whatever the archive declares: the zip entry count
-comes from the end-of-central-directory record before the directory is streamed, tar header
+comes from the end-of-central-directory record before the directory is streamed, and the stream
+stops at the first header past that count or the member limit (a directory holding more entries
+than its end record claims is refused, 400), tar header
 records are bounded before they are read and count against the uncompressed budget. Sizes in bytes.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import stat
-import struct
 import tarfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO
 
+from evaluator import zip_directory
 from evaluator.submission import ARCHIVE_KINDS, BoundedTarInfo, TarHeaderTooLarge, archive_kind
 
 EXAMPLES = 5  # offending member names quoted per problem
@@ -170,120 +169,38 @@ class _Collector:
         return self.info
 
 
-_EOCD = struct.Struct("<4s4H2LH")  # end of central directory
-_EOCD64_LOCATOR = struct.Struct("<4sLQL")
-_EOCD64 = struct.Struct("<4sQ2H2L4Q")
-_CENTRAL = struct.Struct("<4s4B4HL2L5H2L")  # central directory file header (46 bytes)
-_EOCD_SEARCH = 22 + 0xFFFF
-
-
-def _zip_directory(fh: BinaryIO, file_size: int) -> tuple[int, int, int]:
-    """``(entries, cd_offset, cd_size)`` from the end-of-central-directory record (zip64 included),
-    read without listing anything. ``cd_offset`` is absolute (a prefix before the zip is allowed)."""
-    tail_start = max(0, file_size - _EOCD_SEARCH)
-    fh.seek(tail_start)
-    tail = fh.read()
-    pos = tail.rfind(b"PK\x05\x06")
-    if pos < 0 or pos + _EOCD.size > len(tail):
-        raise ArchiveRejected(400, "corrupt zip archive: no end-of-central-directory record")
-    _sig, _disk, _cd_disk, _n_disk, entries, cd_size, cd_offset, _clen = _EOCD.unpack_from(tail, pos)
-    eocd_at = tail_start + pos
-    if entries == 0xFFFF or cd_size == 0xFFFFFFFF or cd_offset == 0xFFFFFFFF:
-        loc = pos - _EOCD64_LOCATOR.size
-        if loc < 0 or tail[loc:loc + 4] != b"PK\x06\x07":
-            raise ArchiveRejected(400, "corrupt zip archive: zip64 locator missing")
-        _s, _d, eocd64_offset, _t = _EOCD64_LOCATOR.unpack_from(tail, loc)
-        eocd64_at = tail_start + loc - _EOCD64.size  # where it sits (the offset may be shifted by a prefix)
-        fh.seek(max(eocd64_at, 0))
-        rec = fh.read(_EOCD64.size)
-        if len(rec) < _EOCD64.size or rec[:4] != b"PK\x06\x06":
-            raise ArchiveRejected(400, "corrupt zip archive: zip64 end-of-central-directory record missing")
-        fields = _EOCD64.unpack(rec)
-        entries, cd_size, cd_offset = fields[7], fields[8], fields[9]
-        eocd_at = eocd64_at
-    concat = eocd_at - cd_size - cd_offset  # bytes prepended to the zip (self-extracting archives)
-    return int(entries), int(cd_offset + concat), int(cd_size)
-
-
-def _zip_entries(fh: BinaryIO, count: int, offset: int, size: int) -> Iterator[tuple[str, int, int, int, bool]]:
-    """Stream the central directory: ``(name, file_size, compress_size, mode, is_dir)`` per entry."""
-    fh.seek(offset)
-    reader = io.BufferedReader(_Bounded(fh, size), 256 * 1024)  # type: ignore[arg-type]
-    for _ in range(count):
-        head = reader.read(_CENTRAL.size)
-        if len(head) < _CENTRAL.size or head[:4] != b"PK\x01\x02":
-            raise ArchiveRejected(400, "corrupt zip archive: truncated or bad central directory")
-        f = _CENTRAL.unpack(head)
-        flags, csize, usize, nlen, xlen, clen, ext_attr = f[5], f[10], f[11], f[12], f[13], f[14], f[17]
-        raw = reader.read(nlen)
-        extra = reader.read(xlen)
-        reader.read(clen)
-        if len(raw) < nlen or len(extra) < xlen:
-            raise ArchiveRejected(400, "corrupt zip archive: truncated central directory")
-        if usize == 0xFFFFFFFF or csize == 0xFFFFFFFF:
-            usize, csize = _zip64_sizes(extra, usize, csize)
-        name = raw.decode("utf-8" if flags & 0x800 else "cp437", "replace")
-        yield name, int(usize), int(csize), int(ext_attr >> 16), name.endswith("/")
-
-
-def _zip64_sizes(extra: bytes, usize: int, csize: int) -> tuple[int, int]:
-    i = 0
-    while i + 4 <= len(extra):
-        tag, ln = struct.unpack_from("<HH", extra, i)
-        if tag == 1:
-            body, j = extra[i + 4:i + 4 + ln], 0
-            if usize == 0xFFFFFFFF and j + 8 <= len(body):
-                (usize,) = struct.unpack_from("<Q", body, j)
-                j += 8
-            if csize == 0xFFFFFFFF and j + 8 <= len(body):
-                (csize,) = struct.unpack_from("<Q", body, j)
-            break
-        i += 4 + ln
-    return usize, csize
-
-
-class _Bounded(io.RawIOBase):
-    """A raw read-only view of ``size`` bytes of ``fh`` from its current position."""
-
-    def __init__(self, fh: BinaryIO, size: int) -> None:
-        self.fh, self.left = fh, size
-
-    def readable(self) -> bool:
-        return True
-
-    def readinto(self, buf) -> int:  # type: ignore[no-untyped-def]
-        n = min(len(buf), self.left)
-        if n <= 0:
-            return 0
-        data = self.fh.read(n)
-        buf[:len(data)] = data
-        self.left -= len(data)
-        return len(data)
-
-
 def _check_zip(path: Path, col: _Collector) -> None:
-    """Entry count from the end-of-central-directory record FIRST, then a streamed directory walk
-    (no ``ZipFile.infolist()``: memory stays constant whatever the number of entries)."""
+    """The end record's entry count and directory size FIRST, then a streamed walk of the
+    directory (:mod:`evaluator.zip_directory`, never ``ZipFile``): it stops at the first header
+    past the member limit or past the end record's claim, so memory stays constant whatever the
+    file holds or claims."""
     size = path.stat().st_size
     with open(path, "rb") as fh:
-        entries, offset, cd_size = _zip_directory(fh, size)
-        if entries > col.limits.max_members:
-            raise ArchiveRejected(413, f"archive has more than {col.limits.max_members} files ({entries} entries in its central directory)")
-        if offset < 0 or cd_size > size or offset + cd_size > size:
-            raise ArchiveRejected(400, "corrupt zip archive: central directory outside the file")
-        col.add_header_bytes(cd_size)
-        for name, usize, csize, mode, is_dir in _zip_entries(fh, entries, offset, cd_size):
-            if not col.check_name(name):
-                continue
-            if stat.S_ISLNK(mode):
-                col.problem("symlink(s)", name)
-                continue
-            if mode and (stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode)):
-                col.problem("device/special file(s)", name)
-                continue
-            if is_dir:
-                continue
-            col.add_file(name, usize, csize)
+        try:
+            directory = zip_directory.end_record(fh, size)
+            if directory.entries > col.limits.max_members:
+                raise ArchiveRejected(413, f"archive has more than {col.limits.max_members} files "
+                                           f"({directory.entries} entries in its central directory)")
+            directory.check_place()
+            col.add_header_bytes(directory.size)
+            for entry in zip_directory.entries(fh, directory, col.limits.max_members):
+                _check_zip_entry(col, entry)
+        except zip_directory.ZipDirectoryError as exc:
+            if exc.too_many:
+                raise ArchiveRejected(413, f"archive has {exc}") from None
+            raise ArchiveRejected(400, f"corrupt zip archive: {exc}") from None
+
+
+def _check_zip_entry(col: _Collector, entry: zip_directory.Entry) -> None:
+    name, mode = entry.name, entry.mode
+    if not col.check_name(name):
+        return
+    if stat.S_ISLNK(mode):
+        col.problem("symlink(s)", name)
+    elif mode and (stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode)):
+        col.problem("device/special file(s)", name)
+    elif not entry.is_dir:
+        col.add_file(name, entry.file_size, entry.compress_size)
 
 
 def _check_tar(path: Path, col: _Collector, mode: str) -> None:

@@ -12,6 +12,8 @@ from pathlib import Path
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from evaluator.protocol import MAX_ARCHIVE_MEMBERS
+
 GIB = 1024**3
 
 
@@ -28,7 +30,7 @@ class Settings(BaseSettings):
 
     # upload / archive limits
     max_upload_bytes: int = Field(2 * GIB, gt=0)
-    max_archive_members: int = Field(300_000, gt=0)
+    max_archive_members: int = Field(MAX_ARCHIVE_MEMBERS, gt=0)  # the server's and the worker's listing
     max_uncompressed_bytes: int = Field(8 * GIB, gt=0)
     max_compression_ratio: float = Field(200.0, gt=0)
     max_rows_per_view: int = Field(4096, gt=0)

@@ -359,6 +359,7 @@ def _run_validator(settings: Settings, job: Job) -> Any:
     try:
         report = validate_submission(job.archive, camera=job.camera, scenes=scenes,
                                      max_rows=settings.max_rows_per_view, manifest=Manifest.from_dict(job.manifest),
+                                     max_members=settings.max_archive_members,
                                      on_file=lambda _done, _total: watchdog.check(),
                                      on_rows=writer.add if writer is not None else None)
     except (Stop, *TRANSIENT_ERRORS):
@@ -533,7 +534,8 @@ def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarra
         raise
     if result is None:  # no valid store: read the archive, as the validator did
         try:
-            with open_submission(job.archive, max_rows=settings.max_rows_per_view) as reader:
+            with open_submission(job.archive, max_rows=settings.max_rows_per_view,
+                                 max_members=settings.max_archive_members) as reader:
                 def suctions(view: int) -> np.ndarray:
                     watchdog.check()
                     return reader.load(view_member(scene_id, job.camera, view, job.scenes[scene_id]))

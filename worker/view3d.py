@@ -127,7 +127,7 @@ def compute_view_outcomes(settings: Settings, key: dict[str, Any]) -> Path | Non
     if archive is not None:
         member = view_member(k.scene_id, k.camera, k.view, split)
         try:
-            with open_submission(archive, max_rows=settings.max_rows_per_view) as reader:
+            with open_submission(archive, max_rows=settings.max_rows_per_view, max_members=settings.max_archive_members) as reader:
                 rows = reader.load(member)
         except SubmissionError as exc:
             return write_cached(cache, k, note_entry(f"rows refused: {exc}"))

@@ -169,3 +169,28 @@ def zip_bomb_member(uncompressed: int) -> bytes:
                 fh.write(chunk[: min(left, len(chunk))])
                 left -= len(chunk)
     return buf.getvalue()
+
+
+def zip_directory_outnumbering_its_end_record(claimed: int, held: int, path: Path) -> Path:
+    """A zip of one empty member whose central directory holds ``held`` headers (distinct names)
+    while its end record claims ``claimed``, written to ``path`` (~58 bytes per header)."""
+    local = struct.pack("<4s5H3L2H", b"PK\x03\x04", 20, 0, 0, 0, 0, 0, 0, 0, 1, 0) + b"x"
+    central = struct.Struct("<4s4B4HL2L5H2L")
+    with open(path, "wb") as fh:
+        fh.write(local)
+        cd_size = 0
+        batch: list[bytes] = []
+        for i in range(held):
+            name = f"junk/{i:07d}".encode()
+            batch.append(central.pack(b"PK\x01\x02", 20, 3, 20, 0, 0, 0, 0, 0, 0, 0, 0, len(name), 0, 0, 0, 0,
+                                      0o100644 << 16, 0) + name)
+            if len(batch) == 10_000:
+                chunk = b"".join(batch)
+                fh.write(chunk)
+                cd_size += len(chunk)
+                batch = []
+        chunk = b"".join(batch)
+        fh.write(chunk)
+        cd_size += len(chunk)
+        fh.write(struct.pack("<4s4H2LH", b"PK\x05\x06", 0, 0, claimed, claimed, cd_size, len(local), 0))
+    return path

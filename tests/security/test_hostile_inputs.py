@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sqlalchemy import select
 
 from evaluator.protocol import OUTCOMES
 from tests.security import hostile as H
@@ -116,6 +117,35 @@ def test_zip_member_name_with_newline(case: Stack) -> None:
 def test_zip_directory_counts_come_from_the_eocd(case: Stack, zip64: bool, status: int, fragment: str) -> None:
     entries = 2_200_000 if zip64 else 65_000
     _refused(case, H.zip_claiming_entries(entries, zip64=zip64), status, fragment)
+
+
+@pytest.fixture(scope="module")
+def outnumbered_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """End record: 18 entries; central directory: 1,000,000 headers (58 MB)."""
+    return H.zip_directory_outnumbering_its_end_record(18, 1_000_000, tmp_path_factory.mktemp("zip") / "lying.zip")
+
+
+def test_zip_directory_holding_more_than_its_end_record_claims_is_refused(case: Stack, outnumbered_zip: Path) -> None:
+    _refused(case, outnumbered_zip.read_bytes(), 400, "more entries than the 18 its end record claims")
+
+
+def test_worker_refuses_a_directory_outnumbering_its_end_record(case: Stack, outnumbered_zip: Path) -> None:
+    """The worker lists the stored archive itself (as if the server had let it through): bounded,
+    and the submission fails naming the problem, instead of ``zipfile`` listing a million entries."""
+    import shutil
+
+    from server.models import Benchmark
+    from server.queue import enqueue_submission
+    from tests.worker.helpers import create_submission
+
+    archive = case.settings.archives_dir / "outnumbered.zip"
+    shutil.copyfile(outnumbered_zip, archive)
+    with case.session() as s:
+        bench_id = s.scalar(select(Benchmark.id).where(Benchmark.name == "tiny"))
+    sid = create_submission(case.settings, bench_id, archive, user="dave", splits=["test_seen"])
+    enqueue_submission(sid, 1, case.settings)
+    status, reason = case.wait_status(sid, {"failed", "finished"})
+    assert status == "failed" and "more entries than the 18 its end record claims" in (reason or ""), reason
 
 
 def test_zip_duplicate_members(case: Stack, good_members: dict[str, bytes]) -> None:
