@@ -1,8 +1,10 @@
 """Accounts: sign-up, login checks and password changes (the rules; the HTTP layer is ``api/auth.py``).
 
 Usernames are 3-64 characters of letters, digits, ``.``, ``_`` and ``-`` and are public (they name
-leaderboard rows). E-mail is stored for contact only (no verification, not unique). Passwords are
-``Settings.password_min_length``-1024 characters, hashed by ``server.passwords``.
+leaderboard rows); control characters are refused (not stripped) and names that could pass for
+the operator are reserved (:mod:`server.password_policy`). E-mail is stored for contact only (no
+verification, not unique). Passwords are normalised to NFKC, must pass
+:func:`server.password_policy.password_problem` and are hashed by ``server.passwords``.
 """
 
 from __future__ import annotations
@@ -13,13 +15,13 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server.models import User, utcnow
+from server.password_policy import has_control, normalise, password_problem, reserved_name
 from server.passwords import hash_password, needs_rehash, verify_password
 from server.security import end_sessions
 from server.settings import Settings
 
-USERNAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{2,63}$")
+USERNAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{2,63}")
 EMAIL_RE = re.compile(r"^[^@\s]{1,64}@[^@\s]+\.[^@\s]+$")
-MAX_PASSWORD = 1024
 INVALID_LOGIN = "invalid username or password"
 
 
@@ -27,10 +29,16 @@ class AccountError(ValueError):
     """A sign-up / password request that breaks a rule (the message says which)."""
 
 
-def check_username(name: str) -> str:
-    name = (name or "").strip()
-    if not USERNAME_RE.match(name):
+def check_username(name: str, *, new: bool = False) -> str:
+    """``name`` when it is a valid user name (``new``: also not a reserved one, for sign-up)."""
+    name = name or ""
+    if has_control(name):
+        raise AccountError("username must not contain control characters (newlines, tabs, NUL, ...)")
+    name = name.strip(" ")
+    if not USERNAME_RE.fullmatch(name):
         raise AccountError("username must be 3-64 characters: letters, digits, '.', '_' or '-' (starting with a letter or digit)")
+    if new and reserved_name(name):
+        raise AccountError(f"username {name!r} is reserved (it could pass for the site's operator); choose another")
     return name
 
 
@@ -42,10 +50,13 @@ def check_email(email: str) -> str:
 
 
 def check_password(password: str, settings: Settings, username: str = "") -> str:
-    if not isinstance(password, str) or not (settings.password_min_length <= len(password) <= MAX_PASSWORD):
-        raise AccountError(f"password must be {settings.password_min_length}-{MAX_PASSWORD} characters")
-    if username and password.lower() == username.lower():
-        raise AccountError("password must differ from the username")
+    """The NFKC form of ``password`` when it is acceptable as a new password, else AccountError."""
+    if not isinstance(password, str):
+        raise AccountError("password must be a string")
+    password = normalise(password)
+    problem = password_problem(password, settings.password_min_length, username)
+    if problem:
+        raise AccountError(problem)
     return password
 
 
@@ -56,9 +67,9 @@ def find_user(session: Session, name: str) -> User | None:
 
 def sign_up(session: Session, name: str, email: str, password: str, settings: Settings) -> User:
     """Create an account (active at once unless ``settings.signup_requires_approval``)."""
-    name = check_username(name)
+    name = check_username(name, new=True)
     email = check_email(email)
-    check_password(password, settings, name)
+    password = check_password(password, settings, name)
     if find_user(session, name) is not None:
         raise AccountError(f"username {name!r} is taken")
     user = User(name=name, email=email, password_hash=hash_password(password, settings), is_admin=False,
@@ -69,19 +80,28 @@ def sign_up(session: Session, name: str, email: str, password: str, settings: Se
 
 
 def check_login(session: Session, name: str, password: str, settings: Settings) -> User | None:
-    """The user when ``name``/``password`` match, else None (same work for unknown names)."""
+    """The user when ``name``/``password`` match, else None (same work for unknown names).
+
+    The password is compared in NFKC. Hashes stored before passwords were normalised hold the form
+    as typed: when that differs from NFKC it is tried second, and on success the hash is replaced
+    by the NFKC one (so either form logs in from then on)."""
     user = find_user(session, name)
-    if not verify_password(user.password_hash if user is not None else None, password or "", settings):
+    typed = password or ""
+    canonical = normalise(typed)
+    stored = user.password_hash if user is not None else None
+    ok = verify_password(stored, canonical, settings)
+    legacy = not ok and canonical != typed and stored is not None and verify_password(stored, typed, settings)
+    if not (ok or legacy):
         return None
     assert user is not None and user.password_hash is not None
-    if needs_rehash(user.password_hash, settings):
-        user.password_hash = hash_password(password, settings)
+    if legacy or needs_rehash(user.password_hash, settings):
+        user.password_hash = hash_password(canonical, settings)
     return user
 
 
 def set_password(session: Session, user: User, password: str, settings: Settings) -> int:
     """Store a new password and end all of ``user``'s sessions; returns how many sessions ended."""
-    check_password(password, settings, user.name)
+    password = check_password(password, settings, user.name)
     user.password_hash = hash_password(password, settings)
     user.password_changed_at = utcnow()
     return end_sessions(session, user)

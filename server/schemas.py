@@ -94,6 +94,11 @@ class PasswordChangeIn(BaseModel):
 
     current_password: str = Field(max_length=1024)
     new_password: str = Field(max_length=1024)
+    revoke_tokens: bool = Field(False, description="also revoke every API token of mine (e.g. after a leak)")
+
+
+class PasswordChangeOut(SessionOut):
+    tokens_revoked: int = Field(0, description="API tokens revoked by this change (``revoke_tokens``)")
 
 
 class TokenCreateIn(BaseModel):
@@ -136,6 +141,7 @@ class PasswordResetOut(BaseModel):
     user: AccountOut
     password: str | None = Field(None, description="the generated password (only when none was given)")
     sessions_ended: int
+    tokens_revoked: int = Field(0, description="the user's API tokens revoked by the reset (all of them)")
 
 
 class UserList(BaseModel):

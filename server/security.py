@@ -129,6 +129,15 @@ def end_sessions(session: Session, user: User, keep: WebSession | None = None) -
     return n
 
 
+def revoke_tokens(session: Session, user: User) -> int:
+    """Revoke every live API token of ``user``; returns how many (flushed, not committed)."""
+    rows = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked.is_(False))).all()
+    for row in rows:
+        row.revoked = True
+    session.flush()
+    return len(rows)
+
+
 def set_session_cookie(response: Response, value: str, settings: Settings) -> None:
     response.set_cookie(SESSION_COOKIE, value, max_age=settings.session_lifetime_seconds, path="/",
                         httponly=True, samesite="lax", secure=settings.cookie_secure)

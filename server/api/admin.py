@@ -32,7 +32,7 @@ from server.schemas import (
     PasswordResetOut,
     UserList,
 )
-from server.security import end_sessions, get_session, require_admin
+from server.security import end_sessions, get_session, require_admin, revoke_tokens
 from server.settings import Settings
 
 router = APIRouter(prefix="/admin", tags=["admin"])
@@ -75,11 +75,14 @@ def patch_user(
     session: Session = Depends(get_session),
 ) -> AccountOut:
     """Approve (``is_approved``), disable / re-enable (``is_disabled``: ends its sessions, its tokens stop
-    working), grant or withdraw admin rights (``is_admin``). Admins cannot disable or demote themselves."""
+    working), grant or withdraw admin rights (``is_admin``). Admins cannot disable, un-approve or demote
+    themselves (409)."""
     user = _user_or_404(session, user_id)
     changes = {k: v for k, v in body.model_dump(exclude_unset=True).items() if v is not None}
-    if user.id == admin.id and (changes.get("is_disabled") is True or changes.get("is_admin") is False):
-        raise HTTPException(409, detail="you cannot disable or demote your own account")
+    if user.id == admin.id and (changes.get("is_disabled") is True or changes.get("is_admin") is False
+                                or changes.get("is_approved") is False):
+        # the last admin would lock everyone out of the console
+        raise HTTPException(409, detail="you cannot disable, un-approve or demote your own account")
     actions = {"is_approved": ("user.approve", "user.unapprove"), "is_disabled": ("user.disable", "user.enable"),
                "is_admin": ("user.make_admin", "user.remove_admin")}
     for key, value in changes.items():
@@ -98,7 +101,8 @@ def reset_password(
     body: PasswordResetIn, user_id: int = UserId, admin: User = Depends(require_admin),
     settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
 ) -> PasswordResetOut:
-    """Set a user's password (a random one when none is given, returned once); ends its sessions."""
+    """Set a user's password (a random one when none is given, returned once); ends its sessions and
+    revokes its API tokens (a reset means the account may be in the wrong hands)."""
     user = _user_or_404(session, user_id)
     generated = None if body.password else secrets.token_urlsafe(12)
     try:
@@ -106,9 +110,11 @@ def reset_password(
     except accounts.AccountError as exc:
         session.rollback()
         raise HTTPException(422, detail=str(exc)) from None
-    audit.record(session, admin, "user.reset_password", f"user:{user.id}", name=user.name, generated=generated is not None)
+    revoked = revoke_tokens(session, user)
+    audit.record(session, admin, "user.reset_password", f"user:{user.id}", name=user.name, generated=generated is not None,
+                 tokens_revoked=revoked)
     session.commit()
-    return PasswordResetOut(user=user_out(user), password=generated, sessions_ended=ended)
+    return PasswordResetOut(user=user_out(user), password=generated, sessions_ended=ended, tokens_revoked=revoked)
 
 
 @router.post("/benchmarks", status_code=201, response_model=BenchmarkOut, responses=errors(401, 403, 409, 422))

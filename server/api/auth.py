@@ -15,7 +15,7 @@ from server import accounts
 from server.api.deps import errors, get_app_settings
 from server.models import User
 from server.ratelimit import RateLimiter
-from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
+from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, PasswordChangeOut, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
     SESSION_COOKIE,
     Auth,
@@ -25,6 +25,7 @@ from server.security import (
     new_csrf_cookie,
     optional_auth,
     require_user,
+    revoke_tokens,
     set_session_cookie,
     start_session,
 )
@@ -124,12 +125,18 @@ def login(
 
 @router.post("/logout", status_code=204, responses=errors(403))
 def logout(
-    auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
+    request: Request, auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
     session: Session = Depends(get_session),
 ) -> Response:
-    """End this browser's session (needs its CSRF token) and drop the cookie."""
-    if auth is not None and auth.web_session is not None:
-        session.delete(auth.web_session)
+    """End this browser's session and drop the cookie. A cookie-only request needs the session's CSRF
+    token; one that also carries a valid Bearer token (which no cross-site page can add) ends the
+    cookie's session as well."""
+    row = auth.web_session if auth is not None else None
+    if row is None and auth is not None and auth.via == "token":
+        found = find_session(session, request.cookies.get(SESSION_COOKIE))
+        row = found[0] if found is not None else None
+    if row is not None:
+        session.delete(row)
         session.commit()
     response = Response(status_code=204)
     clear_session_cookie(response, settings)
@@ -145,14 +152,15 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
                       csrf_token=auth.web_session.csrf_token if auth.web_session is not None else None)
 
 
-@router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422))
+@router.post("/password", response_model=PasswordChangeOut, responses=errors(401, 403, 422))
 def change_password(
     response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
     settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
     limiter: RateLimiter = Depends(get_rate_limiter),
-) -> SessionOut:
-    """Change my password: every session of mine ends; a browser gets a fresh one. Wrong current
-    passwords count against the account's login limit."""
+) -> PasswordChangeOut:
+    """Change my password: every session of mine ends; a browser gets a fresh one. With
+    ``revoke_tokens`` every API token of mine is revoked too. Wrong current passwords count against
+    the account's login limit."""
     user = require_user(auth.user if auth is not None else None)
     name_key = f"login-name:{user.name.lower()}"
     _too_many(limiter, [(name_key, settings.login_attempts_per_account)], settings.rate_limit_window_seconds)
@@ -164,10 +172,12 @@ def change_password(
     except accounts.AccountError as exc:
         session.rollback()
         raise HTTPException(422, detail=str(exc)) from None
+    revoked = revoke_tokens(session, user) if body.revoke_tokens else 0
     csrf_token = None
     if auth is not None and auth.via == "session":
         row, secret = start_session(session, user, settings)
         set_session_cookie(response, secret, settings)
         csrf_token = row.csrf_token
     session.commit()
-    return SessionOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token)  # type: ignore[arg-type]
+    return PasswordChangeOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token,  # type: ignore[arg-type]
+                             tokens_revoked=revoked)

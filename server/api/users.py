@@ -10,7 +10,7 @@ from server import access
 from server.api.deps import errors, get_app_settings
 from server.models import ApiToken, User
 from server.schemas import TokenCreated, TokenCreateIn, TokenOut, UserOut
-from server.security import get_session, issue_token_row, require_user
+from server.security import Auth, get_session, issue_token_row, optional_auth, require_user
 from server.settings import Settings
 
 router = APIRouter(tags=["users"])
@@ -37,10 +37,16 @@ def list_tokens(user: User = Depends(require_user), session: Session = Depends(g
 
 @router.post("/me/tokens", status_code=201, response_model=TokenCreated, responses=errors(401, 403, 409, 422))
 def create_token(
-    body: TokenCreateIn, user: User = Depends(require_user), settings: Settings = Depends(get_app_settings),
+    body: TokenCreateIn, auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
     session: Session = Depends(get_session),
 ) -> TokenCreated:
-    """A new named token; the secret is in this answer only."""
+    """A new named token; the secret is in this answer only. Only a logged-in browser session can
+    create one (403 with a token): a leaked token must not be able to mint itself successors that
+    outlive its revocation. Administrators mint tokens outside HTTP with ``suctionboard admin token``."""
+    user = require_user(auth.user if auth is not None else None)
+    if auth is not None and auth.via != "session":
+        raise HTTPException(403, detail="API tokens are created from a logged-in browser session (the account page), "
+                                        "not with another token")
     live = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked.is_(False))).all()
     if len(live) >= MAX_TOKENS:
         raise HTTPException(409, detail=f"at most {MAX_TOKENS} live tokens; revoke one first")

@@ -124,8 +124,8 @@ def test_csrf_refused_without_the_token(sqlite_accounts_env: AccountsEnv) -> Non
     assert b.request("POST", f"{API}/me/tokens", csrf=False, json={"name": "x"},
                      headers={"X-CSRF-Token": other.csrf}).status_code == 403
     # token-authenticated requests need no CSRF token, even with a session cookie present
-    r = b.client.post(f"{API}/me/tokens", json={"name": "api"}, headers=env.bearer("alice"))
-    assert r.status_code == 201
+    r = b.client.delete(f"{API}/me/tokens/999999", headers=env.bearer("alice"))
+    assert r.status_code == 404
     # safe methods need none
     assert b.request("GET", f"{API}/me/tokens", csrf=False).status_code == 200
     # login without the double-submit cookie value is refused

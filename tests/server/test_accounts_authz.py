@@ -63,7 +63,8 @@ ENDPOINTS: dict[str, Endpoint] = {
     "admin-users": ("GET", lambda e: "/admin/users", lambda e: None, _admin_only(200)),
     "admin-user-patch": ("PATCH", lambda e: f"/admin/users/{e.user_id('bob')}", lambda e: {"is_approved": True},
                          _admin_only(200)),
-    "admin-user-password": ("POST", lambda e: f"/admin/users/{e.user_id('bob')}/password", lambda e: {"password": PASSWORD},
+    # dave's: a reset revokes the user's tokens, and bob's are needed for the rows after this one
+    "admin-user-password": ("POST", lambda e: f"/admin/users/{e.user_id('dave')}/password", lambda e: {"password": PASSWORD},
                             _admin_only(200)),
     "admin-benchmark-add": ("POST", lambda e: "/admin/benchmarks",
                             lambda e: {"name": f"b{secrets.token_hex(3)}", "root": _dataset(e)}, _admin_only(201)),
@@ -74,6 +75,8 @@ ENDPOINTS: dict[str, Endpoint] = {
     "logout": ("POST", lambda e: "/auth/logout", lambda e: None,
                {"anonymous": 204, "user": 204, "other": 204, "disabled": 401, "admin": 204}),
 }
+#: where a token gets another answer than a session: only a browser session mints tokens
+VIA_TOKEN = {"tokens-create": {"user": 403, "other": 403, "admin": 403}}
 
 
 def _disabled_session(env: AccountsEnv, b: Browser) -> None:
@@ -109,6 +112,8 @@ def test_account_endpoint_matrix(accounts_env: AccountsEnv, via: str) -> None:
             b, headers = _client_for(env, who, via)
             # a disabled user's session is dead: the request is anonymous (a bad token is a 401)
             want = expected["anonymous" if (via, who) == ("session", "disabled") else who]
+            if via == "token":
+                want = VIA_TOKEN.get(name, {}).get(who, want)
             r = b.request(method, API + path(env), headers=headers, json=body(env))
             if r.status_code != want:
                 mismatches.append(f"{name} as {who} via {via}: {r.status_code} != {want} ({r.text[:100]})")

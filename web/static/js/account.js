@@ -38,11 +38,14 @@
   $("password-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     try {
-      const s = await call("/auth/password", { method: "POST", json: { current_password: $("pw-current").value, new_password: $("pw-new").value } });
+      const s = await call("/auth/password", { method: "POST", json: { current_password: $("pw-current").value,
+        new_password: $("pw-new").value, revoke_tokens: $("pw-revoke-tokens").checked } });
       const m = document.querySelector('meta[name="csrf-token"]');
       if (m && s.csrf_token) m.content = s.csrf_token;  // the new session's token
       ev.target.reset();
-      say("pw-result", "Password changed; other sessions were logged out.");
+      say("pw-result", "Password changed; other sessions were logged out." +
+        (s.tokens_revoked ? ` ${s.tokens_revoked} API token(s) revoked.` : ""));
+      if (s.tokens_revoked) await load();
     } catch (e) { say("pw-result", e.message, true); }
   });
   load();
