@@ -1,4 +1,5 @@
-"""The FastAPI application: ``create_app(settings)`` (API under /api/v1, docs at /docs, web pages)."""
+"""The FastAPI application: ``create_app(settings)`` (API under /api/v1, docs at /docs, web pages;
+security headers on every response: ``server.headers``)."""
 
 from __future__ import annotations
 
@@ -7,13 +8,14 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse
 from sqlalchemy.exc import OperationalError, TimeoutError as PoolTimeout
 from sqlalchemy.orm import sessionmaker
 
 from evaluator import __version__ as evaluator_version
 from server.api import api_router
 from server.db import get_engine
+from server.headers import SecurityHeaders, swagger_page
 from server.leaderboard import LeaderboardCache
 from server.queue import make_enqueuer
 from server.settings import Settings, get_settings
@@ -51,9 +53,16 @@ def create_app(settings: Settings | None = None, *, include_web: bool = True) ->
         title="SuctionBoard",
         version=evaluator_version,
         description="Evaluation server and leaderboards of the SuctionNet-1Billion suction benchmark.",
-        docs_url="/docs",
+        docs_url=None,  # served below, with its own Content-Security-Policy
+        redoc_url=None,  # ReDoc needs inline styles and web fonts from elsewhere: /docs is the one API page
         openapi_url="/openapi.json",
     )
+    app.add_middleware(SecurityHeaders)
+
+    @app.get("/docs", include_in_schema=False)
+    async def _docs() -> HTMLResponse:
+        return swagger_page(app.openapi_url or "/openapi.json", f"{app.title} - Swagger UI")
+
     app.state.settings = settings
     app.state.sessionmaker = sessionmaker(bind=get_engine(settings), expire_on_commit=False)
     app.state.enqueuer = make_enqueuer(settings)

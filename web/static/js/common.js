@@ -59,6 +59,7 @@ var SB = (() => {
       else if (k === "text") node.textContent = v;
       else if (k.startsWith("on") && typeof v === "function") node.addEventListener(k.slice(2), v);
       else if (k === "dataset") Object.assign(node.dataset, v);
+      else if (k === "style") node.style.cssText = v;  // CSSOM, not a style attribute: allowed by the CSP
       else node.setAttribute(k, v === true ? "" : v);
     }
     for (const c of children.flat()) {
