@@ -1,6 +1,8 @@
 """THE start-up bootstrap: migrate the database, make sure the admin account exists (and mint it a
 token), register a benchmark folder unless it already is. Idempotent: a second run changes nothing
-but the new token.
+but the token: the admin's start-up token (named :data:`STARTUP_TOKEN_NAME`) is REPLACED, the
+previous one revoked, so restarts do not pile up live 365-day admin tokens. Every change is in the
+audit log (actor ``cli``).
 
 Used by ``suctionboard admin bootstrap`` (``server/cli.py``), which ``suctionboard up``
 (``suctionboard/launcher.py``) runs before the services start, and by the demo set-up
@@ -19,6 +21,8 @@ from server.models import DEFAULT_DETAIL_LEVEL, Benchmark, User
 from server.settings import Settings
 
 ADMIN_NAME = "admin"
+#: the name of the admin token each start-up mints (and of the one it revokes)
+STARTUP_TOKEN_NAME = "start-up"
 
 
 @dataclass
@@ -65,9 +69,8 @@ def bootstrap(settings: Settings, *, admin: str | None = ADMIN_NAME, token: bool
     """Migrate (unless ``migrate=False``), ensure the admin account ``admin`` (None: skip) with a new
     token when ``token``, and register ``benchmark`` from ``root`` unless it exists. One transaction
     after the migration; raises ``server.benchmarks.BenchmarkError`` for an unreadable dataset."""
-    from server import db
+    from server import audit, db
     from server.db import session_scope
-    from server.security import issue_token
 
     if benchmark is not None and root is None:
         raise ValueError("a benchmark to register needs its dataset root")
@@ -79,8 +82,32 @@ def bootstrap(settings: Settings, *, admin: str | None = ADMIN_NAME, token: bool
             user, out.admin_created = ensure_user(s, admin, admin=True)
             if not user.is_admin:
                 raise ValueError(f"user {admin!r} exists but is not an administrator")
+            if out.admin_created:
+                audit.record_cli(s, "user.create", f"user:{user.id}", name=user.name, admin=True)
             if token:
-                out.token = issue_token(s, user, settings)
+                out.token = replace_startup_token(s, user, settings)
         if benchmark is not None:
-            _bench, out.benchmark_created = ensure_benchmark(s, benchmark, root, detail_level)  # type: ignore[arg-type]
+            bench, out.benchmark_created = ensure_benchmark(s, benchmark, root, detail_level)  # type: ignore[arg-type]
+            if out.benchmark_created:
+                audit.record_cli(s, "benchmark.register", f"benchmark:{bench.name}", root=bench.root,
+                                 detail_level=bench.detail_level)
     return out
+
+
+def replace_startup_token(session: Session, user: User, settings: Settings) -> str:
+    """Revoke ``user``'s live start-up tokens and mint a new one (audited); returns its plaintext.
+    (Tokens are stored hashed, so the previous one cannot be handed out again.)"""
+    from sqlalchemy import select
+
+    from server import audit
+    from server.models import ApiToken
+    from server.security import issue_token_row
+
+    old = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.name == STARTUP_TOKEN_NAME,
+                                                 ApiToken.revoked.is_(False))).all()
+    for row in old:
+        row.revoked = True
+    row, token = issue_token_row(session, user, settings, STARTUP_TOKEN_NAME)
+    audit.record_cli(session, "token.replace", f"user:{user.id}", name=user.name, token_name=STARTUP_TOKEN_NAME,
+                     token_prefix=row.prefix, revoked=[r.prefix for r in old])
+    return token

@@ -40,8 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--build-index", action="store_true",
                     help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
-    bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (new token on the last line), "
-                                            "register a benchmark unless it is; safe to repeat")
+    bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (its start-up token replaced: the "
+                                            "new one on the last line), register a benchmark unless it is; safe to repeat")
     bs.add_argument("--admin", default="admin", metavar="NAME", help="the administrator account (default: admin)")
     bs.add_argument("--no-token", action="store_true", help="do not mint a token")
     bs.add_argument("--benchmark", default=None, metavar="NAME", help="register this benchmark (with --root)")
@@ -79,9 +79,10 @@ def _safe_url(url: str) -> str:
 
 
 def _create_user(args: argparse.Namespace) -> int:
+    from server import audit
     from server.bootstrap import ensure_user
     from server.db import session_scope
-    from server.security import issue_token
+    from server.security import issue_token_row
     from server.settings import get_settings
 
     settings = get_settings()
@@ -89,7 +90,9 @@ def _create_user(args: argparse.Namespace) -> int:
         user, created = ensure_user(s, args.name, admin=bool(args.admin))
         if not created:
             return _err(f"user {args.name!r} already exists (use 'admin token {args.name}' for a new token)")
-        token = issue_token(s, user, settings)
+        row, token = issue_token_row(s, user, settings)
+        audit.record_cli(s, "user.create", f"user:{user.id}", name=user.name, admin=bool(args.admin))
+        audit.record_cli(s, "token.create", f"user:{user.id}", name=user.name, token_prefix=row.prefix)
     print(f"created {'admin' if args.admin else 'user'} {args.name!r}; API token (shown once):")
     print(token)
     return 0
@@ -98,9 +101,10 @@ def _create_user(args: argparse.Namespace) -> int:
 def _token(args: argparse.Namespace) -> int:
     from sqlalchemy import select
 
+    from server import audit
     from server.db import session_scope
     from server.models import User
-    from server.security import issue_token
+    from server.security import issue_token_row
     from server.settings import get_settings
 
     settings = get_settings()
@@ -108,7 +112,8 @@ def _token(args: argparse.Namespace) -> int:
         user = s.scalar(select(User).where(User.name == args.name))
         if user is None:
             return _err(f"no user {args.name!r}")
-        token = issue_token(s, user, settings)
+        row, token = issue_token_row(s, user, settings)
+        audit.record_cli(s, "token.create", f"user:{user.id}", name=user.name, token_prefix=row.prefix)
     print(f"new API token for {args.name!r} (shown once):")
     print(token)
     return 0
@@ -118,7 +123,7 @@ def _set_password(args: argparse.Namespace) -> int:
     """So the first admin (created here, token-only) can log in to the web console."""
     import getpass
 
-    from server import accounts
+    from server import accounts, audit
     from server.db import session_scope
     from server.settings import get_settings
 
@@ -129,7 +134,8 @@ def _set_password(args: argparse.Namespace) -> int:
             user = accounts.find_user(s, args.name)
             if user is None:
                 return _err(f"no user {args.name!r}")
-            accounts.set_password(s, user, password, settings)
+            ended = accounts.set_password(s, user, password, settings)
+            audit.record_cli(s, "user.set_password", f"user:{user.id}", name=user.name, sessions_ended=ended)
     except accounts.AccountError as exc:
         return _err(str(exc))
     print(f"password of {args.name!r} set")
@@ -137,6 +143,7 @@ def _set_password(args: argparse.Namespace) -> int:
 
 
 def _add_benchmark(args: argparse.Namespace) -> int:
+    from server import audit
     from server.benchmarks import BenchmarkError, register_benchmark
     from server.db import session_scope
     from server.settings import get_settings
@@ -144,6 +151,8 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     try:
         with session_scope(get_settings()) as s:
             bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update)
+            audit.record_cli(s, "benchmark.update" if args.update else "benchmark.register", f"benchmark:{bench.name}",
+                             root=bench.root, detail_level=bench.detail_level)
             summary = (f"benchmark {bench.name!r}: cameras {', '.join(bench.cameras)}; "
                        + ", ".join(f"{k} {len(v)} scenes" for k, v in bench.splits.items())
                        + f"; {bench.views_per_scene} views/scene; gt {bench.gt_sha256}")

@@ -77,8 +77,8 @@ def test_serve_is_registered() -> None:
 
 def test_bootstrap_is_the_one_idempotent_start(cli_env: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``admin bootstrap`` (what ``suctionboard up`` runs) on an EMPTY database: migrates, creates the
-    admin once, mints a working token per run, registers the benchmark once; the seeding's call
-    (no admin, benchmark only) is then a no-op."""
+    admin once, mints a working token per run (replacing the previous run's), registers the
+    benchmark once; the seeding's call (no admin, benchmark only) is then a no-op."""
     from fastapi.testclient import TestClient
     from sqlalchemy import func, select
 
@@ -101,9 +101,9 @@ def test_bootstrap_is_the_one_idempotent_start(cli_env: str, tmp_path: Path, cap
         assert s.scalar(select(func.count(User.id))) == 1
         assert s.scalar(select(func.count(Benchmark.id))) == 1
     client = TestClient(create_app(get_settings(), include_web=False))
-    for token in (first[-1], second[-1]):
-        me = client.get("/api/v1/me", headers={"Authorization": f"Bearer {token}"}).json()
-        assert me["name"] == "admin" and me["is_admin"] is True
+    me = client.get("/api/v1/me", headers={"Authorization": f"Bearer {second[-1]}"}).json()
+    assert me["name"] == "admin" and me["is_admin"] is True
+    assert client.get("/api/v1/me", headers={"Authorization": f"Bearer {first[-1]}"}).status_code == 401  # replaced
     assert main(["admin", "bootstrap", "--benchmark", "t2"]) == 1  # --root missing
     assert main(["admin", "bootstrap", "--benchmark", "t2", "--root", str(tmp_path / "missing")]) == 1
 
