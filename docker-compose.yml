@@ -10,6 +10,11 @@ x-suctionboard-env: &sb-env
   SUCTIONBOARD_BROKER_URL: redis://redis:6379/0
   SUCTIONBOARD_DATA_DIR: /data
   SUCTIONBOARD_STORAGE_DIR: /data/archives
+  # a deployment is served over https (a TLS-terminating proxy in front): cookies always Secure
+  SUCTIONBOARD_COOKIE_SECURE: "true"
+  # the proxy's address or network, so per-address limits see the real clients (X-Forwarded-For);
+  # empty: forwarded headers are ignored and every client counts as the proxy's address
+  SUCTIONBOARD_TRUSTED_PROXIES: ""
 
 services:
   postgres:

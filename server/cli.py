@@ -203,5 +203,5 @@ def _serve(args: argparse.Namespace) -> int:
     if swept:
         print(f"removed {swept} stale partial upload(s) from {settings.incoming_dir}", file=sys.stderr)
     uvicorn.run("server.main:app_factory", factory=True, host=args.host, port=args.port, workers=args.workers,
-                log_level="info", proxy_headers=False, **uvicorn_options(settings))
+                log_level="info", **uvicorn_options(settings))
     return 0

@@ -2,7 +2,7 @@
 dependencies.
 
 Clients send ``Authorization: Bearer <token>``; browsers send the ``sb_session`` cookie (HttpOnly,
-SameSite=Lax, ``Secure`` when ``Settings.cookie_secure``). A token is valid when it exists, is not
+SameSite=Lax, ``Secure`` when ``Settings.cookie_secure`` or the request came over https). A token is valid when it exists, is not
 revoked, has not expired and its owner is active; ``last_used_at`` is refreshed at most once a
 minute. A session is valid until ``expires_at`` (``Settings.session_lifetime_seconds`` after login)
 and is deleted at logout, password change and when its owner is disabled.
@@ -85,6 +85,21 @@ def authenticate(session: Session, token: str) -> User | None:
     return user
 
 
+def client_address(request: Request) -> str:
+    """THE client address for per-address limits (log-in, sign-up, the 3-D view). It is the peer of
+    the connection, or, when ``Settings.trusted_proxies`` is set and the peer is one of them, the
+    address the proxy forwarded (``suctionboard serve`` runs uvicorn with ``proxy_headers`` and
+    ``forwarded_allow_ips``, which rewrites the request's client before the app sees it). Forwarded
+    headers from anyone else are ignored."""
+    return request.client.host if request.client else "unknown"
+
+
+def cookie_secure(request: Request, settings: Settings) -> bool:
+    """Whether cookies get the ``Secure`` flag: always with ``Settings.cookie_secure``, and whenever
+    the request came over https (directly, or as a trusted proxy's ``X-Forwarded-Proto`` says)."""
+    return bool(settings.cookie_secure) or request.url.scheme == "https"
+
+
 # ----------------------------------------------------------------------------- sessions
 def start_session(session: Session, user: User, settings: Settings) -> tuple[WebSession, str]:
     """A new session for ``user`` (always a fresh random id: no fixation); returns (row, cookie value)."""
@@ -138,20 +153,23 @@ def revoke_tokens(session: Session, user: User) -> int:
     return len(rows)
 
 
-def set_session_cookie(response: Response, value: str, settings: Settings) -> None:
+def set_session_cookie(response: Response, value: str, settings: Settings, request: Request | None = None) -> None:
+    secure = cookie_secure(request, settings) if request is not None else settings.cookie_secure
     response.set_cookie(SESSION_COOKIE, value, max_age=settings.session_lifetime_seconds, path="/",
-                        httponly=True, samesite="lax", secure=settings.cookie_secure)
+                        httponly=True, samesite="lax", secure=secure)
 
 
-def clear_session_cookie(response: Response, settings: Settings) -> None:
-    response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="lax", secure=settings.cookie_secure)
+def clear_session_cookie(response: Response, settings: Settings, request: Request | None = None) -> None:
+    secure = cookie_secure(request, settings) if request is not None else settings.cookie_secure
+    response.delete_cookie(SESSION_COOKIE, path="/", httponly=True, samesite="lax", secure=secure)
 
 
-def new_csrf_cookie(response: Response, settings: Settings) -> str:
+def new_csrf_cookie(response: Response, settings: Settings, request: Request | None = None) -> str:
     """Set a fresh pre-session CSRF cookie; returns its value (to be echoed in ``X-CSRF-Token``)."""
     value = secrets.token_urlsafe(32)
+    secure = cookie_secure(request, settings) if request is not None else settings.cookie_secure
     response.set_cookie(CSRF_COOKIE, value, max_age=settings.session_lifetime_seconds, path="/",
-                        httponly=True, samesite="lax", secure=settings.cookie_secure)
+                        httponly=True, samesite="lax", secure=secure)
     return value
 
 

@@ -90,12 +90,18 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):  # type: ignore[misc]
 
 
 def uvicorn_options(settings: Settings) -> dict[str, Any]:
-    """Keyword arguments of ``uvicorn.run`` for ``settings`` (timeouts, limits, protocol)."""
+    """Keyword arguments of ``uvicorn.run`` for ``settings`` (timeouts, limits, protocol, proxies).
+
+    Forwarded headers are believed only from ``settings.trusted_proxies`` (none by default: uvicorn's
+    own default would trust 127.0.0.1, so any local process could pick its address)."""
+    proxies = settings.trusted_proxies
     return {
         "timeout_keep_alive": int(settings.http_keep_alive_timeout),
         "limit_concurrency": int(settings.http_limit_concurrency),
         "http": "server.serving:GuardedHttpToolsProtocol",
         "h11_max_incomplete_event_size": MAX_HEADER_BYTES,
+        "proxy_headers": bool(proxies),
+        "forwarded_allow_ips": proxies or None,
     }
 
 

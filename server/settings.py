@@ -9,7 +9,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from evaluator.protocol import MAX_ARCHIVE_MEMBERS
@@ -80,7 +80,12 @@ class Settings(BaseSettings):
     password_hash_parallelism: int = Field(1, ge=1)  # argon2id lanes
     password_hash_concurrency: int = Field(2, ge=1)  # hashes computed at once (others wait)
     session_lifetime_seconds: int = Field(7 * 24 * 3600, gt=0)  # absolute lifetime of a login
-    cookie_secure: bool = False  # set the Secure flag on cookies (True behind HTTPS)
+    cookie_secure: bool = False  # always set the Secure flag on cookies (it is set anyway on https requests)
+    # reverse proxies whose X-Forwarded-For / X-Forwarded-Proto are believed: comma-separated
+    # addresses or CIDR networks ("10.0.0.2,172.16.0.0/12"); "" (default) believes nobody, so the
+    # per-address limits count the connection's peer. Used by `suctionboard serve` (uvicorn's
+    # proxy_headers + forwarded_allow_ips); the app reads addresses via server.security.client_address
+    trusted_proxies: str = ""
     # attempts per rate_limit_window_seconds; over the limit -> 429 with Retry-After
     rate_limit_window_seconds: int = Field(300, gt=0)
     login_attempts_per_account: int = Field(5, ge=1)  # failed logins per account name
@@ -102,6 +107,21 @@ class Settings(BaseSettings):
 
     # leaderboard cache
     leaderboard_cache_seconds: float = Field(1.0, ge=0)  # max staleness for worker-written results
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _check_proxies(cls, value: str) -> str:
+        import ipaddress
+
+        items = [v.strip() for v in value.split(",") if v.strip()]
+        for item in items:
+            if item == "*":
+                raise ValueError("trusted_proxies: '*' would believe forwarded addresses from anyone; list the proxies")
+            try:
+                ipaddress.ip_network(item, strict=False)
+            except ValueError:
+                raise ValueError(f"trusted_proxies: {item!r} is not an IP address or CIDR network") from None
+        return ",".join(items)
 
     @model_validator(mode="after")
     def _derive_paths(self) -> "Settings":

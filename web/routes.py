@@ -243,8 +243,9 @@ def _rate_limit(request: Request, viewer: Any) -> None:
     if viewer is not None:
         key, limit = f"user:{viewer.user_id}", int(_setting(request, "view3d_user_per_minute", 120))
     else:
-        host = request.client.host if request.client is not None else "unknown"
-        key, limit = f"ip:{host}", int(_setting(request, "view3d_anonymous_per_minute", 30))
+        from server.security import client_address
+
+        key, limit = f"ip:{client_address(request)}", int(_setting(request, "view3d_anonymous_per_minute", 30))
     limiter = getattr(request.app.state, "view3d_limiter", None)
     if limiter is None:
         limiter = request.app.state.view3d_limiter = RateLimiter()

@@ -21,6 +21,7 @@ from server.security import (
     Auth,
     check_presession_csrf,
     clear_session_cookie,
+    client_address,
     find_session,
     new_csrf_cookie,
     optional_auth,
@@ -50,8 +51,8 @@ def get_rate_limiter(request: Request) -> RateLimiter:
 
 
 def client_ip(request: Request) -> str:
-    """The peer address (proxy headers are not trusted: run uvicorn with ``--proxy-headers`` behind one)."""
-    return request.client.host if request.client else "unknown"
+    """The client address of the limits: :func:`server.security.client_address` (trusted proxies)."""
+    return client_address(request)
 
 
 def _too_many(limiter: RateLimiter, keys: list[tuple[str, int]], window: int) -> None:
@@ -62,9 +63,9 @@ def _too_many(limiter: RateLimiter, keys: list[tuple[str, int]], window: int) ->
 
 
 @router.get("/csrf", response_model=CsrfOut)
-def csrf(response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
+def csrf(request: Request, response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
     """Set the pre-session CSRF cookie; send the returned value as ``X-CSRF-Token`` to login / sign-up."""
-    return CsrfOut(csrf_token=new_csrf_cookie(response, settings))
+    return CsrfOut(csrf_token=new_csrf_cookie(response, settings, request))
 
 
 @router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429))
@@ -118,8 +119,8 @@ def login(
         session.delete(old[0])
     row, secret = start_session(session, user, settings)
     session.commit()
-    set_session_cookie(response, secret, settings)
-    new_csrf_cookie(response, settings)  # rotate the pre-session token too
+    set_session_cookie(response, secret, settings, request)
+    new_csrf_cookie(response, settings, request)  # rotate the pre-session token too
     return SessionOut(user=user_out(user), via="session", csrf_token=row.csrf_token)
 
 
@@ -139,7 +140,7 @@ def logout(
         session.delete(row)
         session.commit()
     response = Response(status_code=204)
-    clear_session_cookie(response, settings)
+    clear_session_cookie(response, settings, request)
     return response
 
 
@@ -154,7 +155,7 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
 
 @router.post("/password", response_model=PasswordChangeOut, responses=errors(401, 403, 422))
 def change_password(
-    response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
+    request: Request, response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
     settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
     limiter: RateLimiter = Depends(get_rate_limiter),
 ) -> PasswordChangeOut:
@@ -176,7 +177,7 @@ def change_password(
     csrf_token = None
     if auth is not None and auth.via == "session":
         row, secret = start_session(session, user, settings)
-        set_session_cookie(response, secret, settings)
+        set_session_cookie(response, secret, settings, request)
         csrf_token = row.csrf_token
     session.commit()
     return PasswordChangeOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token,  # type: ignore[arg-type]
