@@ -84,6 +84,25 @@ def page(browser):  # type: ignore[no-untyped-def]
     assert not errors, f"JavaScript errors on the page: {errors}"
 
 
+def wait_until(pg, expression: str, timeout: float = 30_000) -> None:  # type: ignore[no-untyped-def]
+    """Wait until the JavaScript ``expression`` is truthy on page ``pg`` (milliseconds).
+
+    Instead of ``page.wait_for_function``: Playwright polls that with ``eval`` inside the page,
+    which the site's Content-Security-Policy (no ``'unsafe-eval'``, ``server/headers.py``) refuses;
+    ``page.evaluate`` goes through the DevTools protocol, which the policy does not govern."""
+    deadline = time.monotonic() + timeout / 1000
+    while True:
+        try:
+            if pg.evaluate(expression):
+                return
+        except Exception as exc:  # noqa: BLE001 - the element may not exist yet
+            if "Target" in str(exc) and "closed" in str(exc):
+                raise
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout} ms waiting for: {expression}")
+        time.sleep(0.05)
+
+
 def screenshot(pg, name: str, full_page: bool = True) -> Path:  # type: ignore[no-untyped-def]
     """Save ``test-output/screenshots/<name>.png``."""
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)

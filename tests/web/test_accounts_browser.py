@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from tests.fixtures.services import service_env
-from tests.web.conftest import LAPTOP, ServerThread, screenshot
+from tests.web.conftest import LAPTOP, ServerThread, screenshot, wait_until
 from tests.web.test_e2e_browser import FINISH_TIMEOUT_MS, zip_tree
 
 pytestmark = [pytest.mark.browser]
@@ -82,7 +82,7 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             page.fill("#login-name", "carol")
             page.fill("#login-password", "carol's long password")
             page.click("#login-submit")
-            page.wait_for_function("document.getElementById('login-result').textContent.includes('approval')")
+            wait_until(page, "document.getElementById('login-result').textContent.includes('approval')")
             # 2. the admin approves in the console
             _login(admin, server.url, "root", ADMIN_PASSWORD)
             admin.goto(f"{server.url}/admin")
@@ -126,7 +126,7 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             page.click("#edit-card summary")  # PATCH with the session
             page.fill("#ed-description", "edited in the browser")
             page.click("#ed-save")
-            page.wait_for_function("document.getElementById('ed-result').textContent === 'Saved.'")
+            wait_until(page, "document.getElementById('ed-result').textContent === 'Saved.'")
             page.goto(f"{server.url}/my-submissions")
             page.locator(f'#mine tbody tr[data-submission="{sid}"][data-status="finished"]').wait_for()
             page.goto(f"{server.url}/leaderboard/tiny")
@@ -147,7 +147,7 @@ def test_signup_approval_token_upload_result_logout(tmp_path: Path, tiny_dataset
             cli_row.wait_for(timeout=15_000)
             assert "Carol CLI" in cli_row.inner_text()
             page.goto(f"{server.url}/account")
-            page.wait_for_function("document.querySelector('#tokens tbody tr .last-used')?.textContent.includes('UTC')")
+            wait_until(page, "document.querySelector('#tokens tbody tr .last-used')?.textContent.includes('UTC')")
             # 6. log out: the session is gone
             page.click("#logout")
             page.wait_for_selector("#nav-login")

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from tests.fixtures.services import service_env
-from tests.web.conftest import ServerThread, screenshot
+from tests.web.conftest import ServerThread, screenshot, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.e2e]
 FINISH_TIMEOUT_MS = 150_000
@@ -93,12 +93,12 @@ def test_upload_through_the_form_reaches_finished_with_plots(live_site, page, ti
     assert row.locator('td[data-metric="AP"]').inner_text().split()[0] == ap_text.split()[0]
     assert row.locator('td[data-metric="AP"] .ci').count() == 1
     page.click('button.sort[data-sort="AP_0.8"]')
-    page.wait_for_function("document.querySelector('th[data-col=\"AP_0.8\"]').getAttribute('aria-sort') === 'descending'")
+    wait_until(page, "document.querySelector('th[data-col=\"AP_0.8\"]').getAttribute('aria-sort') === 'descending'")
     page.click('#lb-cameras button[data-camera="kinect"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('kinect')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('kinect')")
     assert page.locator("#leaderboard tbody tr[data-submission]").count() == 0
     page.click('#lb-cameras button[data-camera="realsense"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('realsense')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('realsense')")
     csv = page.request.get(live_site.url + page.locator("#lb-csv").get_attribute("href"))
     assert csv.ok and "Normal-STD (e2e)" in csv.text() and "AP" in csv.text().splitlines()[0]
     screenshot(page, "e2e-leaderboard")
@@ -108,7 +108,7 @@ def test_upload_through_the_form_reaches_finished_with_plots(live_site, page, ti
     ap_cell = page.locator(f'#mine tbody tr[data-submission="{sid}"] td.col-ap').inner_text()
     assert re.fullmatch(r"\d+\.\d\d", ap_cell), ap_cell  # the API's list summary (one Results model)
     page.goto(f"{live_site.url}/view3d?benchmark=tiny&scene=0&camera=realsense&view=0")
-    page.wait_for_function("Number(document.getElementById('v3-canvas').dataset.suctions || 0) > 0", timeout=30_000)
+    wait_until(page, "Number(document.getElementById('v3-canvas').dataset.suctions || 0) > 0", timeout=30_000)
     assert page.locator("#v3-legend").inner_text().count("\n") >= 4  # outcome legend
     n = int(page.locator("#v3-canvas").get_attribute("data-suctions"))
     page.click("#v3-table-box summary")

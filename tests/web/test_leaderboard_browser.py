@@ -14,7 +14,7 @@ from evaluator.protocol import PAPER_METRICS, THRESHOLDS
 from server.leaderboard import RULE
 from tests.server.helpers import BENCH, make_settings, seed
 from tests.server.leaderboard_helpers import add
-from tests.web.conftest import ServerThread, screenshot
+from tests.web.conftest import ServerThread, screenshot, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -48,8 +48,8 @@ def rows_shown(page) -> list[tuple[str, int]]:  # type: ignore[no-untyped-def]
 
 def sort_by(page, column: str, direction: str) -> None:  # type: ignore[no-untyped-def]
     page.click(f'button.sort[data-sort="{column}"]')
-    page.wait_for_function(f"document.querySelector('button.sort[data-sort=\"{column}\"]').closest('th')"
-                           f".getAttribute('aria-sort') === '{direction}'")
+    wait_until(page, f"document.querySelector('button.sort[data-sort=\"{column}\"]').closest('th')"
+                      f".getAttribute('aria-sort') === '{direction}'")
 
 
 def test_the_page_states_the_rule_ranks_ties_and_never_swaps_on_resort(board_site, page) -> None:  # type: ignore[no-untyped-def]
@@ -73,7 +73,7 @@ def test_the_page_states_the_rule_ranks_ties_and_never_swaps_on_resort(board_sit
     sort_by(page, "method_name", "ascending")
     assert [sid for _, sid in rows_shown(page)] == [A, C, D]
     page.click('#lb-splits button[data-split="test_novel"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('test_novel')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('test_novel')")
     assert {sid for _, sid in rows_shown(page)} == {A, C, D}
     assert page.locator(".pin-mark").count() == 0
 
@@ -113,7 +113,7 @@ def test_the_owner_pins_from_the_submission_page(board_site, browser) -> None:  
         page.wait_for_selector("#pin-card:not([hidden])")
         assert page.locator("#sub-pin").inner_text() == "Pin to leaderboard"
         page.click("#sub-pin")
-        page.wait_for_function("document.getElementById('pin-result').textContent === 'Pinned.'")
+        wait_until(page, "document.getElementById('pin-result').textContent === 'Pinned.'")
         assert page.locator("#sub-pin").inner_text() == "Unpin from the leaderboard"
         screenshot(page, "submission-pinned")
         page.goto(f"{board_site.url}/leaderboard/{BENCH}")
@@ -123,7 +123,7 @@ def test_the_owner_pins_from_the_submission_page(board_site, browser) -> None:  
         page.wait_for_selector("#pin-card:not([hidden])")
         assert page.locator("#sub-pin").inner_text() == "Unpin from the leaderboard"
         page.click("#sub-pin")
-        page.wait_for_function("document.getElementById('pin-result').textContent === 'Unpinned.'")
+        wait_until(page, "document.getElementById('pin-result').textContent === 'Unpinned.'")
         r = httpx.get(f"{board_site.url}/api/v1/leaderboards/{BENCH}")
         assert [row["submission_id"] for row in r.json()["rows"]][0] == A
         assert errors == []

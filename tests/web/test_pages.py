@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from evaluator import protocol as P
-from tests.web.conftest import PHONE, ServerThread, screenshot
+from tests.web.conftest import PHONE, ServerThread, screenshot, wait_until
 from tests.web.fake_api import BENCHMARK, TOKEN, FakeApi, StaticLookup, build_app, write_view_images
 from web.access import BenchmarkInfo
 
@@ -58,19 +58,19 @@ def test_leaderboard_sorts_switches_camera_and_split(site, page) -> None:  # typ
     # sort ascending by clicking the same header, with the keyboard
     page.locator('button.sort[data-sort="AP"]').focus()
     page.keyboard.press("Enter")
-    page.wait_for_function("document.querySelector('th[data-col=\"AP\"]').getAttribute('aria-sort') === 'ascending'")
+    wait_until(page, "document.querySelector('th[data-col=\"AP\"]').getAttribute('aria-sort') === 'ascending'")
     assert method_order(page) == ["RandomSuction", "Normal-STD", "DeepSuction"]
     assert "order=asc" in page.url and "sort=AP" in page.url
     # another column: descending first
     page.click('button.sort[data-sort="AP_top1_0.8"]')  # the server sorts: aria-sort follows the rows shown
-    page.wait_for_function("document.querySelector('th[data-col=\"AP_top1_0.8\"]').getAttribute('aria-sort') === 'descending'")
+    wait_until(page, "document.querySelector('th[data-col=\"AP_top1_0.8\"]').getAttribute('aria-sort') === 'descending'")
     vals = metric_values(page, "AP_top1_0.8")
     assert vals == sorted(vals, reverse=True)
     assert page.locator('th[data-col="AP"]').get_attribute("aria-sort") is None
 
     # camera switch
     page.click('#lb-cameras button[data-camera="kinect"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('kinect')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('kinect')")
     assert sorted(method_order(page)) == ["KinectNet", "Normal-STD"]
     assert page.locator('#lb-cameras button[data-camera="kinect"]').get_attribute("aria-pressed") == "true"
     csv_href = page.locator("#lb-csv").get_attribute("href")
@@ -80,16 +80,16 @@ def test_leaderboard_sorts_switches_camera_and_split(site, page) -> None:  # typ
 
     # split tabs: values change to the novel split's, arrow keys move between tabs
     page.click('#lb-cameras button[data-camera="realsense"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('realsense')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('realsense')")
     page.click('button.sort[data-sort="AP"]')
-    page.wait_for_function("document.querySelector('th[data-col=\"AP\"]').getAttribute('aria-sort') === 'descending'")
+    wait_until(page, "document.querySelector('th[data-col=\"AP\"]').getAttribute('aria-sort') === 'descending'")
     all_ap = metric_values(page, "AP")
     page.click('#lb-splits button[data-split="test_novel"]')
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('test_novel')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('test_novel')")
     novel_ap = metric_values(page, "AP")
     assert len(novel_ap) == 3 and all(n < a for n, a in zip(novel_ap, all_ap))
     page.keyboard.press("ArrowLeft")
-    page.wait_for_function("document.querySelector('#lb-status').textContent.includes('test_similar')")
+    wait_until(page, "document.querySelector('#lb-status').textContent.includes('test_similar')")
     assert page.locator('#lb-splits button[data-split="test_similar"]').get_attribute("aria-selected") == "true"
     screenshot(page, "leaderboard-similar")
 
@@ -208,12 +208,12 @@ def test_upload_form_progress_and_follow(site, page, tmp_path: Path) -> None:  #
     assert "bob" not in page.locator("#mine").inner_text()
     screenshot(page, "my-submissions")
     page.click("#token-clear")
-    page.wait_for_function("document.querySelector('#mine-status').textContent.includes('Paste your API token')")
+    wait_until(page, "document.querySelector('#mine-status').textContent.includes('Paste your API token')")
 
 
 def test_view3d_renders_rotates_and_respects_detail_level(site, page) -> None:  # type: ignore[no-untyped-def]
     page.goto(f"{site.url}/view3d?benchmark={BENCHMARK}&scene=0&camera=realsense&view=0")
-    page.wait_for_function("Number(document.getElementById('v3-canvas').dataset.points || 0) > 1000")
+    wait_until(page, "Number(document.getElementById('v3-canvas').dataset.points || 0) > 1000")
     assert "(train)" in page.locator("#v3-status").inner_text()
     canvas = page.locator("#v3-canvas")
     canvas.focus()
@@ -234,7 +234,7 @@ def test_view3d_renders_rotates_and_respects_detail_level(site, page) -> None:  
     # a hidden test scene on a per_scene benchmark is refused
     page.fill("#v3-scene", "100")
     page.click("#v3-form button[type=submit]")
-    page.wait_for_function("document.getElementById('v3-status').classList.contains('error')")
+    wait_until(page, "document.getElementById('v3-status').classList.contains('error')")
     assert "hidden test scene" in page.locator("#v3-status").inner_text()
 
 

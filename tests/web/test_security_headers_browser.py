@@ -12,7 +12,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from tests.web.conftest import LAPTOP, ServerThread
+from tests.web.conftest import LAPTOP, ServerThread, wait_until
 from tests.web.test_accounts_browser import ADMIN_PASSWORD, _login, _site
 
 pytestmark = [pytest.mark.browser]
@@ -150,7 +150,7 @@ def test_docs_page_runs_under_its_policy(site, browser) -> None:  # type: ignore
     try:
         page = ctx.new_page()
         page.goto(site.url + "/docs")
-        page.wait_for_function("document.querySelector('#swagger-ui').textContent.includes('swagger started')")
+        wait_until(page, "document.querySelector('#swagger-ui').textContent.includes('swagger started')")
         assert page.evaluate("window.__csp") == []
     finally:
         ctx.close()

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from server.setup_status import read_status, status_path, write_status
-from tests.web.conftest import ServerThread, screenshot
+from tests.web.conftest import ServerThread, screenshot, wait_until
 
 pytestmark = [pytest.mark.browser]
 
@@ -61,8 +61,8 @@ def test_banner_follows_the_setup_and_disappears_when_done(site, page) -> None: 
     screenshot(page, "setup-banner")
 
     write_status(site.data_dir, "evaluating", "", 4, 6, benchmark="suctionboard-synth-mini")
-    page.wait_for_function("document.querySelector('#setup-banner .setup-text').textContent.includes('4/6')",
-                           timeout=10_000)
+    wait_until(page, "document.querySelector('#setup-banner .setup-text').textContent.includes('4/6')",
+                timeout=10_000)
     assert "Evaluating the baseline entries" in banner.inner_text()
 
     write_status(site.data_dir, "done", "6 baseline entries evaluated", benchmark="suctionboard-synth-mini")
