@@ -90,7 +90,8 @@ def check_login(session: Session, name: str, password: str, settings: Settings) 
     canonical = normalise(typed)
     stored = user.password_hash if user is not None else None
     ok = verify_password(stored, canonical, settings)
-    legacy = not ok and canonical != typed and stored is not None and verify_password(stored, typed, settings)
+    # unknown names take the second (dummy) verification too: no timing gap tells names apart
+    legacy = not ok and canonical != typed and verify_password(stored, typed, settings)
     if not (ok or legacy):
         return None
     assert user is not None and user.password_hash is not None

@@ -4,13 +4,13 @@ Browsers parse a URL more loosely than it looks: tab, CR and LF are removed anyw
 trailing C0 controls and spaces are dropped, and a backslash counts as a slash in http(s) URLs, so
 ``/\\evil.example/`` and ``/<TAB>/evil.example/`` both mean ``//evil.example/`` (another host).
 :func:`safe_next` applies those rules first and accepts only a path on this origin (one leading
-slash, no scheme, no host); anything else becomes ``/``. ``static/js/auth.js`` checks again with
+slash, no scheme, no host, no dot or empty path segment); anything else becomes ``/``. ``static/js/auth.js`` checks again with
 the browser's own parser (``new URL(next, location.origin).origin``) before it navigates.
 """
 
 from __future__ import annotations
 
-from urllib.parse import urlsplit
+from urllib.parse import unquote, urlsplit
 
 #: where a log-in goes when no ``next`` is given
 DEFAULT_NEXT = "/my-submissions"
@@ -37,5 +37,9 @@ def safe_next(raw: str | None, default: str = DEFAULT_NEXT) -> str:
     except ValueError:
         return FALLBACK
     if parts.scheme or parts.netloc:
+        return FALLBACK
+    # dot segments ("/.//host", "/%2e//host") resolve to "//host" in the browser: a page of this
+    # site never needs them, nor an empty segment
+    if "//" in parts.path or any(unquote(seg) in (".", "..") for seg in parts.path.split("/")):
         return FALLBACK
     return value

@@ -27,6 +27,8 @@ PAYLOADS = [
     f"/%0A/{EVIL}/",  # "/<LF>/evil.example/": newlines likewise
     f"//{EVIL}/",  # scheme-relative
     f"http://{EVIL}/",  # absolute
+    f"/.//{EVIL}/",  # a dot segment: the path resolves to "//evil.example/"
+    f"/%2e//{EVIL}/",  # the same, percent-encoded
 ]
 
 
@@ -70,14 +72,15 @@ def _log_in_with_next(browser, base: str, next_query: str, rendered: str | None 
 
 
 @pytest.mark.parametrize("payload", PAYLOADS, ids=["backslash", "tab", "backslash-slash", "newline",
-                                                    "scheme-relative", "absolute"])
+                                                    "scheme-relative", "absolute", "dot-segment", "encoded-dot"])
 def test_next_to_another_origin_lands_on_the_home_page(site, browser, payload: str) -> None:  # type: ignore[no-untyped-def]
     url = urlsplit(_log_in_with_next(browser, site.url, payload))
     assert (url.hostname, url.port, url.path) == ("127.0.0.1", site.port, "/"), (payload, url.geturl())
 
 
 @pytest.mark.parametrize("rendered", ["/\\evil.example/", "/\t/evil.example/", "/\n/evil.example/", "//evil.example/",
-                                      "http://evil.example/", "javascript:alert(1)"])
+                                      "http://evil.example/", "javascript:alert(1)", "/.//evil.example/",
+                                      "/%2e//evil.example/"])
 def test_the_script_checks_next_again(site, browser, rendered: str) -> None:  # type: ignore[no-untyped-def]
     """Were the page to carry an unsafe ``next``, the script itself still stays on the site."""
     url = urlsplit(_log_in_with_next(browser, site.url, "/", rendered=rendered))

@@ -13,7 +13,9 @@
     const raw = (form && form.dataset.next) || "/";
     try {
       const url = new URL(raw, location.origin);
-      if (url.origin === location.origin) return url.pathname + url.search + url.hash;
+      // the absolute URL, never its path alone: "/.//host" resolves to the path "//host", which as
+      // a link would be another host; such paths are no page of this site either
+      if (url.origin === location.origin && !url.pathname.startsWith("//")) return url.href;
     } catch (e) { /* unparsable: home */ }
     return "/";
   }
