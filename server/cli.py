@@ -50,10 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     bo.add_argument("--private-split", choices=("on", "off"),
                     help="public feedback on the public part only; the final ranking on the secret private part")
     bo.add_argument("--reveal-private", action="store_true", help="make the private ranking public (cannot be undone)")
-    bo.add_argument("--actor", default=None, metavar="ADMIN", help="the admin account the audit log names")
     bo.set_defaults(func=_benchmark_options)
-    bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (new token on the last line), "
-                                            "register a benchmark unless it is; safe to repeat")
+    bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (its start-up token replaced: the "
+                                            "new one on the last line), register a benchmark unless it is; safe to repeat")
     bs.add_argument("--admin", default="admin", metavar="NAME", help="the administrator account (default: admin)")
     bs.add_argument("--no-token", action="store_true", help="do not mint a token")
     bs.add_argument("--benchmark", default=None, metavar="NAME", help="register this benchmark (with --root)")
@@ -91,9 +90,10 @@ def _safe_url(url: str) -> str:
 
 
 def _create_user(args: argparse.Namespace) -> int:
+    from server import audit
     from server.bootstrap import ensure_user
     from server.db import session_scope
-    from server.security import issue_token
+    from server.security import issue_token_row
     from server.settings import get_settings
 
     settings = get_settings()
@@ -101,7 +101,9 @@ def _create_user(args: argparse.Namespace) -> int:
         user, created = ensure_user(s, args.name, admin=bool(args.admin))
         if not created:
             return _err(f"user {args.name!r} already exists (use 'admin token {args.name}' for a new token)")
-        token = issue_token(s, user, settings)
+        row, token = issue_token_row(s, user, settings)
+        audit.record_cli(s, "user.create", f"user:{user.id}", name=user.name, admin=bool(args.admin))
+        audit.record_cli(s, "token.create", f"user:{user.id}", name=user.name, token_prefix=row.prefix)
     print(f"created {'admin' if args.admin else 'user'} {args.name!r}; API token (shown once):")
     print(token)
     return 0
@@ -110,9 +112,10 @@ def _create_user(args: argparse.Namespace) -> int:
 def _token(args: argparse.Namespace) -> int:
     from sqlalchemy import select
 
+    from server import audit
     from server.db import session_scope
     from server.models import User
-    from server.security import issue_token
+    from server.security import issue_token_row
     from server.settings import get_settings
 
     settings = get_settings()
@@ -120,7 +123,8 @@ def _token(args: argparse.Namespace) -> int:
         user = s.scalar(select(User).where(User.name == args.name))
         if user is None:
             return _err(f"no user {args.name!r}")
-        token = issue_token(s, user, settings)
+        row, token = issue_token_row(s, user, settings)
+        audit.record_cli(s, "token.create", f"user:{user.id}", name=user.name, token_prefix=row.prefix)
     print(f"new API token for {args.name!r} (shown once):")
     print(token)
     return 0
@@ -130,7 +134,7 @@ def _set_password(args: argparse.Namespace) -> int:
     """So the first admin (created here, token-only) can log in to the web console."""
     import getpass
 
-    from server import accounts
+    from server import accounts, audit
     from server.db import session_scope
     from server.settings import get_settings
 
@@ -141,7 +145,8 @@ def _set_password(args: argparse.Namespace) -> int:
             user = accounts.find_user(s, args.name)
             if user is None:
                 return _err(f"no user {args.name!r}")
-            accounts.set_password(s, user, password, settings)
+            ended = accounts.set_password(s, user, password, settings)
+            audit.record_cli(s, "user.set_password", f"user:{user.id}", name=user.name, sessions_ended=ended)
     except accounts.AccountError as exc:
         return _err(str(exc))
     print(f"password of {args.name!r} set")
@@ -149,6 +154,7 @@ def _set_password(args: argparse.Namespace) -> int:
 
 
 def _add_benchmark(args: argparse.Namespace) -> int:
+    from server import audit
     from server.benchmarks import BenchmarkError, register_benchmark
     from server.db import session_scope
     from server.settings import get_settings
@@ -158,6 +164,9 @@ def _add_benchmark(args: argparse.Namespace) -> int:
         with session_scope(get_settings()) as s:
             bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update,
                                        allow_overlap=args.allow_hidden_overlap, warnings=warnings)
+            audit.record_cli(s, "benchmark.update" if args.update else "benchmark.register", f"benchmark:{bench.name}",
+                             root=bench.root, detail_level=bench.detail_level,
+                             **({"hidden_overlaps": warnings} if warnings else {}))
             summary = (f"benchmark {bench.name!r}: cameras {', '.join(bench.cameras)}; "
                        + ", ".join(f"{k} {len(v)} scenes" for k, v in bench.splits.items())
                        + f"; {bench.views_per_scene} views/scene; gt {bench.gt_sha256}")
@@ -176,12 +185,12 @@ def _add_benchmark(args: argparse.Namespace) -> int:
 
 
 def _benchmark_options(args: argparse.Namespace) -> int:
-    """Set / show the options as the admin API does (same checks, same audit entries)."""
+    """Set / show the options as the admin API does (same checks; audited with the actor 'cli')."""
     from sqlalchemy import select
 
     from server import audit, holdout
     from server.db import session_scope
-    from server.models import FULL_DETAIL, Benchmark, User, utcnow
+    from server.models import FULL_DETAIL, Benchmark, utcnow
     from server.settings import get_settings
 
     settings = get_settings()
@@ -189,27 +198,20 @@ def _benchmark_options(args: argparse.Namespace) -> int:
         bench = s.scalar(select(Benchmark).where(Benchmark.name == args.name))
         if bench is None:
             return _err(f"no benchmark {args.name!r}")
-        changing = args.ladder is not None or args.private_split is not None or args.reveal_private
-        actor = None
-        if changing:
-            q = select(User).where(User.is_admin.is_(True))
-            actor = s.scalar(q.where(User.name == args.actor) if args.actor else q.order_by(User.id).limit(1))
-            if actor is None:
-                return _err("no admin account to record the change under (--actor NAME)")
         if args.private_split == "on" and bench.detail_level == FULL_DETAIL:
             return _err(f"benchmark {bench.name!r} is at detail level 'full': a private part needs a lower level")
         _, changed = holdout.set_options(
             s, bench, ladder=None if args.ladder is None else args.ladder == "on",
             private_split=None if args.private_split is None else args.private_split == "on")
-        if changed and actor is not None:
-            audit.record(s, actor, "benchmark.options", f"benchmark:{bench.name}", changes=changed)
+        if changed:
+            audit.record_cli(s, "benchmark.options", f"benchmark:{bench.name}", changes=changed)
         row = holdout.options_of(s, bench)
         if args.reveal_private:
             if row is None or not row.private_split:
                 return _err(f"benchmark {bench.name!r} has no private part")
-            if row.private_revealed_at is None and actor is not None:
+            if row.private_revealed_at is None:
                 row.private_revealed_at = utcnow()
-                audit.record(s, actor, "benchmark.reveal_private", f"benchmark:{bench.name}")
+                audit.record_cli(s, "benchmark.reveal_private", f"benchmark:{bench.name}")
         private = holdout.private_scenes(bench, row, settings.private_fraction)
         print(f"benchmark {bench.name!r}: ladder {'on' if row and row.ladder else 'off'} "
               f"(margin {settings.ladder_margin:g}); private part {'on' if row and row.private_split else 'off'} "
@@ -253,5 +255,5 @@ def _serve(args: argparse.Namespace) -> int:
     if swept:
         print(f"removed {swept} stale partial upload(s) from {settings.incoming_dir}", file=sys.stderr)
     uvicorn.run("server.main:app_factory", factory=True, host=args.host, port=args.port, workers=args.workers,
-                log_level="info", proxy_headers=False, **uvicorn_options(settings))
+                log_level="info", **uvicorn_options(settings))
     return 0

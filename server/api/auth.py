@@ -15,16 +15,18 @@ from server import accounts
 from server.api.deps import errors, get_app_settings
 from server.models import User
 from server.ratelimit import RateLimiter
-from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
+from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, PasswordChangeOut, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
     SESSION_COOKIE,
     Auth,
     check_presession_csrf,
     clear_session_cookie,
+    client_address,
     find_session,
     new_csrf_cookie,
     optional_auth,
     require_user,
+    revoke_tokens,
     set_session_cookie,
     start_session,
 )
@@ -49,8 +51,8 @@ def get_rate_limiter(request: Request) -> RateLimiter:
 
 
 def client_ip(request: Request) -> str:
-    """The peer address (proxy headers are not trusted: run uvicorn with ``--proxy-headers`` behind one)."""
-    return request.client.host if request.client else "unknown"
+    """The client address of the limits: :func:`server.security.client_address` (trusted proxies)."""
+    return client_address(request)
 
 
 def _too_many(limiter: RateLimiter, keys: list[tuple[str, int]], window: int) -> None:
@@ -61,9 +63,9 @@ def _too_many(limiter: RateLimiter, keys: list[tuple[str, int]], window: int) ->
 
 
 @router.get("/csrf", response_model=CsrfOut)
-def csrf(response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
+def csrf(request: Request, response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
     """Set the pre-session CSRF cookie; send the returned value as ``X-CSRF-Token`` to login / sign-up."""
-    return CsrfOut(csrf_token=new_csrf_cookie(response, settings))
+    return CsrfOut(csrf_token=new_csrf_cookie(response, settings, request))
 
 
 @router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429))
@@ -117,22 +119,28 @@ def login(
         session.delete(old[0])
     row, secret = start_session(session, user, settings)
     session.commit()
-    set_session_cookie(response, secret, settings)
-    new_csrf_cookie(response, settings)  # rotate the pre-session token too
+    set_session_cookie(response, secret, settings, request)
+    new_csrf_cookie(response, settings, request)  # rotate the pre-session token too
     return SessionOut(user=user_out(user), via="session", csrf_token=row.csrf_token)
 
 
 @router.post("/logout", status_code=204, responses=errors(403))
 def logout(
-    auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
+    request: Request, auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
     session: Session = Depends(get_session),
 ) -> Response:
-    """End this browser's session (needs its CSRF token) and drop the cookie."""
-    if auth is not None and auth.web_session is not None:
-        session.delete(auth.web_session)
+    """End this browser's session and drop the cookie. A cookie-only request needs the session's CSRF
+    token; one that also carries a valid Bearer token (which no cross-site page can add) ends the
+    cookie's session as well."""
+    row = auth.web_session if auth is not None else None
+    if row is None and auth is not None and auth.via == "token":
+        found = find_session(session, request.cookies.get(SESSION_COOKIE))
+        row = found[0] if found is not None else None
+    if row is not None:
+        session.delete(row)
         session.commit()
     response = Response(status_code=204)
-    clear_session_cookie(response, settings)
+    clear_session_cookie(response, settings, request)
     return response
 
 
@@ -145,14 +153,15 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
                       csrf_token=auth.web_session.csrf_token if auth.web_session is not None else None)
 
 
-@router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422))
+@router.post("/password", response_model=PasswordChangeOut, responses=errors(401, 403, 422))
 def change_password(
-    response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
+    request: Request, response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
     settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
     limiter: RateLimiter = Depends(get_rate_limiter),
-) -> SessionOut:
-    """Change my password: every session of mine ends; a browser gets a fresh one. Wrong current
-    passwords count against the account's login limit."""
+) -> PasswordChangeOut:
+    """Change my password: every session of mine ends; a browser gets a fresh one. With
+    ``revoke_tokens`` every API token of mine is revoked too. Wrong current passwords count against
+    the account's login limit."""
     user = require_user(auth.user if auth is not None else None)
     name_key = f"login-name:{user.name.lower()}"
     _too_many(limiter, [(name_key, settings.login_attempts_per_account)], settings.rate_limit_window_seconds)
@@ -164,10 +173,12 @@ def change_password(
     except accounts.AccountError as exc:
         session.rollback()
         raise HTTPException(422, detail=str(exc)) from None
+    revoked = revoke_tokens(session, user) if body.revoke_tokens else 0
     csrf_token = None
     if auth is not None and auth.via == "session":
         row, secret = start_session(session, user, settings)
-        set_session_cookie(response, secret, settings)
+        set_session_cookie(response, secret, settings, request)
         csrf_token = row.csrf_token
     session.commit()
-    return SessionOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token)  # type: ignore[arg-type]
+    return PasswordChangeOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token,  # type: ignore[arg-type]
+                             tokens_revoked=revoked)
