@@ -37,9 +37,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ab.add_argument("--root", required=True, help="dataset folder with benchmark.json (on this server)")
     ab.add_argument("--detail-level", default=DEFAULT_DETAIL_LEVEL, choices=DETAIL_LEVELS)
     ab.add_argument("--update", action="store_true", help="refresh an existing benchmark")
+    ab.add_argument("--allow-hidden-overlap", action="store_true",
+                    help="register even if its scenes overlap another benchmark's hidden scenes over the same data "
+                         "(prints a warning per overlap; the other benchmark's hidden scenes lose protection)")
     ab.add_argument("--build-index", action="store_true",
                     help="also build the scorer's on-disk index cache now (else the first scoring builds it)")
     ab.set_defaults(func=_add_benchmark)
+    bo = a_sub.add_parser("benchmark-options", help="show or set a benchmark's hidden-set options (docs/HIDDEN.md)")
+    bo.add_argument("name")
+    bo.add_argument("--ladder", choices=("on", "off"), help="the Ladder: a method's shown score moves only by more "
+                                                           "than the margin (SUCTIONBOARD_LADDER_MARGIN)")
+    bo.add_argument("--private-split", choices=("on", "off"),
+                    help="public feedback on the public part only; the final ranking on the secret private part")
+    bo.add_argument("--reveal-private", action="store_true", help="make the private ranking public (cannot be undone)")
+    bo.set_defaults(func=_benchmark_options)
     bs = a_sub.add_parser("bootstrap", help="migrate, ensure the admin account (its start-up token replaced: the "
                                             "new one on the last line), register a benchmark unless it is; safe to repeat")
     bs.add_argument("--admin", default="admin", metavar="NAME", help="the administrator account (default: admin)")
@@ -148,16 +159,21 @@ def _add_benchmark(args: argparse.Namespace) -> int:
     from server.db import session_scope
     from server.settings import get_settings
 
+    warnings: list[str] = []
     try:
         with session_scope(get_settings()) as s:
-            bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update)
+            bench = register_benchmark(s, args.name, args.root, args.detail_level, update=args.update,
+                                       allow_overlap=args.allow_hidden_overlap, warnings=warnings)
             audit.record_cli(s, "benchmark.update" if args.update else "benchmark.register", f"benchmark:{bench.name}",
-                             root=bench.root, detail_level=bench.detail_level)
+                             root=bench.root, detail_level=bench.detail_level,
+                             **({"hidden_overlaps": warnings} if warnings else {}))
             summary = (f"benchmark {bench.name!r}: cameras {', '.join(bench.cameras)}; "
                        + ", ".join(f"{k} {len(v)} scenes" for k, v in bench.splits.items())
                        + f"; {bench.views_per_scene} views/scene; gt {bench.gt_sha256}")
     except BenchmarkError as exc:
         return _err(str(exc))
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     print(summary)
     if args.build_index:
         from evaluator.index_cache import prebuild
@@ -165,6 +181,42 @@ def _add_benchmark(args: argparse.Namespace) -> int:
         built = prebuild(args.root)
         print(f"index cache {built['dir']}: {built['objects']} objects, {built['scenes']} scene/camera pose sets "
               f"in {built['seconds']} s" + (f"; {built['unreadable']} scene(s) unreadable" if built["unreadable"] else ""))
+    return 0
+
+
+def _benchmark_options(args: argparse.Namespace) -> int:
+    """Set / show the options as the admin API does (same checks; audited with the actor 'cli')."""
+    from sqlalchemy import select
+
+    from server import audit, holdout
+    from server.db import session_scope
+    from server.models import FULL_DETAIL, Benchmark, utcnow
+    from server.settings import get_settings
+
+    settings = get_settings()
+    with session_scope(settings) as s:
+        bench = s.scalar(select(Benchmark).where(Benchmark.name == args.name))
+        if bench is None:
+            return _err(f"no benchmark {args.name!r}")
+        if args.private_split == "on" and bench.detail_level == FULL_DETAIL:
+            return _err(f"benchmark {bench.name!r} is at detail level 'full': a private part needs a lower level")
+        _, changed = holdout.set_options(
+            s, bench, ladder=None if args.ladder is None else args.ladder == "on",
+            private_split=None if args.private_split is None else args.private_split == "on")
+        if changed:
+            audit.record_cli(s, "benchmark.options", f"benchmark:{bench.name}", changes=changed)
+        row = holdout.options_of(s, bench)
+        if args.reveal_private:
+            if row is None or not row.private_split:
+                return _err(f"benchmark {bench.name!r} has no private part")
+            if row.private_revealed_at is None:
+                row.private_revealed_at = utcnow()
+                audit.record_cli(s, "benchmark.reveal_private", f"benchmark:{bench.name}")
+        private = holdout.private_scenes(bench, row, settings.private_fraction)
+        print(f"benchmark {bench.name!r}: ladder {'on' if row and row.ladder else 'off'} "
+              f"(margin {settings.ladder_margin:g}); private part {'on' if row and row.private_split else 'off'} "
+              f"({len(private)} of {len(bench.scene_ids())} test scenes"
+              + (f", revealed {row.private_revealed_at:%Y-%m-%dT%H:%M:%SZ})" if row and row.private_revealed_at else ")"))
     return 0
 
 

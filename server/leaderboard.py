@@ -31,8 +31,10 @@ from sqlalchemy.orm import Session
 from evaluator.jsonsafe import finite_or_none
 from evaluator.protocol import METRIC_NAMES, PAPER_METRICS
 from evaluator.results import ALL_SPLIT
-from server import pins
+from server import holdout, pins
+from server.disclosure import Policy, metric_cell
 from server.models import RESULT_SPLITS, Benchmark, SplitResult, Submission, User
+from server.settings import Settings
 
 SORT_FIELDS: tuple[str, ...] = (*METRIC_NAMES, "submitted_at", "method_name")
 #: columns of every split in a row
@@ -56,12 +58,6 @@ class Rendered:
     media_type: str
     etag: str
     gzip_body: bytes | None = None  # compressed once, served to clients sending Accept-Encoding: gzip
-
-
-def _metric_cell(metrics: dict[str, float], ci: dict[str, list[float]] | None, name: str) -> dict[str, Any]:
-    interval = (ci or {}).get(name)
-    return {"value": finite_or_none(metrics.get(name)),
-            "ci": None if not interval else [finite_or_none(interval[0]), finite_or_none(interval[-1])]}
 
 
 #: the rule of a board, in one sentence (the page and the JSON state it)
@@ -149,25 +145,32 @@ def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str
     return out
 
 
-def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str) -> list[dict[str, Any]]:
+def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str,
+               policy: Policy | None = None) -> list[dict[str, Any]]:
     """Leaderboard rows (dicts, ranked) for ``benchmark``/``camera``, the rule of :data:`RULE`.
 
     Which submission a method shows is chosen once (:func:`choose_shown`), whatever ``sort``,
-    ``split`` and ``order`` are; those only order and rank the rows (:func:`order_and_rank`).
+    ``split`` and ``order`` are; those only order and rank the rows (:func:`order_and_rank`, on
+    the stored values). The cells show what the benchmark's detail level shows to everybody
+    (``policy``, :mod:`server.disclosure`: rounded values, intervals withheld for few scenes).
     """
+    policy = policy or Policy.of(benchmark.detail_level, None, None)
+    options = holdout.options_of(session, benchmark)
+    if options is not None and (options.ladder or options.private_split):
+        return holdout_rows(session, benchmark, camera, split, sort, order, policy, options)
     shown = choose_shown(session, benchmark, camera)
     if not shown:
         return []
     q = (
         select(Submission.id, User.name, Submission.method_name, Submission.paper_url, Submission.code_url,
                Submission.is_baseline, Submission.submitted_at, Submission.evaluator_version,
-               SplitResult.split, SplitResult.metrics, SplitResult.ci)
+               SplitResult.split, SplitResult.metrics, SplitResult.ci, SplitResult.n_scenes)
         .join(User, User.id == Submission.owner_id)
         .outerjoin(SplitResult, and_(SplitResult.submission_id == Submission.id, SplitResult.run == Submission.run))
         .where(Submission.id.in_(list(shown)), _eligible(benchmark, camera))  # still eligible (no race)
     )
     subs: dict[int, dict[str, Any]] = {}
-    for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci) in session.execute(q):
+    for (sid, owner, method, paper, code, baseline, submitted, ev, sp, metrics, ci, n_scenes) in session.execute(q):
         row = subs.get(sid)
         if row is None:
             row = subs[sid] = {
@@ -178,16 +181,77 @@ def build_rows(session: Session, benchmark: Benchmark, camera: str, split: str, 
             }
         if sp is not None:
             row["_raw"][sp] = metrics or {}
-            row["splits"][sp] = {name: _metric_cell(metrics or {}, ci, name) for name in COLUMNS}
+            row["splits"][sp] = {name: metric_cell(metrics or {}, ci, n_scenes, name, policy) for name in COLUMNS}
     ranked = order_and_rank(list(subs.values()), sort, split, order)
     for row in ranked:
         row.pop("_raw")
     return ranked
 
 
-def render_json(query: Query, rows: list[dict[str, Any]]) -> bytes:
+def holdout_rows(session: Session, benchmark: Benchmark, camera: str, split: str, sort: str, order: str,
+                 policy: Policy, options: Any, part: str = "public") -> list[dict[str, Any]]:
+    """The board of a benchmark with hidden-set options on (``server/holdout.py``): values on the
+    public part (``part="private"``: on the private part, for admins or once revealed; the same
+    rows, chosen on the public part); under the Ladder each method's row is the submission that
+    last moved its ladder, showing only its ladder AP on all scenes (pins do not apply)."""
+    private = holdout.private_scenes(benchmark, options, policy.private_fraction)
+    q = (select(Submission.id, Submission.owner_id, Submission.method_name, Submission.submitted_at,
+                Submission.pinned_at, User.name, Submission.paper_url, Submission.code_url, Submission.is_baseline,
+                Submission.evaluator_version)
+         .join(User, User.id == Submission.owner_id).where(_eligible(benchmark, camera))
+         .order_by(Submission.submitted_at, Submission.id))
+    subs = {row[0]: row for row in session.execute(q)}
+    scores = holdout.scores_of(session, list(subs), private)  # the public part (all scenes if none private)
+    if options.ladder:
+        by_method: dict[tuple[int, str], list[int]] = {}
+        for sid, row in subs.items():
+            by_method.setdefault(pins.method_key(row[1], row[2]), []).append(sid)
+        shown: dict[int, float | None] = {}
+        for sids in by_method.values():
+            steps = holdout.ladder(((sid, scores[sid].get(ALL_SPLIT, {}).get("metrics", {}).get("AP")) for sid in sids),
+                                   policy.ladder_margin)
+            best = steps[sids[-1]]
+            if best is not None:
+                shown[best[0]] = best[1]
+        chosen = {sid: False for sid in shown}
+    else:
+        chosen = pick_shown((sid, r[1], r[2], r[3], r[4], scores[sid].get(ALL_SPLIT, {}).get("metrics"))
+                            for sid, r in subs.items())
+    if part == "private":
+        scores = holdout.scores_of(session, list(chosen), private, part="private")
+    rows = []
+    for sid, pinned in chosen.items():
+        _, _, method, submitted, _, owner, paper, code, baseline, ev = subs[sid]
+        parts = scores.get(sid, {})
+        if options.ladder and part == "public":
+            raw = {ALL_SPLIT: {"AP": shown[sid]}}
+            cells = {sp: {name: {"value": shown[sid] if (sp, name) == (ALL_SPLIT, "AP") else None, "ci": None}
+                          for name in COLUMNS} for sp in RESULT_SPLITS}
+        else:
+            raw = {sp: p.get("metrics") or {} for sp, p in parts.items()}
+            cells = {sp: {name: metric_cell(p.get("metrics") or {}, p.get("ci"), int(p.get("n_scenes") or 0), name,
+                                            policy) for name in COLUMNS} for sp, p in parts.items()}
+        rows.append({"submission_id": sid, "method_name": method, "owner": owner, "paper_url": paper, "code_url": code,
+                     "is_baseline": bool(baseline), "pinned": pinned,
+                     "submitted_at": submitted.strftime("%Y-%m-%dT%H:%M:%SZ"), "evaluator_version": ev,
+                     "splits": cells, "_raw": raw})
+    ranked = order_and_rank(rows, sort, split, order)
+    for row in ranked:
+        row.pop("_raw")
+    return ranked
+
+
+#: what the rule becomes under the hidden-set options (``server/holdout.py``)
+LADDER_RULE = ("The Ladder is on: a method's row is the submission that last raised its shown AP on all test scenes "
+               "by more than the margin, showing only that AP, rounded to the margin's precision.")
+PUBLIC_PART_RULE = "Values are on the public part of the test scenes; the final ranking is on the private part."
+
+
+def render_json(query: Query, rows: list[dict[str, Any]], options: Any = None) -> bytes:
+    rule = " ".join([LADDER_RULE if options is not None and options.ladder else RULE]
+                    + ([PUBLIC_PART_RULE] if options is not None and options.private_split else []))
     doc = {"benchmark": query.benchmark, "camera": query.camera, "split": query.split, "sort": query.sort,
-           "order": query.order, "rule": RULE, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
+           "order": query.order, "rule": rule, "splits": list(RESULT_SPLITS), "columns": list(COLUMNS), "rows": rows}
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
@@ -227,12 +291,15 @@ def render_csv(rows: list[dict[str, Any]]) -> bytes:
 
 
 def stamp(session: Session, benchmark: Benchmark, camera: str) -> tuple[Any, ...]:
-    """Cheap change detector of a board: (benchmark id, count, max id, max updated_at)."""
+    """Cheap change detector of a board: (benchmark id, count, max id, max updated_at, detail level,
+    when its hidden-set options last changed: the CLI changes them from another process)."""
     row = session.execute(
         select(func.count(Submission.id), func.max(Submission.id), func.max(Submission.updated_at))
         .where(Submission.benchmark_id == benchmark.id, Submission.camera == camera)
     ).one()
-    return (benchmark.id, *row)
+    options = holdout.options_of(session, benchmark)
+    return (benchmark.id, *row, benchmark.detail_level, None if options is None else options.updated_at,
+            None if options is None else options.private_revealed_at)
 
 
 class LeaderboardCache:
@@ -246,7 +313,8 @@ class LeaderboardCache:
     recently used goes first). ``ttl_seconds`` stays a plain attribute, read at every lookup.
     """
 
-    def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512) -> None:
+    def __init__(self, ttl_seconds: float = 1.0, max_entries: int = 512, settings: Settings | None = None) -> None:
+        self.settings = settings  # the precision of the public cells (server.disclosure)
         self._data: LRUCache[Query, tuple[tuple[Any, ...], float, Rendered]] = LRUCache(maxsize=max_entries)
         self._aliases: LRUCache[Query, tuple[float, Rendered]] = LRUCache(maxsize=max_entries)
         self._lock = threading.Lock()
@@ -292,11 +360,12 @@ class LeaderboardCache:
                 self._data[query] = (current, now, entry[2])
             return entry[2]
         self.misses += 1
-        rows = build_rows(session, benchmark, query.camera, query.split, query.sort, query.order)
+        rows = build_rows(session, benchmark, query.camera, query.split, query.sort, query.order,
+                          Policy.of(benchmark.detail_level, None, self.settings))
         if query.format == "csv":
             body, media = render_csv(rows), "text/csv; charset=utf-8"
         else:
-            body, media = render_json(query, rows), "application/json"
+            body, media = render_json(query, rows, holdout.options_of(session, benchmark)), "application/json"
         rendered = Rendered(body, media, '"' + hashlib.sha256(body).hexdigest()[:32] + '"',
                             gzip.compress(body, compresslevel=6, mtime=0) if len(body) >= GZIP_MIN_BYTES else None)
         with self._lock:

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query,
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server import accounts, audit
+from server import accounts, audit, holdout
 from server.api.auth import user_out
 from server.api.benchmarks import benchmark_out
 from server.api.deps import benchmark_or_404, boards_changed, errors, get_app_settings
@@ -123,16 +123,19 @@ def add_benchmark(
     session: Session = Depends(get_session),
 ) -> BenchmarkOut:
     """Register (or with ``update``, refresh) a benchmark from a dataset folder on the server."""
+    overlaps: list[str] = []
     try:
-        bench = register_benchmark(session, body.name, body.root, body.detail_level, update=body.update)
+        bench = register_benchmark(session, body.name, body.root, body.detail_level, update=body.update,
+                                   allow_overlap=body.allow_overlap, warnings=overlaps)
     except BenchmarkError as exc:
         session.rollback()
-        raise HTTPException(409 if "already exists" in str(exc) else 422, detail=str(exc)) from None
+        raise HTTPException(409 if "already exists" in str(exc) or "would reveal" in str(exc) else 422,
+                            detail=str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:
         session.rollback()
         raise HTTPException(422, detail=f"cannot read the dataset at {body.root!r}: {exc}") from None
     audit.record(session, admin, "benchmark.update" if body.update else "benchmark.register", f"benchmark:{bench.name}",
-                 root=bench.root, detail_level=bench.detail_level)
+                 root=bench.root, detail_level=bench.detail_level, **({"hidden_overlaps": overlaps} if overlaps else {}))
     session.commit()
     boards_changed(request)
     return benchmark_out(bench, get_app_settings(request))
@@ -145,6 +148,10 @@ def patch_benchmark(
 ) -> BenchmarkOut:
     """Set how much of the per-scene results is public (``none``, ``per_scene``, ``full``)."""
     bench = benchmark_or_404(session, name)
+    options = holdout.options_of(session, bench)
+    if body.detail_level == "full" and options is not None and options.private_split:
+        raise HTTPException(422, detail=f"benchmark {bench.name!r} has a private part: level 'full' would publish "
+                                        "its scenes' per-suction outcomes (switch the private part off first)")
     if bench.detail_level != body.detail_level:
         audit.record(session, admin, "benchmark.detail_level", f"benchmark:{bench.name}",
                      old=bench.detail_level, new=body.detail_level)
