@@ -54,14 +54,22 @@ def find_user(session: Session, name: str) -> User | None:
     return session.scalar(select(User).where(func.lower(User.name) == (name or "").strip().lower()))
 
 
-def sign_up(session: Session, name: str, email: str, password: str, settings: Settings) -> User:
-    """Create an account (active at once unless ``settings.signup_requires_approval``)."""
+def check_sign_up(session: Session, name: str, email: str, password: str, settings: Settings) -> None:
+    """The sign-up rules that need no hash (raise :class:`AccountError`): checked before hashing."""
     name = check_username(name)
-    email = check_email(email)
+    check_email(email)
     check_password(password, settings, name)
     if find_user(session, name) is not None:
         raise AccountError(f"username {name!r} is taken")
-    user = User(name=name, email=email, password_hash=hash_password(password, settings), is_admin=False,
+
+
+def sign_up(session: Session, name: str, email: str, password: str, settings: Settings,
+            password_hash: str | None = None) -> User:
+    """Create an account (active at once unless ``settings.signup_requires_approval``).
+    ``password_hash``: ``password`` hashed already (the HTTP layer hashes in the pool, awaited)."""
+    check_sign_up(session, name, email, password, settings)
+    name, email = check_username(name), check_email(email)
+    user = User(name=name, email=email, password_hash=password_hash or hash_password(password, settings), is_admin=False,
                 is_approved=not settings.signup_requires_approval, is_disabled=False, password_changed_at=utcnow())
     session.add(user)
     session.flush()
@@ -79,9 +87,11 @@ def check_login(session: Session, name: str, password: str, settings: Settings) 
     return user
 
 
-def set_password(session: Session, user: User, password: str, settings: Settings) -> int:
-    """Store a new password and end all of ``user``'s sessions; returns how many sessions ended."""
+def set_password(session: Session, user: User, password: str, settings: Settings,
+                 password_hash: str | None = None) -> int:
+    """Store a new password and end all of ``user``'s sessions; returns how many sessions ended.
+    ``password_hash``: ``password`` hashed already."""
     check_password(password, settings, user.name)
-    user.password_hash = hash_password(password, settings)
+    user.password_hash = password_hash or hash_password(password, settings)
     user.password_changed_at = utcnow()
     return end_sessions(session, user)

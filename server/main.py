@@ -13,9 +13,11 @@ from sqlalchemy.orm import sessionmaker
 
 from evaluator import __version__ as evaluator_version
 from server.api import api_router
+from server.api.deps import RateLimits
 from server.db import get_engine
 from server.leaderboard import LeaderboardCache
 from server.queue import make_enqueuer
+from server.ratelimit import ServiceLimits, limiter_for
 from server.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)
@@ -58,6 +60,7 @@ def create_app(settings: Settings | None = None, *, include_web: bool = True) ->
     app.state.sessionmaker = sessionmaker(bind=get_engine(settings), expire_on_commit=False)
     app.state.enqueuer = make_enqueuer(settings)
     app.state.leaderboard_cache = LeaderboardCache(ttl_seconds=settings.leaderboard_cache_seconds)
+    app.state.rate_limits = RateLimits(limiter_for(settings), ServiceLimits.from_settings(settings))
     settings.incoming_dir.mkdir(parents=True, exist_ok=True)
 
     @app.exception_handler(RequestValidationError)

@@ -70,20 +70,36 @@ class Settings(BaseSettings):
     signup_enabled: bool = True  # the web / API sign-up form
     signup_requires_approval: bool = True  # new accounts wait for an admin (False: active at once)
     password_min_length: int = Field(10, ge=8, le=128)
-    # argon2id cost: OWASP's minimum profile (19 MiB, 2 passes, 1 lane); at most
-    # password_hash_concurrency hashes run at once, so a flood of log-ins costs the server at most
-    # concurrency x memory (38 MiB by default) and queues instead of allocating more
+    # argon2id cost: OWASP's minimum profile (19 MiB, 2 passes, 1 lane). Every hash runs in one
+    # pool per process (server/passwords.py): password_hash_concurrency threads, at most
+    # password_hash_queue more waiting, beyond that 503 + Retry-After; a flood of log-ins costs the
+    # server at most concurrency x memory (38 MiB by default), given back after each hash
     password_hash_time_cost: int = Field(2, ge=1)  # argon2id passes
     password_hash_memory_kib: int = Field(19456, ge=8)  # argon2id memory per hash (19 MiB)
     password_hash_parallelism: int = Field(1, ge=1)  # argon2id lanes
-    password_hash_concurrency: int = Field(2, ge=1)  # hashes computed at once (others wait)
+    password_hash_concurrency: int = Field(2, ge=1)  # hashes computed at once per server process
+    password_hash_queue: int = Field(16, ge=0)  # hashes waiting for the pool; more -> 503
+    password_hash_retry_after: int = Field(2, ge=1)  # s, Retry-After of that 503
+    password_hash_nice: int = Field(10, ge=0, le=19)  # CPU niceness of the hashing threads (Linux)
     session_lifetime_seconds: int = Field(7 * 24 * 3600, gt=0)  # absolute lifetime of a login
     cookie_secure: bool = False  # set the Secure flag on cookies (True behind HTTPS)
+    # rate limits (server/ratelimit.py). "memory://": per server process (with --workers N each
+    # counts on its own); "redis://host:port/db": shared by all workers
+    rate_limit_storage_url: str = "memory://"
+    rate_limit_max_keys: int = Field(50_000, ge=100)  # windows the memory storage holds at most
     # attempts per rate_limit_window_seconds; over the limit -> 429 with Retry-After
     rate_limit_window_seconds: int = Field(300, gt=0)
-    login_attempts_per_account: int = Field(5, ge=1)  # failed logins per account name
+    login_attempts_per_account: int = Field(5, ge=1)  # failed logins per account name per client address
+    # failed logins per account name from all addresses that never logged into it (a known
+    # address keeps its own budget, so guessers cannot lock the owner out)
+    login_attempts_per_account_total: int = Field(50, ge=1)
+    login_known_address_days: int = Field(30, ge=1)  # an address that logged in stays known this long
     login_attempts_per_ip: int = Field(20, ge=1)  # every login attempt per client address
     signup_attempts_per_ip: int = Field(5, ge=1)  # every sign-up attempt per client address
+    password_changes_per_account: int = Field(5, ge=1)  # every POST /auth/password per account
+    token_creations_per_user: int = Field(20, ge=1)  # POST /me/tokens per user
+    pin_changes_per_user: int = Field(30, ge=1)  # pin / unpin calls per user
+    revoked_token_retention_days: int = Field(30, ge=0)  # revoked tokens are deleted after this
 
     # hostile input (README "Limits and abuse")
     db_busy_timeout: float = Field(5.0, gt=0)  # s a request waits for a locked database before 503 + Retry-After

@@ -22,7 +22,7 @@ from server.leaderboard import RULE as LEADERBOARD_RULE, SORT_FIELDS as LEADERBO
 from web.access import may_inspect_scene, split_of
 from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
-from web.ratelimit import RateLimiter
+from server.api.deps import get_rate_limits
 from server.queue import VIEW_TASK
 from server.view_cache import OutcomeKey, claim_pending, read_cached, scored_from_cache, view_cache_dir as settings_cache_dir
 from web.scene_view import ViewDataMissing, ViewRequest, build_view_payload, require_view_images
@@ -237,18 +237,16 @@ def cached_outcomes(request: Request, key: OutcomeKey) -> tuple[dict[str, Any] |
 
 
 def _rate_limit(request: Request, viewer: Any) -> None:
-    """429 + Retry-After beyond the per-minute budget (per user when signed in, per address otherwise)."""
+    """429 + Retry-After beyond the per-minute budget (per user when signed in, per address otherwise);
+    the app's one limiter (``server.ratelimit``), as for log-ins."""
+    rl = get_rate_limits(request)
     if viewer is not None:
-        key, limit = f"user:{viewer.user_id}", int(_setting(request, "view3d_user_per_minute", 120))
+        limit, key = rl.limits.view3d_user, str(viewer.user_id)
     else:
-        host = request.client.host if request.client is not None else "unknown"
-        key, limit = f"ip:{host}", int(_setting(request, "view3d_anonymous_per_minute", 30))
-    limiter = getattr(request.app.state, "view3d_limiter", None)
-    if limiter is None:
-        limiter = request.app.state.view3d_limiter = RateLimiter()
-    allowed, retry_after = limiter.allow(key, limit)
-    if not allowed:
-        raise HTTPException(429, f"too many 3-D view requests (limit {limit} per minute); retry in {retry_after} s",
+        limit, key = rl.limits.view3d_anonymous, request.client.host if request.client is not None else "unknown"
+    retry_after = rl.limiter.hit(limit, key)
+    if retry_after:
+        raise HTTPException(429, f"too many 3-D view requests (limit {limit.amount} per minute); retry in {retry_after} s",
                             headers={"Retry-After": str(retry_after)})
 
 

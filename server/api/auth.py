@@ -8,13 +8,13 @@ wrong passwords alike.
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
-from server import accounts
-from server.api.deps import errors, get_app_settings
+from server import accounts, passwords
+from server.api.deps import RateLimits, errors, get_app_settings, get_rate_limits
 from server.models import User
-from server.ratelimit import RateLimiter
 from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
     SESSION_COOKIE,
@@ -40,24 +40,13 @@ def user_out(user: User) -> AccountOut:
                    has_password=user.password_hash is not None, created_at=user.created_at)
 
 
-def get_rate_limiter(request: Request) -> RateLimiter:
-    """The app's limiter (one per process, created on first use)."""
-    limiter = getattr(request.app.state, "rate_limiter", None)
-    if limiter is None:
-        limiter = request.app.state.rate_limiter = RateLimiter()
-    return limiter
-
-
 def client_ip(request: Request) -> str:
     """The peer address (proxy headers are not trusted: run uvicorn with ``--proxy-headers`` behind one)."""
     return request.client.host if request.client else "unknown"
 
 
-def _too_many(limiter: RateLimiter, keys: list[tuple[str, int]], window: int) -> None:
-    wait = max((limiter.retry_after(k, limit, window) for k, limit in keys), default=0)
-    if wait:
-        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": str(wait)},
-                            detail=f"too many attempts; try again in {wait} s")
+def _busy(exc: passwords.HashingBusy) -> HTTPException:
+    return HTTPException(503, headers={"Retry-After": str(exc.retry_after)}, detail=str(exc))
 
 
 @router.get("/csrf", response_model=CsrfOut)
@@ -66,52 +55,49 @@ def csrf(response: Response, settings: Settings = Depends(get_app_settings)) -> 
     return CsrfOut(csrf_token=new_csrf_cookie(response, settings))
 
 
-@router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429))
-def signup(
+@router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429, 503))
+async def signup(
     request: Request, body: SignupIn, settings: Settings = Depends(get_app_settings),
-    session: Session = Depends(get_session), limiter: RateLimiter = Depends(get_rate_limiter),
+    session: Session = Depends(get_session), rl: RateLimits = Depends(get_rate_limits),
 ) -> SignupOut:
     """Create an account. Active at once, or waiting for approval (``signup_requires_approval``)."""
     check_presession_csrf(request)
     if not settings.signup_enabled:
         raise HTTPException(403, detail="sign-up is closed on this server; ask an administrator")
-    keys = [(f"signup-ip:{client_ip(request)}", settings.signup_attempts_per_ip),
-            (f"signup-name:{body.name.strip().lower()}", settings.signup_attempts_per_ip)]
-    _too_many(limiter, keys, settings.rate_limit_window_seconds)
-    for key, _ in keys:
-        limiter.record(key)
+    # the address first: a request over its address's limit creates no per-name window
+    rl.require(rl.limits.signup_ip, client_ip(request))
+    rl.require(rl.limits.signup_name, body.name.strip().lower())
     try:
-        user = accounts.sign_up(session, body.name, body.email, body.password, settings)
+        await run_in_threadpool(accounts.check_sign_up, session, body.name, body.email, body.password, settings)
+        async with passwords.HashSlot(settings) as slot:
+            hashed = await slot.hash(body.password)
+        user = await run_in_threadpool(accounts.sign_up, session, body.name, body.email, body.password, settings, hashed)
     except accounts.AccountError as exc:
-        session.rollback()
+        await run_in_threadpool(session.rollback)
         raise HTTPException(409 if "taken" in str(exc) else 422, detail=str(exc)) from None
-    session.commit()
+    except passwords.HashingBusy as exc:
+        raise _busy(exc) from None
+    await run_in_threadpool(session.commit)
     active = user.is_active
     msg = "account created; you can log in now" if active else "account created; an administrator must approve it before you can log in"
     return SignupOut(user=user_out(user), active=active, message=msg)
 
 
-@router.post("/login", response_model=SessionOut, responses=errors(401, 403, 429))
-def login(
-    request: Request, response: Response, body: LoginIn, settings: Settings = Depends(get_app_settings),
-    session: Session = Depends(get_session), limiter: RateLimiter = Depends(get_rate_limiter),
-) -> SessionOut:
-    """Check the password and start a new session (a new id every time: no fixation)."""
-    check_presession_csrf(request)
-    ip_key = f"login-ip:{client_ip(request)}"
-    name_key = f"login-name:{body.name.strip().lower()}"
-    window = settings.rate_limit_window_seconds
-    _too_many(limiter, [(ip_key, settings.login_attempts_per_ip), (name_key, settings.login_attempts_per_account)], window)
-    limiter.record(ip_key)
-    user = accounts.check_login(session, body.name, body.password, settings)
-    if user is None:
-        limiter.record(name_key)
-        raise HTTPException(401, detail=accounts.INVALID_LOGIN)
-    if user.is_disabled:
-        raise HTTPException(403, detail="this account is disabled; contact an administrator")
-    if not user.is_approved:
-        raise HTTPException(403, detail="this account is waiting for an administrator's approval")
-    limiter.reset(name_key)
+def _admit_guess(rl: RateLimits, name: str, ip: str) -> None:
+    """Count one log-in attempt (429 when a limit is used up), cheapest and broadest first.
+
+    Per address every attempt counts; per (name, address) each guess counts until a successful
+    log-in clears it; per name across addresses only guesses from addresses that never logged
+    into that account count, and such addresses are refused once the name's total is used up, so
+    a stranger's guesses never lock the owner out of an address they have used."""
+    rl.require(rl.limits.login_ip, ip)
+    known = rl.limiter.count(rl.limits.known_address, name, ip) > 0
+    rl.require(rl.limits.login_pair, name, ip)
+    if not known:
+        rl.require(rl.limits.login_account, name)
+
+
+def _finish_login(request: Request, response: Response, session: Session, user: User, settings: Settings) -> SessionOut:
     old = find_session(session, request.cookies.get(SESSION_COOKIE))
     if old is not None:
         session.delete(old[0])
@@ -120,6 +106,38 @@ def login(
     set_session_cookie(response, secret, settings)
     new_csrf_cookie(response, settings)  # rotate the pre-session token too
     return SessionOut(user=user_out(user), via="session", csrf_token=row.csrf_token)
+
+
+@router.post("/login", response_model=SessionOut, responses=errors(401, 403, 429, 503))
+async def login(
+    request: Request, response: Response, body: LoginIn, settings: Settings = Depends(get_app_settings),
+    session: Session = Depends(get_session), rl: RateLimits = Depends(get_rate_limits),
+) -> SessionOut:
+    """Check the password and start a new session (a new id every time: no fixation).
+
+    The hash runs in the hashing pool (awaited; 503 + Retry-After when it is full, before any
+    attempt is counted); the request thread pool only does the database work."""
+    check_presession_csrf(request)
+    ip, name = client_ip(request), body.name.strip().lower()
+    try:
+        async with passwords.HashSlot(settings) as slot:
+            _admit_guess(rl, name, ip)
+            user = await run_in_threadpool(accounts.find_user, session, body.name)
+            ok = await slot.verify(user.password_hash if user is not None else None, body.password or "")
+            if ok and user is not None and passwords.needs_rehash(user.password_hash or "", settings):
+                user.password_hash = await slot.hash(body.password)
+    except passwords.HashingBusy as exc:
+        raise _busy(exc) from None
+    if not ok or user is None:
+        raise HTTPException(401, detail=accounts.INVALID_LOGIN)
+    if user.is_disabled:
+        raise HTTPException(403, detail="this account is disabled; contact an administrator")
+    if not user.is_approved:
+        raise HTTPException(403, detail="this account is waiting for an administrator's approval")
+    rl.limiter.clear(rl.limits.login_pair, name, ip)
+    rl.limiter.clear(rl.limits.known_address, name, ip)
+    rl.limiter.hit(rl.limits.known_address, name, ip)  # this address may log in while strangers guess
+    return await run_in_threadpool(_finish_login, request, response, session, user, settings)
 
 
 @router.post("/logout", status_code=204, responses=errors(403))
@@ -145,29 +163,42 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
                       csrf_token=auth.web_session.csrf_token if auth.web_session is not None else None)
 
 
-@router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422))
-def change_password(
-    response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
-    settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
-    limiter: RateLimiter = Depends(get_rate_limiter),
-) -> SessionOut:
-    """Change my password: every session of mine ends; a browser gets a fresh one. Wrong current
-    passwords count against the account's login limit."""
-    user = require_user(auth.user if auth is not None else None)
-    name_key = f"login-name:{user.name.lower()}"
-    _too_many(limiter, [(name_key, settings.login_attempts_per_account)], settings.rate_limit_window_seconds)
-    if accounts.check_login(session, user.name, body.current_password, settings) is None:
-        limiter.record(name_key)
-        raise HTTPException(403, detail="current password is wrong")
-    try:
-        accounts.set_password(session, user, body.new_password, settings)
-    except accounts.AccountError as exc:
-        session.rollback()
-        raise HTTPException(422, detail=str(exc)) from None
+def _store_password(response: Response, session: Session, auth: Auth, new_password: str, hashed: str,
+                    settings: Settings) -> SessionOut:
+    user = auth.user
+    accounts.set_password(session, user, new_password, settings, password_hash=hashed)
     csrf_token = None
-    if auth is not None and auth.via == "session":
+    if auth.via == "session":
         row, secret = start_session(session, user, settings)
         set_session_cookie(response, secret, settings)
         csrf_token = row.csrf_token
     session.commit()
-    return SessionOut(user=user_out(user), via=auth.via if auth else None, csrf_token=csrf_token)  # type: ignore[arg-type]
+    return SessionOut(user=user_out(user), via=auth.via, csrf_token=csrf_token)  # type: ignore[arg-type]
+
+
+@router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422, 429, 503))
+async def change_password(
+    response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
+    settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
+    rl: RateLimits = Depends(get_rate_limits),
+) -> SessionOut:
+    """Change my password: every session of mine ends; a browser gets a fresh one. Every request
+    counts against the account's ``password_changes_per_account`` (wrong current passwords too);
+    the new password must differ from the current one."""
+    user = require_user(auth.user if auth is not None else None)
+    assert auth is not None
+    rl.require(rl.limits.password_change, str(user.id), what="password changes")
+    if body.new_password == body.current_password:
+        raise HTTPException(422, detail="new_password: must differ from the current password")
+    try:
+        accounts.check_password(body.new_password, settings, user.name)
+    except accounts.AccountError as exc:
+        raise HTTPException(422, detail=str(exc)) from None
+    try:
+        async with passwords.HashSlot(settings) as slot:
+            if not await slot.verify(user.password_hash, body.current_password):
+                raise HTTPException(403, detail="current password is wrong")
+            hashed = await slot.hash(body.new_password)
+    except passwords.HashingBusy as exc:
+        raise _busy(exc) from None
+    return await run_in_threadpool(_store_password, response, session, auth, body.new_password, hashed, settings)

@@ -10,7 +10,6 @@ import pytest
 
 from server import audit
 from server.models import ApiToken, AuditEntry, Benchmark, User, WebSession
-from server.ratelimit import RateLimiter
 from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, accounts_env, build, sqlite_accounts_env  # noqa: F401
 from tests.server.helpers import zip_archive
 
@@ -207,11 +206,11 @@ def test_login_rate_limit_per_account_and_ip(tmp_path: Path) -> None:
     env = build(url, tmp_path, login_attempts_per_account=3, login_attempts_per_ip=6, rate_limit_window_seconds=600)
     b = env.browser()
     assert [b.login("alice", "bad password!").status_code for _ in range(3)] == [401, 401, 401]
-    r = b.login("alice")  # even the right password waits now
+    r = b.login("alice", "bad password!")  # this address's guesses at alice are used up
     assert r.status_code == 429 and 1 <= int(r.headers["Retry-After"]) <= 600
     assert b.login("bob").status_code == 200  # other accounts are not locked out...
-    codes = [b.login("nobody", "bad password!").status_code for _ in range(3)]
-    assert codes[:2] == [401, 401] and codes[2] == 429  # ...until the address's limit (6 attempts)
+    codes = [b.login("nobody", "bad password!").status_code for _ in range(2)]
+    assert codes[:1] == [401] and codes[1] == 429  # ...until the address's limit (6 attempts)
     assert b.login("bob").status_code == 429
 
 
@@ -226,19 +225,6 @@ def test_signup_rate_limit_per_ip(tmp_path: Path) -> None:
     assert b.signup("user-two").status_code == 201
     r = b.signup("user-three")
     assert r.status_code == 429 and int(r.headers["Retry-After"]) > 0
-
-
-def test_rate_limiter_window() -> None:
-    now = [100.0]
-    rl = RateLimiter(clock=lambda: now[0])
-    for _ in range(3):
-        assert rl.retry_after("k", 3, 60) == 0
-        rl.record("k")
-    assert rl.retry_after("k", 3, 60) == 60
-    now[0] += 59.5
-    assert rl.retry_after("k", 3, 60) == 1
-    now[0] += 1
-    assert rl.retry_after("k", 3, 60) == 0
 
 
 def test_disabled_user_loses_sessions_and_tokens(sqlite_accounts_env: AccountsEnv) -> None:
@@ -367,7 +353,7 @@ def test_password_change_guesses_are_rate_limited(tmp_path: Path) -> None:
 
     url = f"sqlite:///{tmp_path / 'a.db'}"
     db.upgrade(url)
-    env = build(url, tmp_path, login_attempts_per_account=2)
+    env = build(url, tmp_path, password_changes_per_account=2)
     b = env.browser("bob")
     body = {"current_password": "a wrong guess", "new_password": "a new long password"}
     assert [b.request("POST", f"{API}/auth/password", json=body).status_code for _ in range(3)] == [403, 403, 429]

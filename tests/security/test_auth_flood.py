@@ -1,0 +1,103 @@
+"""Floods of password hashing against ``suctionboard serve`` as shipped (1 and 2 workers): failed
+log-ins and password changes must neither keep the server's memory (issue 24 row 1: one argon2
+buffer of 19 MiB retained per thread arena) nor starve the rest of the site (row 5: hashing held
+the request thread pool, so leaderboard GETs waited seconds).
+
+Memory: peak RSS growth (VmHWM after a reset, through /proc) <= 64 MiB, and VmRSS back within
+16 MiB of its baseline. Latency: the leaderboard's p50 and max while a flood runs (generous
+behavioural bounds; the figures are measured in ``bench/auth_flood.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.security import auth_load as L
+from tests.security.conftest import _figures
+from tests.security.stack import SERVER_BOUND_MIB, Meter, Stack, start_stack
+
+SETTLED_MIB = 16
+PASSWORD = "correct horse battery"
+
+
+def _stack(tmp: Path, redis_url: str, tiny_dataset: Path, workers: int) -> Stack:
+    from server import accounts
+    from server.models import User
+    from sqlalchemy import select
+
+    stack = start_stack(tmp, f"sqlite:///{tmp / 'sb.db'}", redis_url, tiny_dataset, with_worker=False,
+                        workers=workers)
+    with stack.session() as s:
+        alice = s.scalar(select(User).where(User.name == "alice"))
+        accounts.set_password(s, alice, PASSWORD, stack.settings)
+    # warm-up: the dummy hash, one real log-in and one leaderboard render, so the baseline holds them
+    assert L.login(stack.url, "alice", PASSWORD, source="127.0.0.200").status_code == 200
+    L.failed_logins(stack.url, ["127.0.0.200"], 2, tag="warm")
+    assert stack.request("GET", L.BOARD).status_code == 200
+    return stack
+
+
+@pytest.fixture(params=[1, 2], ids=["workers1", "workers2"])
+def flood_stack(request: pytest.FixtureRequest, tmp_path: Path, redis_url: str,
+                tiny_dataset: Path) -> Iterator[Stack]:
+    from server import db
+
+    stack = _stack(tmp_path, redis_url, tiny_dataset, request.param)
+    try:
+        yield stack
+    finally:
+        stack.server.stop()
+        db.dispose_engines()
+
+
+def _measured(stack: Stack, name: str, flood) -> tuple[float, float, object]:  # type: ignore[no-untyped-def]
+    pids = stack.server.pids()
+    meter = Meter({"server": stack.server.pids})
+    meter.start()
+    base = L.rss_mib(pids)
+    result = flood()
+    peak = meter.stop()["server"]
+    settled = L.settled_rss_growth(pids, base)
+    _figures.add(name, {"server": peak, "settled": settled}, [])
+    return peak, settled, result
+
+
+def test_failed_logins_and_password_changes_give_memory_back(flood_stack: Stack) -> None:
+    stack = flood_stack
+    workers = len(stack.server.pids()) - 1 or 1
+    runs = [
+        ("20 failed log-ins, one address", lambda: L.failed_logins(stack.url, [None], 20, tag="one")),
+        ("200 failed log-ins, 10 addresses", lambda: L.failed_logins(stack.url, L.loopback(10), 20, tag="ten")),
+        ("100 password changes, one token",
+         lambda: L.password_changes(stack.url, stack.tokens["alice"], 100, PASSWORD, PASSWORD + "!")),
+    ]
+    for name, flood in runs:
+        peak, settled, codes = _measured(stack, f"auth-flood[w{workers}] {name}", flood)
+        assert all(c in (200, 401, 403, 422, 429, 503) for c in codes), (name, codes)  # type: ignore[attr-defined]
+        assert peak <= SERVER_BOUND_MIB, f"{name}: server peak grew {peak} MiB ({codes})"
+        assert settled <= SETTLED_MIB, f"{name}: server RSS stayed {settled} MiB above its baseline ({codes})"
+
+
+def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None:
+    stack = flood_stack
+    with L.Probe(stack.url) as quiet:
+        import time
+
+        time.sleep(2)
+    with L.Probe(stack.url) as during_logins:
+        codes = L.failed_logins(stack.url, L.loopback(10), 20, tag="lat")
+    with L.Probe(stack.url) as during_changes:
+        changes = L.password_changes(stack.url, stack.tokens["alice"], 100, PASSWORD)
+    figures = {"quiet": quiet.summary(), "logins": during_logins.summary(), "changes": during_changes.summary()}
+    _figures.add(f"auth-flood-latency[{stack.server.pids()}]", {"server": 0}, [])
+    assert sum(codes.values()) == 200 and not during_logins.errors and not during_changes.errors, figures
+    # every hash the flood asked for was computed or refused with a status that says to retry
+    assert set(codes) <= {401, 429, 503}, codes
+    for phase in ("logins", "changes"):
+        assert figures[phase]["requests"] >= 5, figures
+        assert figures[phase]["p50_ms"] < 20, figures
+        assert figures[phase]["max_ms"] < 500, figures
+    assert set(changes) <= {422, 429}, changes  # new == current is refused, and so are changes beyond the limit
