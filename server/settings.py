@@ -78,7 +78,7 @@ class Settings(BaseSettings):
     password_hash_memory_kib: int = Field(19456, ge=8)  # argon2id memory per hash (19 MiB)
     password_hash_parallelism: int = Field(1, ge=1)  # argon2id lanes
     password_hash_concurrency: int = Field(2, ge=1)  # hashes computed at once per server process
-    password_hash_queue: int = Field(16, ge=0)  # hashes waiting for the pool; more -> 503
+    password_hash_queue: int = Field(32, ge=0)  # hashes waiting for the pool (no memory); more -> 503
     password_hash_retry_after: int = Field(2, ge=1)  # s, Retry-After of that 503
     password_hash_nice: int = Field(10, ge=0, le=19)  # CPU niceness of the hashing threads (Linux)
     session_lifetime_seconds: int = Field(7 * 24 * 3600, gt=0)  # absolute lifetime of a login

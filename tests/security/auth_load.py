@@ -158,3 +158,33 @@ def server_log_tail(log: Path, n: int = 3000) -> str:
         return log.read_text()[-n:]
     except OSError:
         return ""
+
+
+def raw_posts(host: str, port: int, path: str, bodies: list[bytes], headers: dict[str, str],
+              connections: int = 8, timeout: float = 120.0) -> Counter[int]:
+    """POST each of ``bodies`` (JSON) over ``connections`` keep-alive HTTP/1.1 connections with a
+    minimal client (httpx is too slow for tens of thousands of tiny requests). Status counts."""
+    extra = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+
+    async def worker(chunk: list[bytes]) -> list[int]:
+        reader, writer = await asyncio.open_connection(host, port)
+        codes: list[int] = []
+        try:
+            for body in chunk:
+                writer.write((f"POST {path} HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+                              f"{extra}Content-Length: {len(body)}\r\n\r\n").encode() + body)
+                await writer.drain()
+                head = await reader.readuntil(b"\r\n\r\n")
+                lines = head.decode("latin-1").split("\r\n")
+                codes.append(int(lines[0].split()[1]))
+                length = next((int(v.split(":", 1)[1]) for v in lines if v.lower().startswith("content-length:")), 0)
+                await reader.readexactly(length)
+        finally:
+            writer.close()
+        return codes
+
+    async def run() -> list[list[int]]:
+        chunks = [bodies[i::connections] for i in range(connections)]
+        return list(await asyncio.wait_for(asyncio.gather(*(worker(c) for c in chunks)), timeout))
+
+    return Counter(code for codes in asyncio.run(run()) for code in codes)
