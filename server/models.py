@@ -15,6 +15,7 @@ from sqlalchemy import (
     BigInteger,
     Boolean,
     DateTime,
+    event,
     ForeignKey,
     Index,
     Integer,
@@ -117,9 +118,19 @@ class ApiToken(Base):
     expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     revoked: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
+    # set whenever ``revoked`` becomes true (``_date_revocation``); revoked rows are deleted
+    # ``revoked_token_retention_days`` after it (``server.security.purge_revoked_tokens``)
+    revoked_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     name: Mapped[str] = mapped_column(String(100), default="", server_default="", nullable=False)  # owner's label
 
     user: Mapped[User] = relationship(back_populates="tokens")
+
+
+@event.listens_for(ApiToken.revoked, "set")
+def _date_revocation(token: ApiToken, value: bool, old: object, _initiator: object) -> None:
+    """Every revocation through the ORM is dated, wherever it happens."""
+    if value and old is not True and token.revoked_at is None:
+        token.revoked_at = utcnow()
 
 
 class WebSession(Base):

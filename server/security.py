@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from fastapi import Depends, HTTPException, Request, Response, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy import select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
 from server.models import ApiToken, User, WebSession, utcnow
@@ -53,6 +53,16 @@ def generate_token() -> str:
 def issue_token(session: Session, user: User, settings: Settings, name: str = "") -> str:
     """Create a token for ``user`` expiring after ``settings.token_expiry_days``; returns the plaintext."""
     return issue_token_row(session, user, settings, name)[1]
+
+
+def purge_revoked_tokens(session: Session, settings: Settings) -> int:
+    """Delete every user's tokens revoked more than ``revoked_token_retention_days`` ago (a row
+    revoked without a date counts from its creation); flushed, not committed. How many."""
+    cutoff = utcnow() - dt.timedelta(days=settings.revoked_token_retention_days)
+    revoked_since = func.coalesce(ApiToken.revoked_at, ApiToken.created_at)
+    result = session.execute(delete(ApiToken).where(ApiToken.revoked.is_(True), revoked_since < cutoff)
+                             .execution_options(synchronize_session=False))
+    return int(result.rowcount or 0)
 
 
 def issue_token_row(session: Session, user: User, settings: Settings, name: str = "") -> tuple[ApiToken, str]:

@@ -8,10 +8,10 @@ too. Every change here is one ``server.audit`` entry (who, what, when).
 from __future__ import annotations
 
 import secrets
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query, Request
-from sqlalchemy import func, select
+from sqlalchemy import func, or_, select
 from sqlalchemy.orm import Session
 
 from server import accounts, audit
@@ -151,13 +151,24 @@ def patch_benchmark(
 @router.get("/audit", response_model=AuditList, responses=errors(401, 403))
 def audit_log(
     action: str | None = Query(None, max_length=64, description="prefix, e.g. 'user.' or 'submission.hide'"),
+    actor: str | None = Query(None, max_length=64, description="only this user's entries (name, any case)"),
+    by: Literal["anyone", "admins", "users"] = Query(
+        "anyone", description="only entries whose actor is (admins) or is not (users) an administrator now"),
     limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=10_000_000),
     admin: User = Depends(require_admin), session: Session = Depends(get_session),
 ) -> Any:
-    """The audit log, newest first."""
+    """The audit log, newest first, filtered and paginated (``total`` counts the filtered entries),
+    so however many entries users' own actions write, admin actions stay one filter away."""
     q = select(AuditEntry)
     if action:
         q = q.where(AuditEntry.action.startswith(action))
+    if actor:
+        q = q.where(func.lower(AuditEntry.actor_name) == actor.strip().lower())
+    if by != "anyone":
+        admins = select(User.id).where(User.is_admin.is_(True))
+        # an entry without an actor id (written outside a user's request) counts as an admin's
+        q = q.where(or_(AuditEntry.actor_id.is_(None), AuditEntry.actor_id.in_(admins)) if by == "admins"
+                    else AuditEntry.actor_id.not_in(admins))
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
     rows = session.scalars(q.order_by(AuditEntry.id.desc()).limit(limit).offset(offset)).all()
     items = [AuditOut(id=r.id, at=r.at, actor=r.actor_name, action=r.action, target=r.target, details=r.details)

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Response
-from sqlalchemy import select
+from fastapi import APIRouter, Depends, HTTPException, Path as PathParam, Query, Response
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server import access
-from server.api.deps import errors, get_app_settings
+from server.api.deps import RateLimits, errors, get_app_settings, get_rate_limits
 from server.models import ApiToken, User
 from server.schemas import TokenCreated, TokenCreateIn, TokenOut, UserOut
-from server.security import get_session, issue_token_row, require_user
+from server.security import get_session, issue_token_row, purge_revoked_tokens, require_user
 from server.settings import Settings
 
 router = APIRouter(tags=["users"])
@@ -29,18 +29,27 @@ def me(user: User = Depends(require_user)) -> UserOut:
 
 
 @router.get("/me/tokens", response_model=list[TokenOut], responses=errors(401))
-def list_tokens(user: User = Depends(require_user), session: Session = Depends(get_session)) -> list[TokenOut]:
-    """My tokens, newest first: name, prefix, creation, expiry, last use, revoked (never the secret)."""
-    rows = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id.desc())).all()
+def list_tokens(
+    response: Response, limit: int = Query(100, ge=1, le=500), offset: int = Query(0, ge=0, le=1_000_000),
+    user: User = Depends(require_user), session: Session = Depends(get_session),
+) -> list[TokenOut]:
+    """My tokens, newest first: name, prefix, creation, expiry, last use, revoked (never the secret).
+    Paginated by ``limit``/``offset``; the ``X-Total-Count`` header has the number of all of them."""
+    mine = ApiToken.user_id == user.id
+    response.headers["X-Total-Count"] = str(session.scalar(select(func.count(ApiToken.id)).where(mine)) or 0)
+    rows = session.scalars(select(ApiToken).where(mine).order_by(ApiToken.id.desc()).limit(limit).offset(offset)).all()
     return [token_out(r) for r in rows]
 
 
-@router.post("/me/tokens", status_code=201, response_model=TokenCreated, responses=errors(401, 403, 409, 422))
+@router.post("/me/tokens", status_code=201, response_model=TokenCreated, responses=errors(401, 403, 409, 422, 429))
 def create_token(
     body: TokenCreateIn, user: User = Depends(require_user), settings: Settings = Depends(get_app_settings),
-    session: Session = Depends(get_session),
+    session: Session = Depends(get_session), rl: RateLimits = Depends(get_rate_limits),
 ) -> TokenCreated:
-    """A new named token; the secret is in this answer only."""
+    """A new named token; the secret is in this answer only. At most ``token_creations_per_user``
+    per ``rate_limit_window_seconds``; creating one also deletes revoked tokens past their retention."""
+    rl.require(rl.limits.token_create, str(user.id), what="token creations")
+    purge_revoked_tokens(session, settings)
     live = session.scalars(select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked.is_(False))).all()
     if len(live) >= MAX_TOKENS:
         raise HTTPException(409, detail=f"at most {MAX_TOKENS} live tokens; revoke one first")

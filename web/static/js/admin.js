@@ -88,12 +88,25 @@
     }));
   }
 
+  const AUDIT_PAGE = 50;
+  let auditOffset = 0;
   async function loadAudit() {
-    const body = await call("/admin/audit?limit=200");
+    const q = new URLSearchParams({ limit: String(AUDIT_PAGE), offset: String(auditOffset), by: $("audit-by").value });
+    if ($("audit-actor").value.trim()) q.set("actor", $("audit-actor").value.trim());
+    if ($("audit-action").value.trim()) q.set("action", $("audit-action").value.trim());
+    const body = await call(`/admin/audit?${q}`);
     $("audit").querySelector("tbody").replaceChildren(...body.items.map((a) => el("tr", { dataset: { action: a.action } },
       el("td", {}, dateTime(a.at)), el("td", {}, a.actor), el("td", {}, el("code", {}, a.action)), el("td", {}, a.target),
       el("td", {}, a.details ? JSON.stringify(a.details) : ""))));
+    const last = Math.min(body.offset + body.items.length, body.total);
+    $("audit-page").textContent = body.total ? `${body.offset + 1}–${last} of ${body.total}` : "no entries";
+    $("audit-prev").disabled = body.offset === 0;
+    $("audit-next").disabled = last >= body.total;
   }
+  const pageAudit = (delta) => { auditOffset = Math.max(0, auditOffset + delta); loadAudit().catch((e) => say(e.message, true)); };
+  $("audit-prev").addEventListener("click", () => pageAudit(-AUDIT_PAGE));
+  $("audit-next").addEventListener("click", () => pageAudit(AUDIT_PAGE));
+  $("audit-filter").addEventListener("submit", (ev) => { ev.preventDefault(); auditOffset = 0; loadAudit().catch((e) => say(e.message, true)); });
 
   $("users-filter").addEventListener("submit", (ev) => { ev.preventDefault(); loadUsers().catch((e) => say(e.message, true)); });
   $("subs-filter").addEventListener("submit", (ev) => { ev.preventDefault(); loadSubs().catch((e) => say(e.message, true)); });
