@@ -8,6 +8,8 @@
 x-suctionboard-env: &sb-env
   SUCTIONBOARD_DATABASE_URL: postgresql+psycopg2://suctionboard:suctionboard@postgres:5432/suctionboard
   SUCTIONBOARD_BROKER_URL: redis://redis:6379/0
+  # the server runs 2 workers: rate limits (log-in, sign-up, tokens, pins) shared in Redis
+  SUCTIONBOARD_RATE_LIMIT_STORAGE_URL: redis://redis:6379/1
   SUCTIONBOARD_DATA_DIR: /data
   SUCTIONBOARD_STORAGE_DIR: /data/archives
 

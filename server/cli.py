@@ -193,6 +193,9 @@ def _serve(args: argparse.Namespace) -> int:
     swept = sweep_incoming(settings.incoming_dir)  # before any worker serves: no upload is in flight
     if swept:
         print(f"removed {swept} stale partial upload(s) from {settings.incoming_dir}", file=sys.stderr)
+    if args.workers > 1 and settings.rate_limit_storage_url.startswith("memory://"):
+        print(f"warning: rate limits are kept per worker process (up to {args.workers}x each limit); set "
+              "SUCTIONBOARD_RATE_LIMIT_STORAGE_URL=redis://... to share them", file=sys.stderr)
     uvicorn.run("server.main:app_factory", factory=True, host=args.host, port=args.port, workers=args.workers,
                 log_level="info", proxy_headers=False, **uvicorn_options(settings))
     return 0

@@ -68,7 +68,8 @@ async def signup(
     rl.require(rl.limits.signup_ip, client_ip(request))
     rl.require(rl.limits.signup_name, body.name.strip().lower())
     try:
-        await run_in_threadpool(accounts.check_sign_up, session, body.name, body.email, body.password, settings)
+        await run_in_threadpool(_release_after, accounts.check_sign_up, session, body.name, body.email,
+                                body.password, settings)
         async with passwords.HashSlot(settings) as slot:
             hashed = await slot.hash(body.password)
         user = await run_in_threadpool(accounts.sign_up, session, body.name, body.email, body.password, settings, hashed)
@@ -81,6 +82,19 @@ async def signup(
     active = user.is_active
     msg = "account created; you can log in now" if active else "account created; an administrator must approve it before you can log in"
     return SignupOut(user=user_out(user), active=active, message=msg)
+
+
+def _release_after(fn, session: Session, *args):  # type: ignore[no-untyped-def]
+    """``fn(session, *args)``, then end the transaction: no pooled database connection is held while
+    the request waits for the hashing pool (the leaderboard's requests need them)."""
+    try:
+        return fn(session, *args)
+    finally:
+        session.commit()
+
+
+def _find_and_release(session: Session, name: str) -> User | None:
+    return _release_after(accounts.find_user, session, name)
 
 
 def _admit_guess(rl: RateLimits, name: str, ip: str) -> None:
@@ -122,7 +136,7 @@ async def login(
     try:
         async with passwords.HashSlot(settings) as slot:
             _admit_guess(rl, name, ip)
-            user = await run_in_threadpool(accounts.find_user, session, body.name)
+            user = await run_in_threadpool(_find_and_release, session, body.name)
             ok = await slot.verify(user.password_hash if user is not None else None, body.password or "")
             if ok and user is not None and passwords.needs_rehash(user.password_hash or "", settings):
                 user.password_hash = await slot.hash(body.password)
@@ -194,6 +208,7 @@ async def change_password(
         accounts.check_password(body.new_password, settings, user.name)
     except accounts.AccountError as exc:
         raise HTTPException(422, detail=str(exc)) from None
+    await run_in_threadpool(session.commit)  # hold no database connection while hashing
     try:
         async with passwords.HashSlot(settings) as slot:
             if not await slot.verify(user.password_hash, body.current_password):

@@ -95,6 +95,22 @@ def password_changes(base_url: str, token: str, n: int, current: str, new: str |
     return Counter(asyncio.run(run()))
 
 
+def authenticated_gets(base_url: str, token: str, n: int, concurrency: int = 10, path: str = "/api/v1/me") -> Counter[int]:
+    """``n`` cheap authenticated GETs shaped like :func:`password_changes` (the same token and
+    concurrency): what any burst of requests costs the leaderboard, hashing or not."""
+    async def run() -> list[int]:
+        async with _client(base_url, None) as client:
+            gate = asyncio.Semaphore(concurrency)
+
+            async def one(_: int) -> int:
+                async with gate:
+                    return (await client.get(path, headers={"Authorization": f"Bearer {token}"})).status_code
+
+            return list(await asyncio.gather(*(one(i) for i in range(n))))
+
+    return Counter(asyncio.run(run()))
+
+
 @dataclass
 class Probe:
     """Leaderboard GETs every ``interval`` s in a thread until stopped; latencies in ms."""

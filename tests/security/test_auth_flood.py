@@ -83,26 +83,32 @@ def test_failed_logins_and_password_changes_give_memory_back(flood_stack: Stack)
 
 def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None:
     """Leaderboard p50 < 20 ms and max < 0.5 s during 200 failed log-ins and 100 password changes,
-    each over the same server's figures with no flood measured just before (this machine is
-    shared, so its quiet latency is added to the issue's bounds)."""
+    over figures measured on the same server just before (this machine is shared): with no flood
+    for the log-ins; for the password changes, which are refused before any hash now, also during
+    100 cheap authenticated GETs of the same shape (what any burst of requests costs)."""
     import time
 
     stack = flood_stack
+    token = stack.tokens["alice"]
     with L.Probe(stack.url) as quiet:
         time.sleep(3)
     with L.Probe(stack.url) as during_logins:
         codes = L.failed_logins(stack.url, L.loopback(10), 20, tag="lat")
+    with L.Probe(stack.url) as during_gets:
+        gets = L.authenticated_gets(stack.url, token, 100)
     with L.Probe(stack.url) as during_changes:
-        changes = L.password_changes(stack.url, stack.tokens["alice"], 100, PASSWORD)
-    figures = {"quiet": quiet.summary(), "logins": during_logins.summary(), "changes": during_changes.summary()}
+        changes = L.password_changes(stack.url, token, 100, PASSWORD)
+    figures = {"quiet": quiet.summary(), "logins": during_logins.summary(), "gets": during_gets.summary(),
+               "changes": during_changes.summary()}
     _figures.add(f"auth-flood-latency[w{len(stack.server.pids()) - 1 or 1}]", {"server": 0}, [])
     print(figures)
-    assert sum(codes.values()) == 200 and not during_logins.errors and not during_changes.errors, figures
+    assert sum(codes.values()) == 200 and gets == {200: 100}, (codes, gets)
+    assert not (during_logins.errors or during_gets.errors or during_changes.errors), figures
+    bases = {"logins": figures["quiet"], "changes": max(figures["quiet"], figures["gets"], key=lambda f: f["p50_ms"])}
+    for phase, base in bases.items():
+        assert figures[phase]["requests"] >= 5, figures
+        assert figures[phase]["p50_ms"] < 20 + base["p50_ms"], figures
+        assert figures[phase]["max_ms"] < 500 + figures["quiet"]["max_ms"], figures
     # every hash the flood asked for was computed, or refused with a status that says when to retry
     assert set(codes) <= {401, 429, 503}, codes
     assert set(changes) <= {422, 429} and changes[429] >= 90, changes  # new == current refused; changes limited
-    base = figures["quiet"]
-    for phase in ("logins", "changes"):
-        assert figures[phase]["requests"] >= 5, figures
-        assert figures[phase]["p50_ms"] < 20 + base["p50_ms"], figures
-        assert figures[phase]["max_ms"] < 500 + base["max_ms"], figures

@@ -1,0 +1,74 @@
+"""Unit tests of ``server.ratelimit``: moving windows, Retry-After, empty windows dropped, the key
+cap of the memory storage, and the Redis storage shared by two limiters (as by two processes)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from server import ratelimit
+from server.ratelimit import BoundedMemoryStorage, Limit, Limiter, ServiceLimits
+from server.settings import Settings
+
+
+def test_moving_window_counts_hits_and_says_when_to_retry() -> None:
+    rl, limit = Limiter(), Limit("t", 3, 60)
+    assert [rl.hit(limit, "k") for _ in range(3)] == [0, 0, 0]
+    wait = rl.hit(limit, "k")
+    assert 59 <= wait <= 60
+    assert rl.count(limit, "k") == 3  # a refused hit is not counted
+    assert rl.check(limit, "other") == 0 and rl.count(limit, "other") == 0  # check() counts nothing
+    assert rl.hit(limit, "k", "sub") == 0  # several ids form one key
+    rl.clear(limit, "k")
+    assert rl.hit(limit, "k") == 0
+
+
+def test_window_moves() -> None:
+    rl, limit = Limiter(), Limit("t", 2, 1)
+    assert rl.hit(limit, "k") == 0 and rl.hit(limit, "k") == 0 and rl.hit(limit, "k") == 1
+    time.sleep(1.1)
+    assert rl.hit(limit, "k") == 0
+
+
+def test_empty_windows_are_dropped(monkeypatch: pytest.MonkeyPatch) -> None:
+    rl, limit = Limiter(), Limit("t", 5, 1)
+    for i in range(1000):
+        rl.hit(limit, f"name-{i}")
+    assert rl.keys() == 1000
+    time.sleep(1.1)
+    monkeypatch.setattr(ratelimit, "SWEEP_SECONDS", 0.0)
+    rl.hit(limit, "one-more")  # a hit sweeps (at most every SWEEP_SECONDS)
+    assert rl.keys() == 1
+
+
+def test_key_cap_holds_and_refuses_new_keys_not_known_ones() -> None:
+    rl, limit = Limiter(max_keys=100), Limit("t", 5, 1)
+    for i in range(100):
+        assert rl.hit(limit, f"name-{i}") == 0
+    assert rl.hit(limit, "newcomer") == 1  # refused for a window: counters are neither evicted nor reset
+    assert rl.hit(limit, "name-7") == 0  # a key it holds still counts
+    for i in range(30_000):
+        rl.hit(limit, f"spray-{i}")
+    assert rl.keys() <= 100  # (windows that expired meanwhile made room for a few sprayed keys)
+    assert isinstance(rl.storage, BoundedMemoryStorage) and rl.storage.full >= 29_000
+    time.sleep(1.1)
+    assert rl.hit(limit, "newcomer") == 0  # expired windows make room
+
+
+def test_service_limits_come_from_settings() -> None:
+    s = Settings(database_url="sqlite://", broker_url="memory://", login_attempts_per_account=4,
+                 rate_limit_window_seconds=120, view3d_user_per_minute=7)
+    limits = ServiceLimits.from_settings(s)
+    assert limits.login_pair == Limit("login-name-ip", 4, 120)
+    assert limits.view3d_user == Limit("view3d-user", 7, 60)
+    assert len({f.scope for f in vars(limits).values()}) == len(vars(limits))  # no two share keys
+
+
+def test_redis_storage_is_shared_between_limiters(redis_url: str) -> None:
+    one, two, limit = Limiter(redis_url), Limiter(redis_url), Limit("shared", 3, 60)
+    assert [one.hit(limit, "k"), two.hit(limit, "k"), one.hit(limit, "k")] == [0, 0, 0]
+    assert 1 <= two.hit(limit, "k") <= 60
+    assert one.keys() is None  # Redis expires its own keys
+    two.clear(limit, "k")
+    assert one.hit(limit, "k") == 0
