@@ -28,6 +28,8 @@ LONGEST_FIRST = [
     "tests/ship/test_fresh_clone.py",  # 130 s, one test (a clone, its own venv and pip install)
     "tests/worker/test_faults.py",  # 47 s
     "tests/baselines/test_on_tiny.py",  # 41 s
+    "tests/security/test_account_limits.py",  # ~60 s (40,000 limited requests; 150 s on a loaded box)
+    "tests/security/test_auth_flood.py",  # ~55 s (four servers, 1 and 2 workers)
     "tests/security/test_hostile_inputs.py",  # 39 s, one group (module-scoped stack)
     "tests/web/test_pages.py",  # 29 s
     "tests/worker/test_recovery.py",  # 25 s

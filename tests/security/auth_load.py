@@ -177,24 +177,30 @@ def server_log_tail(log: Path, n: int = 3000) -> str:
 
 
 def raw_posts(host: str, port: int, path: str, bodies: list[bytes], headers: dict[str, str],
-              connections: int = 8, timeout: float = 120.0) -> Counter[int]:
-    """POST each of ``bodies`` (JSON) over ``connections`` keep-alive HTTP/1.1 connections with a
-    minimal client (httpx is too slow for tens of thousands of tiny requests). Status counts."""
+              connections: int = 4, depth: int = 32, timeout: float = 300.0) -> Counter[int]:
+    """POST each of ``bodies`` (JSON) over ``connections`` keep-alive HTTP/1.1 connections, ``depth``
+    requests pipelined at a time, with a minimal client (httpx is too slow for tens of thousands of
+    tiny requests). Status counts."""
     extra = "".join(f"{k}: {v}\r\n" for k, v in headers.items())
+
+    def request(body: bytes) -> bytes:
+        return (f"POST {path} HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+                f"{extra}Content-Length: {len(body)}\r\n\r\n").encode() + body
 
     async def worker(chunk: list[bytes]) -> list[int]:
         reader, writer = await asyncio.open_connection(host, port)
         codes: list[int] = []
         try:
-            for body in chunk:
-                writer.write((f"POST {path} HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
-                              f"{extra}Content-Length: {len(body)}\r\n\r\n").encode() + body)
+            for start in range(0, len(chunk), depth):
+                batch = chunk[start:start + depth]
+                writer.write(b"".join(request(b) for b in batch))
                 await writer.drain()
-                head = await reader.readuntil(b"\r\n\r\n")
-                lines = head.decode("latin-1").split("\r\n")
-                codes.append(int(lines[0].split()[1]))
-                length = next((int(v.split(":", 1)[1]) for v in lines if v.lower().startswith("content-length:")), 0)
-                await reader.readexactly(length)
+                for _ in batch:
+                    head = await reader.readuntil(b"\r\n\r\n")
+                    lines = head.decode("latin-1").split("\r\n")
+                    codes.append(int(lines[0].split()[1]))
+                    length = next((int(v.split(":", 1)[1]) for v in lines if v.lower().startswith("content-length:")), 0)
+                    await reader.readexactly(length)
         finally:
             writer.close()
         return codes

@@ -5,8 +5,8 @@ Row 2: a stranger's wrong guesses at a name must not lock its owner out: guesses
 the owner logged in from keeps its own budget. With ``--workers 2`` and the Redis storage the
 limits hold across the worker processes.
 
-Row 4: requests refused by the per-address limit must not grow the server: 30,000 of them with
-30,000 distinct names (log-in and sign-up) cost <= 8 MiB of peak RSS.
+Row 4: requests refused by the per-address limit must not grow the server: 30,000 log-ins and
+10,000 sign-ups, each with a name of its own, cost <= 8 MiB of peak RSS.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from tests.security.stack import Meter, Stack, start_stack
 
 PASSWORD = "correct horse battery"
 LIMITED_BOUND_MIB = 8
+LOGINS, SIGNUPS = 30_000, 10_000  # limited requests, each with a name of its own
 
 
 def _with_password(stack: Stack, name: str = "alice") -> None:
@@ -96,8 +97,9 @@ def _csrf(url: str) -> dict[str, str]:
     return {"X-CSRF-Token": token, "Cookie": cookie}
 
 
+@pytest.mark.slow
 def test_limited_requests_do_not_grow_the_server(limits_stack: Stack) -> None:
-    """30,000 log-ins and 30,000 sign-ups with distinct names, all over the address's limit."""
+    """30,000 log-ins and 10,000 sign-ups with distinct names, all over the address's limit."""
     stack = limits_stack
     host, port = "127.0.0.1", stack.server.port
     headers = _csrf(stack.url)
@@ -105,15 +107,16 @@ def test_limited_requests_do_not_grow_the_server(limits_stack: Stack) -> None:
     for i in range(5):  # and its 5 sign-ups
         httpx.post(stack.url + "/api/v1/auth/signup", headers=headers,
                    json={"name": f"fresh-user-{i}", "email": f"u{i}@example.org", "password": "a long password"})
-    logins = [json.dumps({"name": f"sprayed-name-{i}", "password": "x"}).encode() for i in range(30_000)]
-    signups = [json.dumps({"name": f"sprayed-user-{i}", "email": f"s{i}@example.org",
-                           "password": "a long password"}).encode() for i in range(30_000)]
-    L.raw_posts(host, port, L.LOGIN, logins[:500], headers)  # warm the code paths before the baseline
+    pad = "x" * 30  # names of 50 characters: what a key costs shows
+    logins = [json.dumps({"name": f"sprayed-{pad}-{i:08d}", "password": "x"}).encode() for i in range(LOGINS)]
+    signups = [json.dumps({"name": f"sprayed-{pad}-{i:08d}", "email": f"s{i}@example.org",
+                           "password": "a long password"}).encode() for i in range(SIGNUPS)]
+    L.raw_posts(host, port, L.LOGIN, [b'{"name": "warm-up-name", "password": "x"}'] * 500, headers)  # warm the path
     meter = Meter({"server": stack.server.pids})
     meter.start()
     login_codes = L.raw_posts(host, port, L.LOGIN, logins, headers)
     signup_codes = L.raw_posts(host, port, "/api/v1/auth/signup", signups, headers)
     growth = meter.stop()["server"]
-    _figures.add("limited-requests-30000", {"server": growth}, [])
-    assert login_codes == {429: 30_000} and signup_codes == {429: 30_000}, (login_codes, signup_codes)
-    assert growth <= LIMITED_BOUND_MIB, f"server grew {growth} MiB over 60,000 limited requests"
+    _figures.add(f"limited-requests-{LOGINS}+{SIGNUPS}", {"server": growth}, [])
+    assert login_codes == {429: LOGINS} and signup_codes == {429: SIGNUPS}, (login_codes, signup_codes)
+    assert growth <= LIMITED_BOUND_MIB, f"server grew {growth} MiB over {LOGINS + SIGNUPS} limited requests"

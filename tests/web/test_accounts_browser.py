@@ -215,6 +215,28 @@ def test_admin_console_flows_and_csrf(tmp_path: Path, browser) -> None:  # type:
             assert actions == ["user.reset_password", "user.disable", "user.remove_admin", "user.make_admin",
                                "benchmark.rerun", "benchmark.detail_level", "benchmark.register"]
             screenshot(page, "accounts-admin-console")
+            # the audit log: a user's 60 entries are a page and a bit; the admin's stay one filter away
+            from sqlalchemy import select
+
+            from server import audit
+
+            with db.session_scope(settings) as s:
+                mallory = s.scalar(select(User).where(User.name == "mallory"))
+                for i in range(60):
+                    audit.record(s, mallory, "submission.pin", f"submission:{i}")
+            page.select_option("#audit-by", "users")
+            page.click("#audit-filter button[type=submit]")
+            page.wait_for_function("document.querySelector('#audit-page').textContent === '1–50 of 60'")
+            assert page.locator("#audit tbody tr").count() == 50 and page.is_disabled("#audit-prev")
+            page.click("#audit-next")
+            page.wait_for_function("document.querySelector('#audit-page').textContent === '51–60 of 60'")
+            assert page.is_disabled("#audit-next")
+            page.select_option("#audit-by", "admins")
+            page.fill("#audit-action", "benchmark.")
+            page.click("#audit-filter button[type=submit]")
+            page.wait_for_function("document.querySelector('#audit-page').textContent === '1–3 of 3'")
+            actions = page.locator("#audit tbody tr").evaluate_all("rows => rows.map(r => r.dataset.action)")
+            assert actions == ["benchmark.rerun", "benchmark.detail_level", "benchmark.register"]
             # a cookie-authenticated request without the CSRF header is refused, with it accepted
             status = page.evaluate("""async () => (await fetch('/api/v1/me/tokens', {method: 'POST',
                 headers: {'Content-Type': 'application/json'}, body: JSON.stringify({name: 'forged'})})).status""")
