@@ -72,3 +72,23 @@ def test_redis_storage_is_shared_between_limiters(redis_url: str) -> None:
     assert one.keys() is None  # Redis expires its own keys
     two.clear(limit, "k")
     assert one.hit(limit, "k") == 0
+
+
+def test_the_3d_view_uses_the_apps_limiter(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The web pages' 3-D view counts on the same limiter as log-ins (anonymous: per address)."""
+    from fastapi.testclient import TestClient
+
+    from server import db
+    from server.main import create_app
+
+    url = f"sqlite:///{tmp_path / 'a.db'}"
+    db.upgrade(url)
+    settings = Settings(data_dir=tmp_path, database_url=url, broker_url="memory://", view3d_anonymous_per_minute=3)
+    app = create_app(settings)
+    try:
+        client = TestClient(app)
+        codes = [client.get("/web/api/view3d/nothing/100/realsense/0").status_code for _ in range(5)]
+        assert codes == [404, 404, 404, 429, 429]
+        assert app.state.rate_limits.limiter.count(app.state.rate_limits.limits.view3d_anonymous, "testclient") == 3
+    finally:
+        db.dispose_engines()
