@@ -1,9 +1,10 @@
 """Failed log-ins against ``suctionboard serve`` as shipped: the server's peak RSS growth, the RSS it
 keeps afterwards, and leaderboard GET p50/max while 200 failed log-ins from 10 loopback addresses
 (127.0.0.2-11, 20 each: the per-address limit) run, beside the same figures with no flood, measured
-in the same run and on the same server. Then the same for 100 ``POST /auth/password`` from one token.
+in the same run and on the same server. Then the same for 100 ``POST /auth/password`` from one token
+(10 at a time), beside 100 ``GET /me`` of the same shape: a burst of cheap requests of any kind.
 
-    python bench/auth_flood.py [--workers 1] [--logins-per-address 20] [--json]
+    python bench/auth_flood.py [--workers 1] [--logins-per-address 20] [--concurrency 2] [--json]
 
 The last line with ``--json`` is one JSON object of every figure.
 """
@@ -70,6 +71,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--addresses", type=int, default=10)
     ap.add_argument("--logins-per-address", type=int, default=20)
+    ap.add_argument("--concurrency", type=int, default=2,
+                    help="log-ins in flight per address (2 x 10 = 20: within the hashing queue, all hashed)")
     ap.add_argument("--password-changes", type=int, default=100)
     ap.add_argument("--quiet-seconds", type=float, default=3.0)
     ap.add_argument("--json", action="store_true")
@@ -83,7 +86,9 @@ def main() -> int:
             L.failed_logins(server.url, ["127.0.0.200"], 2, tag="warm")
             quiet = phase(server, lambda: (time.sleep(args.quiet_seconds), L.Counter())[1])
             logins = phase(server, lambda: L.failed_logins(server.url, L.loopback(args.addresses),
-                                                           args.logins_per_address, tag="bench"))
+                                                           args.logins_per_address, concurrency=args.concurrency,
+                                                           tag="bench"))
+            gets = phase(server, lambda: L.authenticated_gets(server.url, token, args.password_changes))
             changes = phase(server, lambda: L.password_changes(server.url, token, args.password_changes, PASSWORD))
         finally:
             server.stop()
@@ -92,12 +97,13 @@ def main() -> int:
     print(f"{'phase':34s} {'p50 ms':>8s} {'max ms':>8s} {'x p50':>6s} {'peak MiB':>9s} {'kept MiB':>9s}  statuses")
     for name, fig in ((f"no flood ({args.quiet_seconds:g} s)", quiet),
                       (f"{n} failed log-ins, {args.addresses} addresses", logins),
+                      (f"{args.password_changes} GET /me, 1 token (reference)", gets),
                       (f"{args.password_changes} password changes, 1 token", changes)):
         ratio = fig["p50_ms"] / quiet["p50_ms"] if quiet["p50_ms"] else float("nan")  # type: ignore[operator]
         print(f"{name:34s} {fig['p50_ms']:8.1f} {fig['max_ms']:8.1f} {ratio:6.2f} {fig['peak_growth_mib']:9.1f} "
               f"{fig['kept_mib']:9.1f}  {fig['statuses']}")
     if args.json:
-        print(json.dumps({"bench": "auth_flood", "workers": args.workers, "quiet": quiet, "logins": logins,
+        print(json.dumps({"bench": "auth_flood", "workers": args.workers, "quiet": quiet, "logins": logins, "gets": gets,
                           "password_changes": changes}))
     return 0
 

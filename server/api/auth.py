@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server import accounts, passwords
-from server.api.deps import RateLimits, errors, get_app_settings, get_rate_limits
+from server.api.deps import RateLimits, app_settings, errors, get_app_settings, rate_limits
 from server.models import User
 from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
@@ -57,8 +57,8 @@ def csrf(response: Response, settings: Settings = Depends(get_app_settings)) -> 
 
 @router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429, 503))
 async def signup(
-    request: Request, body: SignupIn, settings: Settings = Depends(get_app_settings),
-    session: Session = Depends(get_session), rl: RateLimits = Depends(get_rate_limits),
+    request: Request, body: SignupIn, settings: Settings = Depends(app_settings),
+    session: Session = Depends(get_session), rl: RateLimits = Depends(rate_limits),
 ) -> SignupOut:
     """Create an account. Active at once, or waiting for approval (``signup_requires_approval``)."""
     check_presession_csrf(request)
@@ -124,8 +124,8 @@ def _finish_login(request: Request, response: Response, session: Session, user: 
 
 @router.post("/login", response_model=SessionOut, responses=errors(401, 403, 429, 503))
 async def login(
-    request: Request, response: Response, body: LoginIn, settings: Settings = Depends(get_app_settings),
-    session: Session = Depends(get_session), rl: RateLimits = Depends(get_rate_limits),
+    request: Request, response: Response, body: LoginIn, settings: Settings = Depends(app_settings),
+    session: Session = Depends(get_session), rl: RateLimits = Depends(rate_limits),
 ) -> SessionOut:
     """Check the password and start a new session (a new id every time: no fixation).
 
@@ -193,8 +193,8 @@ def _store_password(response: Response, session: Session, auth: Auth, new_passwo
 @router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422, 429, 503))
 async def change_password(
     response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
-    settings: Settings = Depends(get_app_settings), session: Session = Depends(get_session),
-    rl: RateLimits = Depends(get_rate_limits),
+    settings: Settings = Depends(app_settings), session: Session = Depends(get_session),
+    rl: RateLimits = Depends(rate_limits),
 ) -> SessionOut:
     """Change my password: every session of mine ends; a browser gets a fresh one. Every request
     counts against the account's ``password_changes_per_account`` (wrong current passwords too);

@@ -53,6 +53,17 @@ def get_rate_limits(request: Request) -> RateLimits:
     return found
 
 
+async def app_settings(request: Request) -> Settings:
+    """``get_app_settings`` as an async dependency: resolved on the event loop, no thread hop
+    (for the endpoints that must stay cheap when refused, log-in and friends)."""
+    return request.app.state.settings
+
+
+async def rate_limits(request: Request) -> RateLimits:
+    """``get_rate_limits`` as an async dependency (no thread hop)."""
+    return get_rate_limits(request)
+
+
 def boards_changed(request: Request) -> None:
     """Drop cached leaderboards after a change made through the API."""
     request.app.state.leaderboard_cache.clear()

@@ -71,13 +71,17 @@ def test_failed_logins_and_password_changes_give_memory_back(flood_stack: Stack)
     workers = len(stack.server.pids()) - 1 or 1
     runs = [
         ("20 failed log-ins, one address", lambda: L.failed_logins(stack.url, [None], 20, tag="one")),
-        ("200 failed log-ins, 10 addresses", lambda: L.failed_logins(stack.url, L.loopback(10), 20, tag="ten")),
+        # 2 at a time per address: 20 in flight, within the pool's queue, so all 200 are hashed
+        ("200 failed log-ins, 10 addresses",
+         lambda: L.failed_logins(stack.url, L.loopback(10), 20, concurrency=2, tag="ten")),
         ("100 password changes, one token",
          lambda: L.password_changes(stack.url, stack.tokens["alice"], 100, PASSWORD, PASSWORD + "!")),
     ]
     for name, flood in runs:
         peak, settled, codes = _measured(stack, f"auth-flood[w{workers}] {name}", flood)
         assert all(c in (200, 401, 403, 422, 429, 503) for c in codes), (name, codes)  # type: ignore[attr-defined]
+        if "log-ins" in name:
+            assert codes[401] >= 0.9 * sum(codes.values()), (name, codes)  # type: ignore[index]  # really hashed
         assert peak <= SERVER_BOUND_MIB, f"{name}: server peak grew {peak} MiB ({codes})"
         assert settled <= SETTLED_MIB, f"{name}: server RSS stayed {settled} MiB above its baseline ({codes})"
 
@@ -94,8 +98,8 @@ def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None
     token = stack.tokens["alice"]
     with L.Probe(stack.url) as quiet:
         time.sleep(3)
-    with L.Probe(stack.url) as during_logins:
-        codes = L.failed_logins(stack.url, L.loopback(10), 20, tag="lat")
+    with L.Probe(stack.url) as during_logins:  # 20 in flight: every log-in is hashed, for seconds
+        codes = L.failed_logins(stack.url, L.loopback(10), 20, concurrency=2, tag="lat")
     with L.Probe(stack.url) as during_gets:
         gets = L.authenticated_gets(stack.url, token, 100)
     with L.Probe(stack.url) as during_changes:
