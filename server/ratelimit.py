@@ -67,9 +67,17 @@ class BoundedMemoryStorage(MemoryStorage):
         if self._sweep_lock.acquire(blocking=False):
             try:
                 self._last_sweep = time.monotonic()
+                self._MemoryStorage__expire_events()  # type: ignore[attr-defined]  # counters and hits
                 self.drop_empty()
             finally:
                 self._sweep_lock.release()
+
+    def _MemoryStorage__schedule_expiry(self) -> None:
+        """Replaces the parent's: it started a timer thread 10 ms after every hit that scanned every
+        key under the GIL (with tens of thousands of keys, most of the server's time); here the
+        scan runs inline at most every ``SWEEP_SECONDS``. Windows stay exact without it: the
+        moving window and the counters compare their own timestamps."""
+        self._sweep()
 
     def acquire_entry(self, key: str, limit: int, expiry: int, amount: int = 1) -> bool:
         self._sweep()

@@ -92,3 +92,22 @@ def test_the_3d_view_uses_the_apps_limiter(tmp_path) -> None:  # type: ignore[no
         assert app.state.rate_limits.limiter.count(app.state.rate_limits.limits.view3d_anonymous, "testclient") == 3
     finally:
         db.dispose_engines()
+
+
+def test_hits_start_no_expiry_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``limits``' memory storage started a thread that scanned every key after each hit; ours
+    sweeps inline at most every SWEEP_SECONDS (a hit then costs O(1), whatever the key count)."""
+    import threading
+
+    rl, limit = Limiter(), Limit("t", 5, 60)
+    for i in range(20_000):
+        rl.hit(limit, f"k{i}")
+    started: list[object] = []
+    real = threading.Thread.start
+    monkeypatch.setattr(threading.Thread, "start", lambda self: (started.append(self), real(self))[1])
+    t0 = time.perf_counter()
+    for i in range(2_000):
+        rl.hit(limit, f"k{i}")
+        time.sleep(0) if i % 100 else time.sleep(0.011)  # past the parent's 10 ms timer now and then
+    assert started == []
+    assert time.perf_counter() - t0 < 5
