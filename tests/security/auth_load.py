@@ -144,6 +144,11 @@ class Probe:
         self._stop.set()
         self._thread.join(timeout=60)
 
+    def merge(self, other: "Probe") -> None:
+        """Pool another (finished) probe's figures into this one."""
+        self.latencies += other.latencies
+        self.errors += other.errors
+
     def summary(self) -> dict[str, float]:
         lat = self.latencies or [0.0]
         return {"requests": len(self.latencies), "p50_ms": round(statistics.median(lat), 1),

@@ -100,18 +100,24 @@ def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None
         time.sleep(3)
     with L.Probe(stack.url) as during_logins:  # 20 in flight: every log-in is hashed, for seconds
         codes = L.failed_logins(stack.url, L.loopback(10), 20, concurrency=2, tag="lat")
-    with L.Probe(stack.url) as during_gets:
-        gets = L.authenticated_gets(stack.url, token, 100)
-    with L.Probe(stack.url) as during_changes:
-        changes = L.password_changes(stack.url, token, 100, PASSWORD)
+    # the bursts last a fraction of a second: three rounds each, interleaved, pooled
+    during_gets, during_changes = L.Probe(stack.url), L.Probe(stack.url)
+    gets, changes = L.Counter(), L.Counter()
+    for _ in range(3):
+        with L.Probe(stack.url) as probe:
+            gets += L.authenticated_gets(stack.url, token, 100)
+        during_gets.merge(probe)
+        with L.Probe(stack.url) as probe:
+            changes += L.password_changes(stack.url, token, 100, PASSWORD)
+        during_changes.merge(probe)
     figures = {"quiet": quiet.summary(), "logins": during_logins.summary(), "gets": during_gets.summary(),
                "changes": during_changes.summary()}
     _figures.add(f"auth-flood-latency[w{len(stack.server.pids()) - 1 or 1}]", {"server": 0}, [])
     print(figures)
-    assert sum(codes.values()) == 200 and gets == {200: 100}, (codes, gets)
+    assert sum(codes.values()) == 200 and gets == {200: 300}, (codes, gets)
     assert not (during_logins.errors or during_gets.errors or during_changes.errors), figures
     # p50 bounds: 20 ms over the quiet p50 during the log-ins; during the (short, ~15-sample)
-    # burst of refused password changes, 20 ms over 1.5 x the same-shaped burst of GETs
+    # bursts of refused password changes, 20 ms over 1.5 x the same-shaped bursts of GETs
     bound = {"logins": 20 + figures["quiet"]["p50_ms"],
              "changes": 20 + 1.5 * max(figures["quiet"]["p50_ms"], figures["gets"]["p50_ms"])}
     for phase, p50 in bound.items():
@@ -120,4 +126,4 @@ def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None
         assert figures[phase]["max_ms"] < 500 + figures["quiet"]["max_ms"], figures
     # every hash the flood asked for was computed, or refused with a status that says when to retry
     assert set(codes) <= {401, 429, 503}, codes
-    assert set(changes) <= {422, 429} and changes[429] >= 90, changes  # new == current refused; changes limited
+    assert set(changes) <= {422, 429} and changes[429] >= 290, changes  # new == current refused; changes limited
