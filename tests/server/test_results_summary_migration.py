@@ -88,6 +88,8 @@ def test_old_summaries_are_rebuilt_from_split_rows_and_listed_with_ap(empty_data
 
         assert after[10] == before[10]  # already in the new layout: left as it is (so a rerun changes nothing)
 
+        db.upgrade(empty_database_url)  # the app below needs the current schema (later revisions too)
+        assert _summaries(engine) == after
         settings = make_settings(empty_database_url, tmp_path)
         with session_scope(settings) as s:
             owner = s.get(User, 1)
