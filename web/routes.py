@@ -23,6 +23,8 @@ from web.access import may_inspect_scene, split_of
 from web.constants import page_constants
 from web.lookup import WebLookup, get_lookup, request_viewer
 from server.api.deps import get_rate_limits
+from server.security import client_address
+from web.redirects import safe_next
 from server.queue import VIEW_TASK
 from server.view_cache import OutcomeKey, claim_pending, read_cached, scored_from_cache, view_cache_dir as settings_cache_dir
 from web.scene_view import ViewDataMissing, ViewRequest, build_view_payload, require_view_images
@@ -126,7 +128,8 @@ def my_submissions_page(request: Request) -> HTMLResponse:
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request) -> HTMLResponse:
-    return _page(request, "login.html", "Log in", nav="login")
+    """The log-in form; ``next`` (where to go afterwards) is rendered only when it stays on this site."""
+    return _page(request, "login.html", "Log in", nav="login", next=safe_next(request.query_params.get("next")))
 
 
 @router.get("/signup", response_class=HTMLResponse)
@@ -243,7 +246,7 @@ def _rate_limit(request: Request, viewer: Any) -> None:
     if viewer is not None:
         limit, key = rl.limits.view3d_user, str(viewer.user_id)
     else:
-        limit, key = rl.limits.view3d_anonymous, request.client.host if request.client is not None else "unknown"
+        limit, key = rl.limits.view3d_anonymous, client_address(request)
     retry_after = rl.limiter.hit(limit, key)
     if retry_after:
         raise HTTPException(429, f"too many 3-D view requests (limit {limit.amount} per minute); retry in {retry_after} s",

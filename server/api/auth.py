@@ -15,20 +15,23 @@ from starlette.concurrency import run_in_threadpool
 from server import accounts, passwords
 from server.api.deps import RateLimits, app_settings, errors, get_app_settings, rate_limits
 from server.models import User
-from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, SessionOut, SignupIn, SignupOut, AccountOut
+from server.schemas import CsrfOut, LoginIn, PasswordChangeIn, PasswordChangeOut, SessionOut, SignupIn, SignupOut, AccountOut
 from server.security import (
     SESSION_COOKIE,
     Auth,
     check_presession_csrf,
     clear_session_cookie,
+    client_address,
     find_session,
     new_csrf_cookie,
     optional_auth,
     require_user,
+    revoke_tokens,
     set_session_cookie,
     start_session,
 )
 from server.security import get_session
+from server.password_policy import normalise
 from server.settings import Settings
 
 router = APIRouter(prefix="/auth", tags=["auth"])
@@ -41,8 +44,8 @@ def user_out(user: User) -> AccountOut:
 
 
 def client_ip(request: Request) -> str:
-    """The peer address (proxy headers are not trusted: run uvicorn with ``--proxy-headers`` behind one)."""
-    return request.client.host if request.client else "unknown"
+    """The client address of the limits: :func:`server.security.client_address` (trusted proxies)."""
+    return client_address(request)
 
 
 def _busy(exc: passwords.HashingBusy) -> HTTPException:
@@ -50,9 +53,9 @@ def _busy(exc: passwords.HashingBusy) -> HTTPException:
 
 
 @router.get("/csrf", response_model=CsrfOut)
-def csrf(response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
+def csrf(request: Request, response: Response, settings: Settings = Depends(get_app_settings)) -> CsrfOut:
     """Set the pre-session CSRF cookie; send the returned value as ``X-CSRF-Token`` to login / sign-up."""
-    return CsrfOut(csrf_token=new_csrf_cookie(response, settings))
+    return CsrfOut(csrf_token=new_csrf_cookie(response, settings, request))
 
 
 @router.post("/signup", status_code=201, response_model=SignupOut, responses=errors(403, 409, 422, 429, 503))
@@ -68,10 +71,10 @@ async def signup(
     rl.require(rl.limits.signup_ip, client_ip(request))
     rl.require(rl.limits.signup_name, body.name.strip().lower())
     try:
-        await run_in_threadpool(_release_after, accounts.check_sign_up, session, body.name, body.email,
-                                body.password, settings)
+        _, _, password = await run_in_threadpool(_release_after, accounts.check_sign_up, session, body.name,
+                                                 body.email, body.password, settings)
         async with passwords.HashSlot(settings) as slot:
-            hashed = await slot.hash(body.password)
+            hashed = await slot.hash(password)
         user = await run_in_threadpool(accounts.sign_up, session, body.name, body.email, body.password, settings, hashed)
     except accounts.AccountError as exc:
         await run_in_threadpool(session.rollback)
@@ -117,8 +120,8 @@ def _finish_login(request: Request, response: Response, session: Session, user: 
         session.delete(old[0])
     row, secret = start_session(session, user, settings)
     session.commit()
-    set_session_cookie(response, secret, settings)
-    new_csrf_cookie(response, settings)  # rotate the pre-session token too
+    set_session_cookie(response, secret, settings, request)
+    new_csrf_cookie(response, settings, request)  # rotate the pre-session token too
     return SessionOut(user=user_out(user), via="session", csrf_token=row.csrf_token)
 
 
@@ -137,9 +140,7 @@ async def login(
         async with passwords.HashSlot(settings) as slot:
             _admit_guess(rl, name, ip)
             user = await run_in_threadpool(_find_and_release, session, body.name)
-            ok = await slot.verify(user.password_hash if user is not None else None, body.password or "")
-            if ok and user is not None and passwords.needs_rehash(user.password_hash or "", settings):
-                user.password_hash = await slot.hash(body.password)
+            ok = await accounts.check_login_async(user, body.password, settings, slot)
     except passwords.HashingBusy as exc:
         raise _busy(exc) from None
     if not ok or user is None:
@@ -156,15 +157,21 @@ async def login(
 
 @router.post("/logout", status_code=204, responses=errors(403))
 def logout(
-    auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
+    request: Request, auth: Auth | None = Depends(optional_auth), settings: Settings = Depends(get_app_settings),
     session: Session = Depends(get_session),
 ) -> Response:
-    """End this browser's session (needs its CSRF token) and drop the cookie."""
-    if auth is not None and auth.web_session is not None:
-        session.delete(auth.web_session)
+    """End this browser's session and drop the cookie. A cookie-only request needs the session's CSRF
+    token; one that also carries a valid Bearer token (which no cross-site page can add) ends the
+    cookie's session as well."""
+    row = auth.web_session if auth is not None else None
+    if row is None and auth is not None and auth.via == "token":
+        found = find_session(session, request.cookies.get(SESSION_COOKIE))
+        row = found[0] if found is not None else None
+    if row is not None:
+        session.delete(row)
         session.commit()
     response = Response(status_code=204)
-    clear_session_cookie(response, settings)
+    clear_session_cookie(response, settings, request)
     return response
 
 
@@ -177,43 +184,47 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
                       csrf_token=auth.web_session.csrf_token if auth.web_session is not None else None)
 
 
-def _store_password(response: Response, session: Session, auth: Auth, new_password: str, hashed: str,
-                    settings: Settings) -> SessionOut:
+def _store_password(request: Request, response: Response, session: Session, auth: Auth, new_password: str,
+                    hashed: str, revoke: bool, settings: Settings) -> PasswordChangeOut:
     user = auth.user
     accounts.set_password(session, user, new_password, settings, password_hash=hashed)
+    revoked = revoke_tokens(session, user) if revoke else 0
     csrf_token = None
     if auth.via == "session":
         row, secret = start_session(session, user, settings)
-        set_session_cookie(response, secret, settings)
+        set_session_cookie(response, secret, settings, request)
         csrf_token = row.csrf_token
     session.commit()
-    return SessionOut(user=user_out(user), via=auth.via, csrf_token=csrf_token)  # type: ignore[arg-type]
+    return PasswordChangeOut(user=user_out(user), via=auth.via, csrf_token=csrf_token,  # type: ignore[arg-type]
+                             tokens_revoked=revoked)
 
 
-@router.post("/password", response_model=SessionOut, responses=errors(401, 403, 422, 429, 503))
+@router.post("/password", response_model=PasswordChangeOut, responses=errors(401, 403, 422, 429, 503))
 async def change_password(
-    response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
+    request: Request, response: Response, body: PasswordChangeIn, auth: Auth | None = Depends(optional_auth),
     settings: Settings = Depends(app_settings), session: Session = Depends(get_session),
     rl: RateLimits = Depends(rate_limits),
-) -> SessionOut:
-    """Change my password: every session of mine ends; a browser gets a fresh one. Every request
-    counts against the account's ``password_changes_per_account`` (wrong current passwords too);
-    the new password must differ from the current one."""
+) -> PasswordChangeOut:
+    """Change my password: every session of mine ends; a browser gets a fresh one. With
+    ``revoke_tokens`` every API token of mine is revoked too. Every request counts against the
+    account's ``password_changes_per_account`` (wrong current passwords too); the new password
+    must differ from the current one."""
     user = require_user(auth.user if auth is not None else None)
     assert auth is not None
     rl.require(rl.limits.password_change, str(user.id), what="password changes")
-    if body.new_password == body.current_password:
-        raise HTTPException(422, detail="new_password: must differ from the current password")
     try:
-        accounts.check_password(body.new_password, settings, user.name)
+        new_password = accounts.check_password(body.new_password, settings, user.name)
     except accounts.AccountError as exc:
         raise HTTPException(422, detail=str(exc)) from None
+    if new_password == normalise(body.current_password):
+        raise HTTPException(422, detail="new_password: must differ from the current password")
     await run_in_threadpool(session.commit)  # hold no database connection while hashing
     try:
         async with passwords.HashSlot(settings) as slot:
-            if not await slot.verify(user.password_hash, body.current_password):
+            if not await accounts.check_login_async(user, body.current_password, settings, slot):
                 raise HTTPException(403, detail="current password is wrong")
-            hashed = await slot.hash(body.new_password)
+            hashed = await slot.hash(new_password)
     except passwords.HashingBusy as exc:
         raise _busy(exc) from None
-    return await run_in_threadpool(_store_password, response, session, auth, body.new_password, hashed, settings)
+    return await run_in_threadpool(_store_password, request, response, session, auth, new_password, hashed,
+                                   body.revoke_tokens, settings)

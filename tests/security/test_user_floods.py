@@ -75,8 +75,22 @@ def test_pin_floods_cannot_push_admin_actions_out_of_view(user_stack: Stack) -> 
 def test_revoked_tokens_are_purged_listing_paginated_creation_limited(user_stack: Stack) -> None:
     from server.models import ApiToken, User
 
+    import httpx
+
+    from server import accounts
+
     stack = user_stack
-    created = [stack.request("POST", "/api/v1/me/tokens", "alice", json={"name": f"t{i}"}) for i in range(10)]
+    with stack.session() as s:  # tokens are minted from a browser session: alice logs in
+        accounts.set_password(s, s.scalar(select(User).where(User.name == "alice")), "a long password!", stack.settings)
+    browser = httpx.Client(base_url=stack.url, timeout=60)
+    pre = browser.get("/api/v1/auth/csrf").json()["csrf_token"]
+    csrf = browser.post("/api/v1/auth/login", json={"name": "alice", "password": "a long password!"},
+                        headers={"X-CSRF-Token": pre}).json()["csrf_token"]
+
+    def mint(name: str) -> httpx.Response:
+        return browser.post("/api/v1/me/tokens", json={"name": name}, headers={"X-CSRF-Token": csrf})
+
+    created = [mint(f"t{i}") for i in range(10)]
     assert [r.status_code for r in created] == [201] * 10
     ids = [r.json()["id"] for r in created]
     for tid in ids:
@@ -85,7 +99,7 @@ def test_revoked_tokens_are_purged_listing_paginated_creation_limited(user_stack
         for row in s.scalars(select(ApiToken).where(ApiToken.id.in_(ids[:5]))):
             assert row.revoked_at is not None
             row.revoked_at = row.revoked_at - dt.timedelta(days=31)
-    assert stack.request("POST", "/api/v1/me/tokens", "alice", json={"name": "fresh"}).status_code == 201
+    assert mint("fresh").status_code == 201
     with stack.session() as s:
         alice = s.scalar(select(User.id).where(User.name == "alice"))
         left = set(s.scalars(select(ApiToken.id).where(ApiToken.user_id == alice, ApiToken.revoked.is_(True))))
@@ -96,5 +110,5 @@ def test_revoked_tokens_are_purged_listing_paginated_creation_limited(user_stack
     assert page.status_code == 200 and len(page.json()) == 4 and len(rest.json()) == total - 4
     assert page.headers["X-Total-Count"] == str(total)
     assert not {t["id"] for t in page.json()} & {t["id"] for t in rest.json()}
-    more = [stack.request("POST", "/api/v1/me/tokens", "alice", json={"name": f"m{i}"}).status_code for i in range(12)]
+    more = [mint(f"m{i}").status_code for i in range(12)]
     assert more == [201] * 9 + [429] * 3, more  # 20 creations per window
