@@ -46,6 +46,7 @@ def flood_stack(request: pytest.FixtureRequest, tmp_path: Path, redis_url: str,
     from server import db
 
     stack = _stack(tmp_path, redis_url, tiny_dataset, request.param)
+    stack.workers = request.param  # type: ignore[attr-defined]  # for the figures' names
     try:
         yield stack
     finally:
@@ -68,7 +69,7 @@ def _measured(stack: Stack, name: str, flood) -> tuple[float, float, object]:  #
 @pytest.mark.slow
 def test_failed_logins_and_password_changes_give_memory_back(flood_stack: Stack) -> None:
     stack = flood_stack
-    workers = len(stack.server.pids()) - 1 or 1
+    workers = stack.workers  # type: ignore[attr-defined]
     runs = [
         ("20 failed log-ins, one address", lambda: L.failed_logins(stack.url, [None], 20, tag="one")),
         # 2 at a time per address: 20 in flight, within the pool's queue, so all 200 are hashed
@@ -112,7 +113,7 @@ def test_hashing_floods_do_not_stall_the_leaderboard(flood_stack: Stack) -> None
         during_changes.merge(probe)
     figures = {"quiet": quiet.summary(), "logins": during_logins.summary(), "gets": during_gets.summary(),
                "changes": during_changes.summary()}
-    _figures.add(f"auth-flood-latency[w{len(stack.server.pids()) - 1 or 1}]", {"server": 0}, [])
+    _figures.add(f"auth-flood-latency[w{stack.workers}]", {"server": 0}, [])
     print(figures)
     assert sum(codes.values()) == 200 and gets == {200: 300}, (codes, gets)
     assert not (during_logins.errors or during_gets.errors or during_changes.errors), figures
