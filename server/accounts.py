@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from server.models import User, utcnow
 from server.password_policy import has_control, normalise, password_problem, reserved_name
-from server.passwords import hash_password, needs_rehash, verify_password
+from server.passwords import HashSlot, hash_password, needs_rehash, verify_password
 from server.security import end_sessions
 from server.settings import Settings
 
@@ -65,14 +65,23 @@ def find_user(session: Session, name: str) -> User | None:
     return session.scalar(select(User).where(func.lower(User.name) == (name or "").strip().lower()))
 
 
-def sign_up(session: Session, name: str, email: str, password: str, settings: Settings) -> User:
-    """Create an account (active at once unless ``settings.signup_requires_approval``)."""
+def check_sign_up(session: Session, name: str, email: str, password: str, settings: Settings) -> tuple[str, str, str]:
+    """The sign-up rules, none of which needs a hash (checked before hashing): the name, e-mail
+    and NFKC password to store, else :class:`AccountError`."""
     name = check_username(name, new=True)
     email = check_email(email)
     password = check_password(password, settings, name)
     if find_user(session, name) is not None:
         raise AccountError(f"username {name!r} is taken")
-    user = User(name=name, email=email, password_hash=hash_password(password, settings), is_admin=False,
+    return name, email, password
+
+
+def sign_up(session: Session, name: str, email: str, password: str, settings: Settings,
+            password_hash: str | None = None) -> User:
+    """Create an account (active at once unless ``settings.signup_requires_approval``).
+    ``password_hash``: the NFKC password hashed already (the HTTP layer awaits the hashing pool)."""
+    name, email, password = check_sign_up(session, name, email, password, settings)
+    user = User(name=name, email=email, password_hash=password_hash or hash_password(password, settings), is_admin=False,
                 is_approved=not settings.signup_requires_approval, is_disabled=False, password_changed_at=utcnow())
     session.add(user)
     session.flush()
@@ -100,9 +109,29 @@ def check_login(session: Session, name: str, password: str, settings: Settings) 
     return user
 
 
-def set_password(session: Session, user: User, password: str, settings: Settings) -> int:
-    """Store a new password and end all of ``user``'s sessions; returns how many sessions ended."""
+async def check_login_async(user: User | None, password: str, settings: Settings, slot: "HashSlot") -> bool:
+    """:func:`check_login`'s rules for a user already looked up, the hashes awaited in ``slot``
+    (the HTTP layer's form: no request thread waits for a hash). True when the password matches;
+    the hash is then replaced when it was stored in the typed form or with other parameters."""
+    typed = password or ""
+    canonical = normalise(typed)
+    stored = user.password_hash if user is not None else None
+    ok = await slot.verify(stored, canonical)
+    # unknown names take the second (dummy) verification too: no timing gap tells names apart
+    legacy = not ok and canonical != typed and await slot.verify(stored, typed)
+    if not (ok or legacy):
+        return False
+    assert user is not None and user.password_hash is not None
+    if legacy or needs_rehash(user.password_hash, settings):
+        user.password_hash = await slot.hash(canonical)
+    return True
+
+
+def set_password(session: Session, user: User, password: str, settings: Settings,
+                 password_hash: str | None = None) -> int:
+    """Store a new password and end all of ``user``'s sessions; returns how many sessions ended.
+    ``password_hash``: the NFKC password hashed already."""
     password = check_password(password, settings, user.name)
-    user.password_hash = hash_password(password, settings)
+    user.password_hash = password_hash or hash_password(password, settings)
     user.password_changed_at = utcnow()
     return end_sessions(session, user)

@@ -12,7 +12,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0007c_hidden_set"
-down_revision = "0006"
+down_revision = "0007a_auth_limits"
 branch_labels = None
 depends_on = None
 
