@@ -9,7 +9,8 @@
  * Arithmetic: IEEE float64 with the operation order of the numpy code, no implicit FMA contraction
  * (setup.py builds with -ffp-contract=off) and no -ffast-math. The explicit fused operations are
  * the rigid transforms: fma() in to_camera (float64, OpenBLAS's dgemm rounding) and fmaf() in
- * to_camera_f32 (float32, PROTOCOL §2.2); both are exact on every CPU (in hardware or in libm).
+ * to_camera_f32 (float32, PROTOCOL §2.2), and the seal's local coordinates (fma(), PROTOCOL §4.5
+ * step 2); all are exact on every CPU (in hardware or in libm).
  * On x86-64 the seal kernel is compiled for AVX2 + FMA, FMA alone and the baseline, chosen at run
  * time, and the float32 transform gets an FMA clone (same results; -DSUCTIONBOARD_NO_CLONES keeps
  * only the baseline, as the CI job without FMA, .ci/no-fma, does).
@@ -540,11 +541,12 @@ static ALWAYS_INLINE int seal_one_body(const struct seal_grid *g, const double *
                     double LX[CHUNK], LY[CHUNK], LZ[CHUNK], RR[CHUNK];
                     for (int i = 0; i < n; i++) {
                         double rx = QX[i] - pc0, ry = QY[i] - pc1, rz = QZ[i] - pc2;
-                        double lx = (rx * F0 + ry * F3) + rz * F6;
-                        double ly = (rx * F1 + ry * F4) + rz * F7;
+                        /* PROTOCOL §4.5 step 2: l_c = fma(r_z, F[2,c], fma(r_y, F[1,c], r_x·F[0,c])) */
+                        double lx = fma(rz, F6, fma(ry, F3, rx * F0));
+                        double ly = fma(rz, F7, fma(ry, F4, rx * F1));
                         LX[i] = lx;
                         LY[i] = ly;
-                        LZ[i] = (rx * F2 + ry * F5) + rz * F8;
+                        LZ[i] = fma(rz, F8, fma(ry, F5, rx * F2));
                         RR[i] = sqrt(lx * lx + ly * ly);
                     }
                     int BIN[CHUNK];
@@ -1469,7 +1471,40 @@ done:
     return ret;
 }
 
+/* homo_product(h, T3, out): out = h @ T3 for homogeneous rows h (M,4) and T3 (4,3) (the first three
+ * columns of a pose's transpose), float64, each entry the FMA chain over the four terms in order,
+ * fma(h3, t3, fma(h2, t2, fma(h1, t1, h0·t0))) — the reference machine's matrix product, the
+ * rounding of evaluator.fma.matmul and of to_camera, never the host's BLAS. */
+static PyObject *homo_product(PyObject *self, PyObject *args)
+{
+    PyObject *o_h, *o_t, *o_out;
+    if (!PyArg_ParseTuple(args, "OOO", &o_h, &o_t, &o_out))
+        return NULL;
+    Py_buffer b_h = {0}, b_t = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_h, &b_t, &b_out};
+    PyObject *ret = NULL;
+    Py_ssize_t M;
+    if (get_mat(o_h, &b_h, "h", K_F64, 0, -1, 4, &M, NULL) < 0 || get_mat(o_t, &b_t, "T3", K_F64, 0, 4, 3, NULL, NULL) < 0 ||
+        get_mat(o_out, &b_out, "out", K_F64, 1, M, 3, NULL, "h") < 0)
+        goto done;
+    const double *H = (const double *)b_h.buf, *T = (const double *)b_t.buf;
+    double *O = (double *)b_out.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < M; j++) {
+        const double *h = H + 4 * j;
+        for (int c = 0; c < 3; c++)
+            O[3 * j + c] = fma(h[3], T[9 + c], fma(h[2], T[6 + c], fma(h[1], T[3 + c], h[0] * T[c])));
+    }
+    Py_END_ALLOW_THREADS
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
 static PyMethodDef methods[] = {
+    {"homo_product", homo_product, METH_VARARGS, "Homogeneous rows times a (4,3) pose block, FMA chains (see _kernels.c)."},
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},
     {"seal_profiles", seal_profiles, METH_VARARGS, "Rim height profiles of one object's suctions (see _kernels.c)."},

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import protocol as P
+from .fma import matmul
 from .geometry import pose_from_annotation, table_grid, voxel_down_sample
 from .plyio import read_ply_points
 
@@ -379,8 +380,10 @@ def read_scene_poses(d: Path, n_views: int) -> tuple[list[int], np.ndarray, np.n
                 f"{d / 'annotations' / P.view_name(v)}.xml: {len(ids_v)} objects, view 0000 has {len(obj_ids)}"
             )
         poses[v] = poses_v
+    # the product as the reference machine's BLAS rounds it (explicit FMA chains, any host); the
+    # 4×4 inverse is LAPACK's (see docs/EXACTNESS.md: the one call left to the host's numpy)
     table_to_camera = np.stack(
-        [np.linalg.inv(cam0_wrt_table @ camera_poses[v]) for v in range(n_views)]
+        [np.linalg.inv(matmul(cam0_wrt_table, camera_poses[v])) for v in range(n_views)]
     )
     return obj_ids, poses, table_to_camera
 

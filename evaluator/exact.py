@@ -7,12 +7,12 @@ round differently (PROTOCOL.md §2.2, §4.5, §4.6, §7).
   transformed to the camera frame, in its stored dtype, summed as numpy 1.23 sums (pairwise within
   blocks of :data:`REDUCE_BLOCK` elements, the blocks accumulated in order).
 - :func:`official_gravity` — the gravity "point" quirk in the pose files' dtype.
-- :func:`official_seal_at` / :func:`official_wrench` — the seal (local coordinates as one matrix
-  product, ``lstsq`` fit) and the wrench of one suction in the official order.
+- :func:`official_seal_at` / :func:`official_wrench` — the seal (local coordinates as the FMA
+  chain of §4.5 step 2, ``lstsq`` fit) and the wrench of one suction in the official order.
 - :func:`seal_rounding`, :func:`center_rounding`, :func:`quality_margin` — stated bounds on how far
   the fast pipeline's values can be from the official ones; :func:`evaluator.scene.score_view`
   re-checks the suctions whose quality lies within the margin of a threshold with the functions
-  above, and counts them (PROTOCOL.md §8).
+  above, and counts them (docs/EXACTNESS.md).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from . import protocol as P
+from .fma import fma
 
 _EPS = float(np.finfo(np.float64).eps)
 #: numpy 1.23 (the official run) reduces a column in buffered blocks of this many elements:
@@ -81,12 +82,27 @@ def official_column_sum(col: np.ndarray) -> np.generic:
     return total
 
 
+def transform_f64(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """``[P, 1] @ T.T`` (first three columns) in float64 as the reference machine's matrix product
+    rounds it (the compiled kernels' ``to_camera``): coordinate ``i`` is ``fma(z, t_i2, fma(y, t_i1,
+    x·t_i0)) + t_i3``, computed explicitly (:func:`evaluator.fma.fma`), never by the host's BLAS.
+    (M,3) float64, column-contiguous."""
+    Pt = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    T64 = np.asarray(T, dtype=np.float64)
+    out = np.empty((3, Pt.shape[0]))
+    for i in range(3):
+        out[i] = fma(Pt[:, 2], T64[i, 2], fma(Pt[:, 1], T64[i, 1], Pt[:, 0] * T64[i, 0])) + T64[i, 3]
+    return out.T
+
+
 def official_cloud(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """A stored cloud (M,3) (object frame, stored dtype and order) in the camera frame exactly as
-    the official ``transform_points`` computes it: ones of the cloud's dtype, ``T @ [P, 1]ᵀ``,
-    transposed back (float32 cloud and pose → float32). (M,3), column-contiguous."""
-    homo = np.concatenate([stored, np.ones((stored.shape[0], 1), dtype=stored.dtype)], axis=1)
-    return np.matmul(np.asarray(T), homo.T).T[:, :3]
+    """A stored cloud (M,3) (object frame, stored dtype and order) in the camera frame as the
+    official ``transform_points`` computes it on the reference machine (``T @ [P, 1]ᵀ``): float32
+    cloud and pose → the float32 FMA chain (:func:`transform_f32`), else the float64 one
+    (:func:`transform_f64`); explicit products, whatever the host's BLAS. (M,3), column-contiguous."""
+    if stored.dtype == np.float32 and np.asarray(T).dtype == np.float32:
+        return np.asfortranarray(transform_f32(stored, T))
+    return transform_f64(stored, T)
 
 
 def center_of(cloud: np.ndarray) -> np.ndarray:
@@ -114,17 +130,32 @@ def official_center(stored: np.ndarray, T: np.ndarray) -> np.ndarray:
     return center_of(official_cloud(stored, T))
 
 
-#: the official gravity "direction" as a homogeneous float32 column: the table point (0, 0, −1)
-_GRAVITY_POINT_T = np.array([[0.0, 0.0, -1.0, 1.0]], dtype=np.float32).T
 
 
 def official_gravity(table_to_camera: np.ndarray) -> np.ndarray:
     """Gravity in the camera frame (N), the official way (PROTOCOL §4.6): the float32 table-frame
     point (0, 0, −1) through ``table_to_camera`` (4,4) — float32 throughout when the pose files are
     float32, float64 otherwise — normalised, times 9.8. Returns (3,) in that dtype."""
-    g = np.matmul(table_to_camera, _GRAVITY_POINT_T).T[:, :3]
-    g = g / np.linalg.norm(g)
-    return (g * P.GRAVITY)[0]
+    T = np.asarray(table_to_camera)
+    dt = np.result_type(T.dtype, np.float32)
+    # T @ (0, 0, −1, 1)ᵀ: the products by 0 and ±1 are exact, so any order gives t3 − t2 rounded once
+    g = (T[:3, 3].astype(dt) - T[:3, 2].astype(dt)).astype(dt)
+    g = g / _norm3(g)
+    return (g * dt.type(P.GRAVITY)).astype(dt)
+
+
+def _norm3(v: np.ndarray) -> np.generic:
+    """``np.linalg.norm`` of a 3-vector in its dtype as the official run's ``dot`` rounds it
+    (OpenBLAS ``sdot``/``ddot`` for three elements), written out so that no BLAS kernel of the
+    host decides it: float64 — the squares summed in order; float32 — each square rounded to
+    float32, summed in float64, the sum rounded to float32, then a float32 square root. (Both
+    reproduce the official gravity of every view of the golden cases; a plain float32 sum or an
+    FMA chain does not.)"""
+    if v.dtype == np.float32:
+        sq = [float(np.float32(x * x)) for x in v.tolist()]
+        return np.sqrt(np.float32((sq[0] + sq[1]) + sq[2]))
+    x0, x1, x2 = (float(x) for x in v)
+    return np.float64(math.sqrt((x0 * x0 + x1 * x1) + x2 * x2))
 
 
 # --------------------------------------------------------------------------- seal, wrench
@@ -168,7 +199,7 @@ def official_seal(heights: np.ndarray) -> float:
 def official_seal_at(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray) -> float:
     """Seal score of one suction against an object's camera-frame cloud (from
     :func:`official_cloud`), every step in the official order (PROTOCOL §4.5): the frame, the
-    local coordinates as one matrix product ``(cloud − p) · [x y z]``, the inside and ring tests,
+    local coordinates ``(cloud − p) · [x y z]`` as the FMA chain of step 2, the inside and ring tests,
     ``arctan2`` bins, then :func:`official_seal`. Only points within 12 mm of the approach line
     are kept first (the tests read nothing beyond 11 mm); each kept point's arithmetic is the
     official one."""
@@ -184,10 +215,13 @@ def official_seal_at(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray
         return 0.0
     c64 = np.asarray(cloud, dtype=np.float64)
     rel = c64 - p
-    along = rel @ z
-    near = np.einsum("ij,ij->i", rel, rel) - along * along < _LINE_CROP ** 2
-    translated = cloud[near] - p[np.newaxis, :]
-    local = np.dot(translated, np.concatenate((x[:, None], y[:, None], z[:, None]), axis=-1))
+    along = (rel[:, 0] * z[0] + rel[:, 1] * z[1]) + rel[:, 2] * z[2]
+    near = ((rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1]) + rel[:, 2] * rel[:, 2]) - along * along < _LINE_CROP ** 2
+    r = cloud[near] - p[np.newaxis, :]
+    F = np.concatenate((x[:, None], y[:, None], z[:, None]), axis=-1)
+    local = np.empty(r.shape)
+    for c in range(3):  # PROTOCOL §4.5 step 2: l_c = fma(r_z, F[2,c], fma(r_y, F[1,c], r_x·F[0,c]))
+        local[:, c] = fma(r[:, 2], F[2, c], fma(r[:, 1], F[1, c], r[:, 0] * F[0, c]))
     dist = np.linalg.norm(local[:, 0:2], axis=-1)
     if np.any((local[:, 2] > P.SEAL_INSIDE_HEIGHT) & (dist < P.SEAL_RADIUS)):
         return 0.0
@@ -205,6 +239,14 @@ def official_seal_at(point: np.ndarray, direction: np.ndarray, cloud: np.ndarray
     return official_seal(heights)
 
 
+def row_times_frame(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``v @ R`` of a 3-vector and a (3,3) frame as the reference machine's product rounds it:
+    ``fma(v2, R[2,c], fma(v1, R[1,c], v0·R[0,c]))`` per column (float64), not the host's BLAS."""
+    v = np.asarray(v, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    return fma(v[2], R[2], fma(v[1], R[1], v[0] * R[0]))
+
+
 def official_wrench(point: np.ndarray, direction: np.ndarray, center: np.ndarray, gravity: np.ndarray) -> float:
     """Wrench score of one suction in the official order (PROTOCOL §4.6): ``point``/``direction``
     (3,) camera frame, ``center`` from :func:`official_center`, ``gravity`` from
@@ -216,10 +258,10 @@ def official_wrench(point: np.ndarray, direction: np.ndarray, center: np.ndarray
         ay = ay / np.linalg.norm(ay)
         az = np.cross(ax, ay)
         R = np.c_[ax, np.c_[ay, az]]
-        coord = np.matmul((center - np.asarray(point, dtype=np.float64))[np.newaxis, :], R)
-        gp = np.matmul(np.asarray(gravity)[np.newaxis, :], R)
-        ty = gp[0, 0] * coord[0, 2] - gp[0, 2] * coord[0, 0]
-        tz = -gp[0, 0] * coord[0, 1] + gp[0, 1] * coord[0, 0]
+        coord = row_times_frame(center - np.asarray(point, dtype=np.float64), R)
+        gp = row_times_frame(np.asarray(gravity, dtype=np.float64), R)
+        ty = gp[0] * coord[2] - gp[2] * coord[0]
+        tz = -gp[0] * coord[1] + gp[1] * coord[0]
     if math.isnan(ty) or math.isnan(tz):
         return float("nan")
     return float(1 - min(max(abs(tz), abs(ty)) / P.WRENCH_LIMIT, 1))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fma import fma, matmul
+
 _EPS = np.finfo(np.float64).eps
 
 
@@ -13,11 +15,14 @@ def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     ``points`` (N,3) in the source frame (metres); ``T`` (4,4) source → target, any float dtype
     (a float32 ``T`` times float64 points gives float64). Returns (N,3) float64 in the target frame.
     """
-    P = np.asarray(points, dtype=np.float64)
-    homo = np.empty((P.shape[0], 4), dtype=np.float64)
-    homo[:, :3] = P
-    homo[:, 3] = 1.0
-    return (homo @ np.asarray(T).T)[:, :3]
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(T, dtype=np.float64)
+    # rounded as the reference machine's product (FMA chain, then the translation), not by the
+    # host's BLAS: the compiled kernels' to_camera
+    out = np.empty((P.shape[0], 3))
+    for i in range(3):
+        out[:, i] = fma(P[:, 2], T[i, 2], fma(P[:, 1], T[i, 1], P[:, 0] * T[i, 0])) + T[i, 3]
+    return out
 
 
 def quat2mat(q: np.ndarray) -> np.ndarray:
@@ -63,7 +68,8 @@ def euler2mat_sxyz(ax: float, ay: float, az: float) -> np.ndarray:
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
     Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
     Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    return Rz @ Ry @ Rx
+    # the products as the reference machine's BLAS rounds them (FMA chains), not the host's
+    return matmul(matmul(Rz, Ry), Rx)
 
 
 def pose_from_annotation(position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:

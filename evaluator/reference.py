@@ -5,8 +5,8 @@ candidate pruning, and none of the fast pipeline's helpers: it exists to cross-c
 :mod:`evaluator.scene` (tests) and as the speed baseline of ``bench/eval_speed.py``.
 
 It follows the official operation order wherever rounding could differ (PROTOCOL §2.2, §4.5,
-§4.6, §7): each dense cloud is transformed whole, in its stored dtype and order, with numpy's
-``T @ [P, 1]ᵀ``; the wrench centre is the column-wise mean of that transformed cloud, summed as
+§4.6, §7): each dense cloud is transformed whole, in its stored dtype and order, ``T @ [P, 1]ᵀ``
+rounded as the reference machine's product (explicit FMA chains, never the host's BLAS); the wrench centre is the column-wise mean of that transformed cloud, summed as
 numpy 1.23 does (pairwise within blocks of 8192, blocks in order); gravity goes through the pose
 files' dtype; the seal's flatness comes from ``np.linalg.lstsq``. So its seal, wrench and quality
 are the official values, bit for bit, also at knife edges.
@@ -19,18 +19,43 @@ import math
 import numpy as np
 
 from .dataset import SceneGT
+from .exact import fma_f32
+from .fma import fma
+
+
+def _dot3(a0, a1, a2, b0, b1, b2):
+    """``a·b`` of 3-vectors (or columns) as the reference machine's matrix product rounds it:
+    ``fma(a2, b2, fma(a1, b1, a0·b0))`` (PROTOCOL "Machine independence"; never the host's BLAS)."""
+    return fma(a2, b2, fma(a1, b1, np.multiply(a0, b0)))
 
 
 def _to_camera(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    homo = np.concatenate([points, np.ones((points.shape[0], 1))], axis=1)
-    return (homo @ T.T)[:, :3]
+    """``[P, 1] @ T.T`` in float64: per coordinate the FMA chain over x, y, z, then ``+ t_i3``."""
+    P = np.asarray(points, dtype=np.float64)
+    T = np.asarray(T, dtype=np.float64)
+    return np.stack([_dot3(P[:, 0], P[:, 1], P[:, 2], T[i, 0], T[i, 1], T[i, 2]) + T[i, 3] for i in range(3)], axis=1)
+
+
+def _fmaf(a, b, c):
+    """fmaf: ``a·b + c`` rounded once to float32 (elementwise; exact, checked against rational
+    arithmetic in tests/evaluator/test_exact.py)."""
+    return fma_f32(np.float32(a), np.asarray(b, np.float32), np.asarray(c, np.float32))
 
 
 def _to_camera_stored(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """The official ``transform_points``: ones of the points' dtype, ``T @ homoᵀ``, transposed
-    back (float32 points and pose give float32)."""
-    homo = np.concatenate([points, np.ones((points.shape[0], 1), dtype=points.dtype)], axis=-1)
-    return np.matmul(T, homo.T).T[:, :3]
+    """The official ``transform_points`` (``T @ [P, 1]ᵀ``) as the reference machine rounds it:
+    float32 points and pose → float32, each coordinate ``t0·x → fmaf(t1, y) → fmaf(t2, z) → + t3``
+    (PROTOCOL §2.2; each step exactly rounded, :func:`_fmaf`); otherwise the
+    float64 chain of :func:`_to_camera`."""
+    if points.dtype == np.float32 and np.asarray(T).dtype == np.float32:
+        out = np.empty(points.shape, np.float32)
+        for i in range(3):
+            acc = points[:, 0] * T[i, 0]
+            acc = _fmaf(T[i, 1], points[:, 1], acc)
+            acc = _fmaf(T[i, 2], points[:, 2], acc)
+            out[:, i] = acc + T[i, 3]
+        return out
+    return _to_camera(points, T)
 
 
 def _column_mean_numpy123(cloud: np.ndarray) -> np.ndarray:
@@ -60,9 +85,15 @@ def reference_quality(p: np.ndarray, d: np.ndarray, gt: SceneGT, view: int, obj:
 
 def _gravity(T_tc: np.ndarray) -> np.ndarray:
     g = np.array([[0.0, 0.0, -1.0]], dtype=np.float32)
-    g = _to_camera_stored(g, T_tc)
-    g = g / np.linalg.norm(g)
-    return (g * 9.8)[0]
+    g = _to_camera_stored(g, T_tc)[0]
+    # ‖g‖ as the official run's dot: float32 squares summed in float64 (float32 files), or
+    # float64 squares summed in order
+    if g.dtype == np.float32:
+        n = np.sqrt(np.float32(sum(float(np.float32(x * x)) for x in g.tolist())))
+    else:
+        n = math.sqrt(sum(float(x) * float(x) for x in g.tolist()))
+    g = g / n
+    return g * 9.8
 
 
 def _table() -> np.ndarray:
@@ -131,7 +162,11 @@ def reference_view(suctions: np.ndarray, gt: SceneGT, view: int) -> dict:
             y = np.array([-d[1], d[0], 0.0])
             y = np.array([0.0, 1.0, 0.0]) if np.linalg.norm(y) == 0 else y / np.linalg.norm(y)
             R = np.stack([x, y, np.cross(x, y)], axis=1).astype(np.float32)
-            loc = (crop - p) @ R
+            # §4.4 names no FMA: the products summed in order (R widened to float64), as
+            # evaluator.collision and the kernel do, never the host's BLAS
+            R64 = R.astype(np.float64)
+            q = crop - p
+            loc = np.stack([(q[:, 0] * R64[0, c] + q[:, 1] * R64[1, c]) + q[:, 2] * R64[2, c] for c in range(3)], axis=1)
             hit = bool(np.any((np.linalg.norm(loc[:, 1:3], axis=1) < 0.01) & (loc[:, 0] > 0.01) & (loc[:, 0] < 0.1)))
         coll.append(hit)
         if hit:
@@ -165,7 +200,9 @@ def _seal_literal(p: np.ndarray, d: np.ndarray, dense: np.ndarray) -> float:
         x = x / np.linalg.norm(x)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.isfinite(z))):
         return 0.0
-    loc = (dense - p) @ np.stack([x, y, z], axis=1)
+    F = np.stack([x, y, z], axis=1)
+    r = dense - p
+    loc = np.stack([_dot3(r[:, 0], r[:, 1], r[:, 2], *F[:, c]) for c in range(3)], axis=1)  # §4.5 step 2
     r = np.linalg.norm(loc[:, :2], axis=1)
     if np.any((loc[:, 2] > 0.005) & (r < 0.01)):
         return 0.0
@@ -202,8 +239,9 @@ def _wrench_literal(p: np.ndarray, d: np.ndarray, center: np.ndarray, g: np.ndar
         y = y / np.linalg.norm(y)
         z = np.cross(x, y)
         M = np.c_[x, np.c_[y, z]]
-        c = np.matmul((center - p)[np.newaxis, :], M)[0]
-        G = np.matmul(g[np.newaxis, :], M)[0]
+        v = center - p
+        c = np.array([_dot3(*v, *M[:, k]) for k in range(3)])
+        G = np.array([_dot3(*g.astype(np.float64), *M[:, k]) for k in range(3)])
         ty = G[0] * c[2] - G[2] * c[0]
         tz = -G[0] * c[1] + G[1] * c[0]
         tau = max(abs(tz), abs(ty)) if not (math.isnan(ty) or math.isnan(tz)) else float("nan")

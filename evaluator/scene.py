@@ -25,6 +25,7 @@ from .dataset import SceneGT, table_points
 from .exact import (center_of, center_rounding, margin_bound, near_threshold, official_center,
                     official_cloud, official_gravity, official_seal_at, official_wrench, quality_margin, recheck_enabled,
                     seal_rounding)
+from .fma import fma
 from .geometry import transform_points
 from .nms import nms, order_by_score
 from .precision import precision_at_k
@@ -113,6 +114,18 @@ def _empty_detail(view: int, n_rows: int, keep_nms: bool) -> ViewDetail:
                       np.zeros((P.TOP_K, len(P.THRESHOLDS))), 0, np.zeros((0, 7)) if keep_nms else None)
 
 
+def homo_product(h: np.ndarray, T3: np.ndarray) -> np.ndarray:
+    """``h @ T3`` for homogeneous rows ``h`` (M,4) and pose blocks ``T3`` (…,4,3) (broadcast over
+    leading axes), float64, each entry the FMA chain over the four terms in order — the
+    reference machine's product and the compiled ``homo_product``, whatever the host's BLAS."""
+    h = np.asarray(h, dtype=np.float64)
+    T3 = np.asarray(T3, dtype=np.float64)
+    acc = h[..., :, 0:1] * T3[..., 0:1, :]
+    for k in range(1, 4):
+        acc = fma(h[..., :, k : k + 1], T3[..., k : k + 1, :], acc)
+    return acc
+
+
 def _table_candidates(centers_cam: np.ndarray, camera_to_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Table-grid points (indices in :func:`geometry.table_grid` order) near each cup's bounding
     sphere, with the suction each belongs to. The grid is regular in the table frame, so a fixed
@@ -167,8 +180,12 @@ class _ViewScene:
         boxes with the compiled ``kernel`` when given."""
         starts = plan.starts
         points = np.empty((int(starts[-1]), 3))
+        # h @ T as the reference machine's product rounds it (FMA chains; never the host's BLAS)
         for h, T, a, b in zip(plan.homo, poses, plan.bounds, plan.bounds[1:]):
-            np.matmul(h, T, out=points[a:b])
+            if kernel is not None:
+                kernel.homo_product(h, np.ascontiguousarray(T), points[a:b])
+            else:
+                points[a:b] = homo_product(h, T)
         if kernel is not None:  # one pass over the points, empty objects included
             lo, hi = np.empty((plan.n_obj, 3)), np.empty((plan.n_obj, 3))
             kernel.segment_boxes(points, starts, lo, hi)
@@ -263,7 +280,8 @@ class _ScenePlan:
             homo = np.empty((1, 4), dtype=np.float64)
             homo[0, :3] = gt.objects[obj].dense_mean
             homo[0, 3] = 1.0
-            c = (homo @ np.swapaxes(gt.poses[:, obj], 1, 2))[:, 0, :3]
+            T3 = np.swapaxes(gt.poses[:, obj].astype(np.float64), 1, 2)[:, :, :3]  # (V,4,3)
+            c = homo_product(homo, T3)[:, 0, :]
             self._centers[obj] = c
         return c[view]
 
@@ -477,7 +495,7 @@ def _seal_and_recheck(gt: SceneGT, pv: _PendingView) -> tuple[np.ndarray, np.nda
         # rows' own margins are computed only for the rows it cannot rule out
         gaps = np.abs(np.subtract.outer(quality[scored], _THRESHOLDS)).min(axis=1)
         rel = centers[scored] - p_act[scored]
-        dist = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+        dist = np.sqrt((rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1]) + rel[:, 2] * rel[:, 2])
         bound = margin_bound(heights[scored], dist, center_err[scored])
         keep = gaps <= bound
         if not keep.any():

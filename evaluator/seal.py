@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from . import protocol as P
+from .fma import fma
 
 
 def _rim_geometry() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -87,10 +88,8 @@ def rim_heights(points: np.ndarray, directions: np.ndarray, cloud: np.ndarray,
     ry = cloud[:, 1] - points[:, 1][owner]
     rz = cloud[:, 2] - points[:, 2][owner]
     Fc = [[np.ascontiguousarray(F[:, a, b])[owner] for b in range(3)] for a in range(3)]
-    # local = rel @ F, one column at a time: l_c = (rx·F0c + ry·F1c) + rz·F2c
-    lx = (rx * Fc[0][0] + ry * Fc[1][0]) + rz * Fc[2][0]
-    ly = (rx * Fc[0][1] + ry * Fc[1][1]) + rz * Fc[2][1]
-    lzz = (rx * Fc[0][2] + ry * Fc[1][2]) + rz * Fc[2][2]
+    # local = rel @ F as PROTOCOL §4.5 step 2 rounds it: l_c = fma(rz, F2c, fma(ry, F1c, rx·F0c))
+    lx, ly, lzz = (fma(rz, Fc[2][c], fma(ry, Fc[1][c], rx * Fc[0][c])) for c in range(3))
     r = np.sqrt(lx * lx + ly * ly)
     with np.errstate(invalid="ignore"):
         inner = (lzz > P.SEAL_INSIDE_HEIGHT) & (r < P.SEAL_RADIUS)

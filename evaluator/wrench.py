@@ -6,6 +6,7 @@ import numpy as np
 
 from . import protocol as P
 from .exact import official_gravity
+from .fma import fma
 
 
 def gravity_in_camera(table_to_camera: np.ndarray) -> np.ndarray:
@@ -41,11 +42,12 @@ def wrench_scores(points: np.ndarray, directions: np.ndarray, center: np.ndarray
         z[:, 0] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
         z[:, 1] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
         z[:, 2] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
+        # c = (center − p) @ [x y z] and G = g @ [x y z] as the reference machine's product rounds
+        # them, fma(v2, a2, fma(v1, a1, v0·a0)) per axis a (explicit: never the host's BLAS)
         rel = np.asarray(center, dtype=np.float64) - p
-        cx, cy, cz = (np.add.reduce(rel * v, axis=1) for v in (x, y, z))
         g = np.asarray(gravity, dtype=np.float64)
-        gx, gy = x @ g, y @ g
-        gz = z @ g
+        cx, cy, cz = (fma(rel[:, 2], v[:, 2], fma(rel[:, 1], v[:, 1], rel[:, 0] * v[:, 0])) for v in (x, y, z))
+        gx, gy, gz = (fma(g[2], v[:, 2], fma(g[1], v[:, 1], g[0] * v[:, 0])) for v in (x, y, z))
         tau_y = gx * cz - gz * cx
         tau_z = -gx * cy + gy * cx
         tau = np.maximum(np.abs(tau_y), np.abs(tau_z))

@@ -213,9 +213,12 @@ def tilted_camera() -> np.ndarray:
 
 
 def to_camera(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(N,3) points through a 4×4 transform, ``[P,1] @ T.T`` (float64 result)."""
-    P_ = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return (np.column_stack([P_, np.ones(len(P_))]) @ np.asarray(T).T)[:, :3]
+    """(N,3) points through a 4×4 transform, ``[P,1] @ T.T`` (float64 result), with explicit
+    float64 FMA chains (:func:`evaluator.exact.transform_f64`): the test data must not depend on
+    the host's BLAS kernel."""
+    from evaluator.exact import transform_f64
+
+    return np.ascontiguousarray(transform_f64(points, T))
 
 
 # --------------------------------------------------------------------------- ground truth in memory

@@ -46,17 +46,22 @@ def test_fma_f32_is_exactly_rounded():
     assert (plain[-3:] != want[-3:]).all()
 
 
-def test_transform_f32_equals_numpy_float32_product_and_differs_from_float64():
-    """On this machine numpy's float32 matmul is the FMA chain of PROTOCOL §2.2 (the official
-    transform_points); widening to float64 first gives other values."""
+def test_transform_f32_is_the_fma_chain_and_differs_from_float64():
+    """The float32 transform is the FMA chain of PROTOCOL §2.2 (each step exactly rounded, checked
+    here by rational arithmetic, not against the host's float32 matmul, whose kernel depends on
+    the CPU); widening to float64 first gives other values."""
     rng = np.random.default_rng(4)
     pts = rng.uniform(-0.1, 0.1, size=(20000, 3)).astype(np.float32)
     T = H.rigid(H.rot_x(0.7) @ H.rot_z(1.1), (0.05, -0.02, 0.55)).astype(np.float32)
     got = exact.transform_f32(pts, T)
-    homo = np.concatenate([pts, np.ones((len(pts), 1), np.float32)], axis=1)
-    official = np.matmul(T, homo.T).T[:, :3]
-    assert got.dtype == official.dtype == np.float32
-    np.testing.assert_array_equal(got, official)
+    assert got.dtype == np.float32
+    for k in range(0, len(pts), 97):
+        x, y, z = pts[k]
+        for i in range(3):
+            acc = np.float32(x * T[i, 0])
+            acc = _fmaf_exact(T[i, 1], y, acc)
+            acc = _fmaf_exact(T[i, 2], z, acc)
+            assert got[k, i] == np.float32(acc + T[i, 3]), (k, i)
     wide = H.to_camera(pts, T)
     assert (wide.astype(np.float32) != got).any() and (wide != got).mean() > 0.5
 

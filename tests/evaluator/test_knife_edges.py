@@ -148,19 +148,68 @@ def test_knife_edges_decided_as_official(float32):
     assert fired >= closest > 0
 
 
-@pytest.mark.parametrize("float32", [False, True], ids=["float64", "float32"])
-def test_without_the_recheck_some_knife_edges_flip(float32):
-    """The construction has teeth: with the re-check disabled, the fast arithmetic alone (centre of
-    the transformed mean, closed-form fit, our local-coordinate sums) decides some knife edges
-    differently from the official computation."""
-    gt, o2t = bar_scene(float32)
-    flips = 0
+#: the offset bar's object-frame origin lies this far from its points (m): every coordinate the
+#: centre is computed from is then ~30 m, so the fast centre (the transform of the object-frame
+#: mean) and the official one (the mean of the transformed cloud) differ by ~1e-14 m, far more than
+#: the ulp of a camera-frame suction point (~1e-16 m at 0.5 m)
+OFFSET = np.array([30.0, -20.0, 10.0])
+
+
+@functools.lru_cache(maxsize=None)
+def offset_bar_scene():
+    """:func:`bar_scene` (float64) with the object frame's origin moved by :data:`OFFSET`: the
+    same bar at the same place on the table, only its coordinates are large."""
+    shape = H.box_shape(BAR, top_density=3.0, side_density=0.3, model_density=0.5, seed=21)
+    moved = H.Shape(shape.model + OFFSET, shape.dense + OFFSET, shape.normals)
+    Rz = H.rot_z(0.35)
+    o2t = H.rigid(Rz, -(Rz @ OFFSET))
+    return H.make_scene([moved], [o2t], [H.tilted_camera()], obj_ids=[5]), o2t
+
+
+def _fast_quality_unchecked(row: np.ndarray, gt) -> float:
     with exact.recheck_disabled():
-        for family, lam, t, delta, q_off in knife_edge_cases(float32):
-            d = _fast(gt, o2t, family, lam)
-            assert d.rechecked == 0
-            flips += (float(d.quality[0]) >= t) != (q_off >= t)
-    assert flips > 0
+        d = score_view(row, gt, 0)
+    assert d.rechecked == 0
+    return float(d.quality[0])
+
+
+def test_without_the_recheck_some_knife_edges_flip():
+    """The construction has teeth: without the re-check, the fast arithmetic alone (here: the centre
+    as the transform of the object-frame mean) decides knife edges differently from the official
+    computation (the mean of the transformed cloud), and the re-check restores the official
+    decision.
+
+    Constructed, not found by chance: on the offset bar (:func:`offset_bar_scene`) the two centres
+    differ by ~1e-14 m, which moves the wrench by ~1e-13, while one step of the lever parameter
+    (the camera-frame point's ulp) moves the quality by ~1e-15. Bisecting the FAST quality to its own crossing
+    ``q_fast(a) ≥ t > q_fast(b)`` (``a``, ``b`` adjacent) therefore leaves the official quality at
+    ``a`` or at ``b`` on the other side of ``t`` — at every threshold, on any machine: the
+    assertions check both the premise (gap ≫ step) and the flip. (For float32 clouds the fast
+    centre already is the official one, PROTOCOL §4.6; their remaining fast/official difference,
+    the closed-form fit, is checked by test_rounding_bounds_hold and decided by the re-check in
+    test_knife_edges_decided_as_official.)"""
+    gt, o2t = offset_bar_scene()
+    off = Official(gt)
+
+    # the lever family in the camera frame: slide from the bar's middle along its axis
+    p0, d0 = H.surface_suction(gt, 0, np.array([0.0, 0.004, BAR[2]]) + OFFSET, np.array([0.0, 0.0, 1.0]))
+    axis = gt.poses[0, 0, :3, :3].astype(np.float64) @ np.array([1.0, 0.0, 0.0])
+
+    def row(lam: float) -> np.ndarray:
+        return np.concatenate([[0.5], d0, p0 + lam * axis])[None, :]
+
+    fast = functools.lru_cache(maxsize=None)(lambda lam: _fast_quality_unchecked(row(lam), gt))
+    official = functools.lru_cache(maxsize=None)(lambda lam: off.quality(row(lam)[0, 4:7], row(lam)[0, 1:4]))
+    (lo, hi), _ = FAMILIES["lever"]
+    for t in P.THRESHOLDS:
+        a, b = _bisect(fast, lo, hi, t)
+        step, gap = abs(fast(a) - fast(b)), min(abs(official(a) - fast(a)), abs(official(b) - fast(b)))
+        assert gap > 4 * step, (t, gap, step)  # the premise
+        flipped = [lam for lam in (a, b) if (official(lam) >= t) != (fast(lam) >= t)]
+        assert flipped, (t, official(a), official(b), fast(a), fast(b))
+        for lam in flipped:  # and the re-check decides it as the official computation does
+            detail = score_view(row(lam), gt, 0)
+            assert detail.rechecked == 1 and (float(detail.quality[0]) >= t) == (official(lam) >= t)
 
 
 @pytest.mark.parametrize("float32", [False, True], ids=["float64", "float32"])
