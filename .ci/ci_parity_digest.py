@@ -1,7 +1,8 @@
 """pytest plugin for CI: a digest of every golden parity result, to compare two runs bit for bit.
 
-Loaded with ``-p ci_parity_digest`` (``PYTHONPATH=.ci``). For each parameter of the ``scored``
-fixture of ``tests/evaluator/test_parity.py`` (one golden case on one path, compiled or numpy) it
+Loaded with ``-p ci_parity_digest`` (``PYTHONPATH=.ci``). For each parameter of the ``scored`` and
+``edge_scored`` fixtures of ``tests/evaluator/test_parity.py`` (one golden case, or one crafted
+edge case, on one path, compiled or numpy) it
 hashes the exact bytes of everything scored — ``res`` and, per view, the kept rows, object
 indices, collision flags, seal, wrench and precision, and the NMS survivors — and writes
 ``{"kernels": <the loaded evaluator._kernels file or null>, "cases": {id: sha256}}`` as JSON to
@@ -46,7 +47,7 @@ def _digest(results) -> str:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_fixture_setup(fixturedef, request):
     outcome = yield
-    if fixturedef.argname == "scored" and request.node.path.name == "test_parity.py":
+    if fixturedef.argname in ("scored", "edge_scored") and request.node.path.name == "test_parity.py":
         case, path = request.param
         _DIGESTS[f"{case.id}-{path}"] = _digest(outcome.get_result()[4])
 

@@ -148,3 +148,72 @@ def test_cli_eval_rejects_invalid_edge_submission_unless_allowed(golden_dir, tmp
     official = golden_dir / case.case / "official" / case.name
     np.testing.assert_allclose(np.load(tmp_path / "out" / "res.npy"),
                                np.load(official / "res.npy")[:, list(case.views)], rtol=0, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- crafted knife edges
+#: the crafted one-row views of ``edges-f32`` (PROTOCOL §4.5 step 2 decides them) and similar cases
+EDGE_CASES = store.edge_cases()
+EDGE_PARAMS = [(c, path) for c in EDGE_CASES for path in PATHS]
+
+
+@pytest.fixture(scope="module", params=EDGE_PARAMS, ids=[f"{c.id}-{p}" for c, p in EDGE_PARAMS])
+def edge_scored(request, golden_dir):
+    """The library path on one crafted case: its scene, every view, on one path (compiled or numpy).
+    Shaped like :func:`scored` (the CI digest plugin hashes both)."""
+    case, path = request.param
+    ds = Dataset(golden_dir / case.dataset)
+    mode = kernels.disabled() if path == "numpy" else contextlib.nullcontext()
+    with open_submission(golden_dir / case.dump) as reader, mode:
+        assert (kernels.active() is None) == (path == "numpy"), (path, kernels.active())
+        result = score_submission_scene(ds, reader, case.scene, case.camera, keep_nms=True)
+    return golden_dir / case.res, ds, [case.scene], case.camera, [result], case
+
+
+def test_edge_cases_exist():
+    assert {c.case for c in EDGE_CASES} >= {"edges-f32"}
+    assert len([c for c in EDGE_CASES if c.case == "edges-f32"]) == 3
+
+
+def test_edge_case_res_equals_official(edge_scored, golden_dir):
+    """Each crafted view's decision (the ring point on a bin edge) and every other view of its
+    scene: ``res`` as the official one (PROTOCOL §7), the crafted view's precision exactly."""
+    res_path, _, _, _, results, case = edge_scored
+    expected = np.load(res_path)
+    res = results[0].res[None]
+    assert res.shape == expected.shape and res.dtype == np.float64
+    np.testing.assert_allclose(res, expected, rtol=0, atol=1e-12)
+    record = json.loads((golden_dir / case.record).read_text())
+    np.testing.assert_array_equal(res[0, record["view"]], expected[0, record["view"]])
+    d = next(v for v in results[0].views if v.view == record["view"])
+    assert len(d.rows) == 1 and not d.collision[0]
+    # the official quality's side of the threshold this case is about (search_record.json)
+    for t in record["thresholds"]:
+        assert (float(d.quality[0]) >= t) == (record["q_rule"] >= t)
+    assert abs(float(d.seal[0]) - record["seal_rule"]) <= 1e-9
+    assert abs(float(d.wrench[0]) - record["wrench"]) <= 1e-9
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+@pytest.mark.parametrize("case", EDGE_CASES, ids=[c.id for c in EDGE_CASES])
+def test_cli_eval_edge_case_equals_official(case, path, golden_dir, tmp_path):
+    """The whole CLI (``suctionboard eval … --allow-invalid``) in its own process, with the
+    compiled kernels and with ``SUCTIONBOARD_NO_KERNELS=1``: ``res.npy`` as the official one."""
+    import os
+    import subprocess
+    import sys
+
+    if path == "compiled" and not kernels.available():
+        pytest.fail("compiled kernels not built")
+    env = dict(os.environ)
+    env.pop("SUCTIONBOARD_NO_KERNELS", None)
+    if path == "numpy":
+        env["SUCTIONBOARD_NO_KERNELS"] = "1"
+    cli = Path(sys.executable).parent / "suctionboard"
+    out = tmp_path / "out"
+    subprocess.run([str(cli), "eval", "--root", str(golden_dir / case.dataset), "--dump", str(golden_dir / case.dump),
+                    "--camera", case.camera, "--scenes", str(case.scene), "--allow-invalid", "--out", str(out),
+                    "--quiet"], env=env, check=True, capture_output=True, timeout=600)
+    expected = np.load(golden_dir / case.res)
+    got = np.load(out / "res.npy")
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)

@@ -16,6 +16,12 @@ records in ``tests/golden/MANIFEST.json``:
 - where each official result's submission lives: in the case itself, or in another case when the
   case's README says it reuses one (``tiny-f32`` scores ``tiny``'s ``clean`` submission).
 
+A case of the other delivered structure — ``SRC/<case>/dataset/`` and ``SRC/<case>/cases/<name>/``
+with ``dump/`` (a submission tree), ``official/res.npy`` and ``search_record.json`` (one crafted
+knife edge per name, e.g. ``edges-f32``) — is copied whole (its per-view files are few) and listed
+with ``"kind": "cases"``: per name its scene, split, dump and ``res.npy`` paths (relative to the
+case folder), read from the files themselves.
+
 Archives are deterministic (sorted members, mtime 0, uid/gid 0), so re-importing unchanged material
 changes nothing in git. Run it again whenever new material arrives; existing cases are replaced.
 """
@@ -62,10 +68,7 @@ def _submission_sources(case_dir: Path, official: list[str]) -> dict[str, str]:
     return out
 
 
-def import_case(case_dir: Path, stride: int) -> dict:
-    files = sorted(p for p in case_dir.rglob("*") if p.is_file())
-    kept = [p for p in files if _keep(p.relative_to(case_dir).as_posix(), stride)]
-    official = sorted(p.name for p in (case_dir / "official").glob("*/") if p.is_dir())
+def _write_archive(case_dir: Path, kept: list[Path]) -> Path:
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tar:
         for p in kept:
@@ -77,6 +80,50 @@ def import_case(case_dir: Path, stride: int) -> dict:
                 tar.addfile(info, f)
     archive = HERE / f"{case_dir.name}.tar.xz"
     archive.write_bytes(lzma.compress(buf.getvalue(), preset=9 | lzma.PRESET_EXTREME))
+    return archive
+
+
+def _sub_case(case_dir: Path, sub: Path) -> dict:
+    """One crafted case of a ``cases/`` structure: where its files are, and its scene and split
+    (from the one scene folder its dump holds; the search record must name the same scene)."""
+    scene_dirs = sorted(p for p in (sub / "dump").glob("*/scene_*") if p.is_dir())
+    if len(scene_dirs) != 1:
+        raise SystemExit(f"{sub}: the dump must hold exactly one scene, found {len(scene_dirs)}")
+    scene = int(scene_dirs[0].name.split("_")[1])
+    record = json.loads((sub / "search_record.json").read_text())
+    if int(record.get("scene", -1)) != scene:
+        raise SystemExit(f"{sub}/search_record.json: scene {record.get('scene')!r}, the dump holds {scene}")
+    cameras = sorted(p.name for p in scene_dirs[0].iterdir() if p.is_dir())
+    if not (sub / "official" / "res.npy").is_file() or len(cameras) != 1:
+        raise SystemExit(f"{sub}: needs official/res.npy and one camera folder in its dump")
+    rel = sub.relative_to(case_dir).as_posix()
+    return {"scene": scene, "split": scene_dirs[0].parent.name, "camera": cameras[0], "dump": f"{rel}/dump",
+            "res": f"{rel}/official/res.npy", "record": f"{rel}/search_record.json"}
+
+
+def import_cases_folder(case_dir: Path) -> dict:
+    """A case of the ``cases/<name>/`` structure (see the module docstring), copied whole."""
+    files = sorted(p for p in case_dir.rglob("*") if p.is_file())
+    subs = sorted(p for p in (case_dir / "cases").glob("*/") if p.is_dir())
+    if not subs or not (case_dir / "dataset").is_dir():
+        raise SystemExit(f"{case_dir}: needs dataset/ and at least one cases/<name>/")
+    archive = _write_archive(case_dir, files)
+    return {
+        "kind": "cases",
+        "archive": archive.name,
+        "archive_sha256": _sha256(archive),
+        "cases": {p.name: _sub_case(case_dir, p) for p in subs},
+        "files": {p.relative_to(case_dir).as_posix(): _sha256(p) for p in files},
+        "source_files": len(files),
+        "source_bytes": sum(p.stat().st_size for p in files),
+    }
+
+
+def import_case(case_dir: Path, stride: int) -> dict:
+    files = sorted(p for p in case_dir.rglob("*") if p.is_file())
+    kept = [p for p in files if _keep(p.relative_to(case_dir).as_posix(), stride)]
+    official = sorted(p.name for p in (case_dir / "official").glob("*/") if p.is_dir())
+    archive = _write_archive(case_dir, kept)
     views = sorted({int(m.group(1)) for p in files
                     if (m := _VIEW_FILE.search(p.relative_to(case_dir).as_posix())) and "/details/" in p.as_posix()})
     return {
@@ -98,13 +145,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("src", type=Path, help="the golden folder (one sub-folder per case)")
     ap.add_argument("--view-stride", type=int, default=4, help="keep every N-th view's per-view files")
     args = ap.parse_args(argv)
-    cases = sorted(p for p in args.src.glob("*/") if (p / "official").is_dir())
+    cases = sorted(p for p in args.src.glob("*/") if (p / "official").is_dir() or (p / "cases").is_dir())
     if not cases:
         print(f"no golden cases under {args.src}", file=sys.stderr)
         return 1
     manifest = json.loads(MANIFEST.read_text()) if MANIFEST.is_file() else {"cases": {}}
     for case in cases:
-        manifest["cases"][case.name] = import_case(case, args.view_stride)
+        manifest["cases"][case.name] = (import_cases_folder(case) if (case / "cases").is_dir()
+                                        else import_case(case, args.view_stride))
         entry = manifest["cases"][case.name]
         size = (HERE / entry["archive"]).stat().st_size
         print(f"{case.name}: {len(entry['files'])}/{entry['source_files']} files, "

@@ -40,9 +40,47 @@ def manifest() -> dict:
     return json.loads(MANIFEST.read_text())
 
 
-def cases() -> list[Case]:
+@dataclass(frozen=True)
+class EdgeCase:
+    """One crafted case of a ``cases/<name>/`` golden folder (e.g. ``edges-f32``): a submission
+    ``dump`` scored on one ``scene`` of the folder's dataset, and the official ``res`` — paths
+    relative to the extracted golden root."""
+
+    case: str
+    name: str
+    scene: int
+    camera: str
+    dump: str
+    res: str
+    record: str
+
+    @property
+    def id(self) -> str:
+        return f"{self.case}-{self.name}"
+
+    @property
+    def dataset(self) -> str:
+        return f"{self.case}/dataset"
+
+
+def edge_cases() -> list[EdgeCase]:
+    """Every crafted case of the manifest's ``"kind": "cases"`` entries."""
     out = []
     for case, entry in sorted(manifest()["cases"].items()):
+        if entry.get("kind") != "cases":
+            continue
+        for name, c in sorted(entry["cases"].items()):
+            out.append(EdgeCase(case, name, int(c["scene"]), c["camera"], f"{case}/{c['dump']}", f"{case}/{c['res']}",
+                                f"{case}/{c['record']}"))
+    return out
+
+
+def cases() -> list[Case]:
+    """The official results of the manifest's submission cases (``tiny``, ``tiny-f32``, …)."""
+    out = []
+    for case, entry in sorted(manifest()["cases"].items()):
+        if entry.get("kind") == "cases":
+            continue
         for name in entry["official"]:
             out.append(Case(case, name, entry["submission_of"][name], tuple(entry["views_kept"])))
     return out
