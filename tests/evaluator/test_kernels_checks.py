@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from evaluator import kernels
+from evaluator.fma import fma
 from evaluator.exact import REDUCE_BLOCK, center_of, official_cloud
 from evaluator.seal import BIN_EDGES, bin_of
 
@@ -122,6 +123,12 @@ def rim_args() -> dict:
     return dict(lx=np.cos(theta), ly=np.sin(theta), edges=BIN_EDGES.copy(), out=np.full(30, -7, dtype=np.int64))
 
 
+def homo_args() -> dict:
+    rng = np.random.default_rng(6)
+    h = np.concatenate([rng.uniform(-0.1, 0.1, size=(12, 3)), np.ones((12, 1))], axis=1)
+    return dict(h=h, T3=np.ascontiguousarray(rng.normal(size=(4, 3))), out=np.full((12, 3), -7.0))
+
+
 #: kernel name -> (builder of its arguments in call order, the output arguments)
 KERNELS: dict[str, tuple[Callable[[], dict], tuple[str, ...]]] = {
     "seal_profiles": (seal_args, ("heights", "failed")),
@@ -132,6 +139,7 @@ KERNELS: dict[str, tuple[Callable[[], dict], tuple[str, ...]]] = {
     "rim_bins": (rim_args, ("out",)),
     "cluster_spheres": (spheres_args, ("cluster_spheres", "group_spheres")),
     "segment_boxes": (boxes_args, ("lo", "hi")),
+    "homo_product": (homo_args, ("out",)),
 }
 
 
@@ -194,6 +202,13 @@ def test_valid_calls_give_the_reference_answers():
         held = pts[a["clusters"][i] : a["clusters"][j]]
         assert (np.linalg.norm(held - a["group_spheres"][g, :3], axis=1) <= a["group_spheres"][g, 3]).all()
     assert np.isnan(a["cluster_spheres"][1, :3]).all()  # the empty cluster
+
+    a = homo_args()
+    call("homo_product", a)  # the FMA chain over the four terms, written out (evaluator.fma)
+    want = a["h"][:, 0:1] * a["T3"][0]
+    for k in range(1, 4):
+        want = fma(a["h"][:, k : k + 1], a["T3"][k], want)
+    np.testing.assert_array_equal(a["out"], want)
 
     a = boxes_args()
     call("segment_boxes", a)
