@@ -16,6 +16,13 @@ of the cached run.
 
     python bench/eval_speed.py [--views 256] [--ref-views 6]
     python bench/eval_speed.py --case dense [--json] [--profile]
+    python bench/eval_speed.py --case dense --baseline-tree /work/main [--rounds 3] [--json]
+
+``--baseline-tree``: the cached dense run of this tree and of another checkout (its own .venv and
+kernels), alternating, in the same session: the cost of a change as a ratio. Measured for the
+explicit FMA rounding (PROTOCOL §4.5 step 2, no BLAS products: issue 25) against main, 3 rounds on
+the 2-core machine (load ~1.3): 2.85 vs 2.64 ms/view median wall (×1.08; min 2.65 vs 2.58, ×1.03),
+2.61 vs 2.53 ms/view CPU (×1.03); identical results.
 """
 
 from __future__ import annotations
@@ -187,6 +194,60 @@ def _run_scene(kind: str, root: str, dump: str, camera: str, scene: int, views: 
            "res": np.stack(out).tolist() if out else []})
 
 
+_BASELINE_CHILD = """
+import json, os, sys
+tree, args = sys.argv[1], json.loads(sys.argv[2])
+sys.path.insert(0, tree)
+os.chdir(tree)
+import bench.eval_speed as E
+class Q:
+    def put(self, x):
+        print(json.dumps({k: x[k] for k in ("ms_wall", "ms_cpu", "views", "compiled", "res")}))
+E._run_scene("cached", *args, False, Q())
+"""
+
+
+def _tree_run(tree: Path, common: tuple, cache: Path) -> dict:
+    """The cached dense run of another checkout, in its own interpreter (its .venv, its compiled
+    kernels) and its own index cache folder."""
+    import subprocess
+
+    py = tree / ".venv" / "bin" / "python"
+    env = dict(os.environ, SUCTIONBOARD_INDEX_CACHE=str(cache))
+    out = subprocess.run([str(py if py.exists() else sys.executable), "-c", _BASELINE_CHILD, str(tree),
+                          json.dumps(list(common))], env=env, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare_trees(a, common: tuple, tmp: Path) -> dict:
+    """``--baseline-tree``: this tree's and the baseline's cached runs, alternating (A B A B …),
+    each in a fresh process with a warm index cache of its own; min and median ms/view of each
+    and their ratio (this tree / baseline)."""
+    import numpy as np
+
+    here, base = REPO, Path(a.baseline_tree).resolve()
+    caches = {here: tmp / "index-cache-here", base: tmp / "index-cache-baseline"}
+    for tree in (here, base):  # warm-up: builds each tree's index cache, untimed
+        _tree_run(tree, common, caches[tree])
+    runs = {here: [], base: []}
+    for _ in range(a.rounds):
+        for tree in (here, base):
+            runs[tree].append(_tree_run(tree, common, caches[tree]))
+    mine, theirs = runs[here], runs[base]
+    same = bool(np.array_equal(np.array(mine[0]["res"]), np.array(theirs[0]["res"])))
+    med = lambda rs, k: float(np.median([r[k] for r in rs]))  # noqa: E731
+    return {
+        "baseline_tree": str(base), "rounds": a.rounds,
+        "this_ms_per_view_min": min(r["ms_wall"] for r in mine), "this_ms_per_view_median": med(mine, "ms_wall"),
+        "baseline_ms_per_view_min": min(r["ms_wall"] for r in theirs),
+        "baseline_ms_per_view_median": med(theirs, "ms_wall"),
+        "this_cpu_ms_per_view_median": med(mine, "ms_cpu"), "baseline_cpu_ms_per_view_median": med(theirs, "ms_cpu"),
+        "ratio_median": med(mine, "ms_wall") / med(theirs, "ms_wall"),
+        "ratio_min": min(r["ms_wall"] for r in mine) / min(r["ms_wall"] for r in theirs),
+        "identical_results_to_baseline": same,
+    }
+
+
 def main_dense(a) -> int:
     """The dense case (see the module docstring)."""
     import shutil
@@ -200,6 +261,19 @@ def main_dense(a) -> int:
     shutil.rmtree(cache, ignore_errors=True)
     views = list(range(a.views))
     common = (str(data), str(dump), DENSE_CAMERA, DENSE_SCENE, views)
+    if a.baseline_tree:
+        report = compare_trees(a, common, tmp / f"dense-v{DENSE_VERSION}")
+        if a.json:
+            print(json.dumps(report))
+            return 0
+        print(f"dense scene, cached indexes, {a.rounds} alternating rounds (ms/view incl. setup, wall):")
+        print(f"this tree          : min {report['this_ms_per_view_min']:.2f}, median {report['this_ms_per_view_median']:.2f}"
+              f" ({report['this_cpu_ms_per_view_median']:.2f} CPU)")
+        print(f"baseline {report['baseline_tree']}: min {report['baseline_ms_per_view_min']:.2f}, "
+              f"median {report['baseline_ms_per_view_median']:.2f} ({report['baseline_cpu_ms_per_view_median']:.2f} CPU)")
+        print(f"ratio this/baseline: {report['ratio_median']:.3f} (median), {report['ratio_min']:.3f} (min)")
+        print(f"identical results to the baseline: {report['identical_results_to_baseline']}")
+        return 0
     build = measure("build", *common, False, target=_run_scene)
     cached = measure("cached", *common, False, target=_run_scene)
     profiled = measure("cached", *common, True, target=_run_scene) if a.profile else None  # apart: cProfile slows it
@@ -269,6 +343,10 @@ def main() -> int:
     ap.add_argument("--tmp", default=str(Path(tempfile.gettempdir()) / "suctionboard-bench"),
                     help="where the dense case is generated and cached")
     ap.add_argument("--profile", action="store_true", help="dense case: cProfile of the cached run (stderr)")
+    ap.add_argument("--baseline-tree", default=None,
+                    help="dense case: also time the cached run of another checkout (e.g. /work/main, with its "
+                         "own .venv), alternating with this tree's --rounds times, and print the ratio")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds for --baseline-tree")
     ap.add_argument("--pin", action="store_true",
                     help="run each measured process alone on the last CPU under SCHED_FIFO where permitted "
                          "(steadier figures on a busy machine)")

@@ -1475,6 +1475,18 @@ done:
  * columns of a pose's transpose), float64, each entry the FMA chain over the four terms in order,
  * fma(h3, t3, fma(h2, t2, fma(h1, t1, h0·t0))) — the reference machine's matrix product, the
  * rounding of evaluator.fma.matmul and of to_camera, never the host's BLAS. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
+__attribute__((target_clones("fma", "default")))
+#endif
+static void homo_loop(const double *H, const double *T, double *O, Py_ssize_t M)
+{
+    for (Py_ssize_t j = 0; j < M; j++) {
+        const double *h = H + 4 * j;
+        for (int c = 0; c < 3; c++)
+            O[3 * j + c] = fma(h[3], T[9 + c], fma(h[2], T[6 + c], fma(h[1], T[3 + c], h[0] * T[c])));
+    }
+}
+
 static PyObject *homo_product(PyObject *self, PyObject *args)
 {
     PyObject *o_h, *o_t, *o_out;
@@ -1487,14 +1499,8 @@ static PyObject *homo_product(PyObject *self, PyObject *args)
     if (get_mat(o_h, &b_h, "h", K_F64, 0, -1, 4, &M, NULL) < 0 || get_mat(o_t, &b_t, "T3", K_F64, 0, 4, 3, NULL, NULL) < 0 ||
         get_mat(o_out, &b_out, "out", K_F64, 1, M, 3, NULL, "h") < 0)
         goto done;
-    const double *H = (const double *)b_h.buf, *T = (const double *)b_t.buf;
-    double *O = (double *)b_out.buf;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t j = 0; j < M; j++) {
-        const double *h = H + 4 * j;
-        for (int c = 0; c < 3; c++)
-            O[3 * j + c] = fma(h[3], T[9 + c], fma(h[2], T[6 + c], fma(h[1], T[3 + c], h[0] * T[c])));
-    }
+    homo_loop((const double *)b_h.buf, (const double *)b_t.buf, (double *)b_out.buf, M);
     Py_END_ALLOW_THREADS
     ret = Py_None;
     Py_INCREF(ret);
@@ -1503,7 +1509,73 @@ done:
     return ret;
 }
 
+/* fma_arrays(a, b, c, out): out = fma(a, b, c) elementwise (float64 vectors of one length), C's
+ * correctly rounded fma() — evaluator.fma.fma's compiled form, so that the numpy code's explicit FMA
+ * chains cost one call. Compiled with an FMA clone (the instruction) and the baseline (libm's). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
+__attribute__((target_clones("fma", "default")))
+#endif
+static void fma_loop(const double *A, const double *B, const double *C, double *O, Py_ssize_t n)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        O[i] = fma(A[i], B[i], C[i]);
+}
+
+static PyObject *fma_arrays(PyObject *self, PyObject *args)
+{
+    PyObject *o_a, *o_b, *o_c, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOO", &o_a, &o_b, &o_c, &o_out))
+        return NULL;
+    Py_buffer b_a = {0}, b_b = {0}, b_c = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_a, &b_b, &b_c, &b_out};
+    PyObject *ret = NULL;
+    Py_ssize_t n;
+    if (get_vec(o_out, &b_out, "out", K_F64, 1, -1, &n, NULL) < 0 || get_vec(o_a, &b_a, "a", K_F64, 0, n, NULL, "out") < 0 ||
+        get_vec(o_b, &b_b, "b", K_F64, 0, n, NULL, "out") < 0 || get_vec(o_c, &b_c, "c", K_F64, 0, n, NULL, "out") < 0)
+        goto done;
+    fma_loop((const double *)b_a.buf, (const double *)b_b.buf, (const double *)b_c.buf, (double *)b_out.buf, n);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
+/* dot3_rows(a, b, out): out[i] = fma(a_i2, b_i2, fma(a_i1, b_i1, a_i0·b_i0)) for rows of (K,3)
+ * float64 — a 1×3 by 3×1 product as the reference machine's BLAS rounds it (the wrench's
+ * (center − p) @ [x y z] and g @ [x y z], evaluator.wrench). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) && !defined(SUCTIONBOARD_NO_CLONES)
+__attribute__((target_clones("fma", "default")))
+#endif
+static void dot3_loop(const double *A, const double *B, double *O, Py_ssize_t K)
+{
+    for (Py_ssize_t i = 0; i < K; i++)
+        O[i] = fma(A[3 * i + 2], B[3 * i + 2], fma(A[3 * i + 1], B[3 * i + 1], A[3 * i] * B[3 * i]));
+}
+
+static PyObject *dot3_rows(PyObject *self, PyObject *args)
+{
+    PyObject *o_a, *o_b, *o_out;
+    if (!PyArg_ParseTuple(args, "OOO", &o_a, &o_b, &o_out))
+        return NULL;
+    Py_buffer b_a = {0}, b_b = {0}, b_out = {0};
+    Py_buffer *all[] = {&b_a, &b_b, &b_out};
+    PyObject *ret = NULL;
+    Py_ssize_t K;
+    if (get_vec(o_out, &b_out, "out", K_F64, 1, -1, &K, NULL) < 0 || get_mat(o_a, &b_a, "a", K_F64, 0, K, 3, NULL, "out") < 0 ||
+        get_mat(o_b, &b_b, "b", K_F64, 0, K, 3, NULL, "out") < 0)
+        goto done;
+    dot3_loop((const double *)b_a.buf, (const double *)b_b.buf, (double *)b_out.buf, K);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    release_all(all, sizeof(all) / sizeof(all[0]));
+    return ret;
+}
+
 static PyMethodDef methods[] = {
+    {"dot3_rows", dot3_rows, METH_VARARGS, "Row-wise 3-term FMA-chain dot products (see _kernels.c)."},
+    {"fma_arrays", fma_arrays, METH_VARARGS, "Elementwise correctly rounded fma of float64 vectors (see _kernels.c)."},
     {"homo_product", homo_product, METH_VARARGS, "Homogeneous rows times a (4,3) pose block, FMA chains (see _kernels.c)."},
     {"rim_bins", rim_bins, METH_VARARGS, "Rim bins as the seal kernel computes them (for tests)."},
     {"nearest_points", nearest_points, METH_VARARGS, "Nearest scene point of each query (see _kernels.c)."},

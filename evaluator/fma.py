@@ -49,7 +49,25 @@ def _fma_fraction(a: float, b: float, c: float) -> float:
 
 
 def fma(a, b, c) -> np.ndarray:
-    """``a·b + c`` rounded once to float64, elementwise (numpy broadcasting). Returns float64."""
+    """``a·b + c`` rounded once to float64, elementwise (numpy broadcasting). Returns float64.
+
+    With the compiled kernels active, one call of their C ``fma()`` loop (same bits, cheaper);
+    otherwise :func:`fma_emulated`."""
+    from . import kernels
+
+    kernel = kernels.active()
+    if kernel is None:
+        return fma_emulated(a, b, c)
+    a, b, c = np.broadcast_arrays(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64),
+                                  np.asarray(c, dtype=np.float64))
+    out = np.empty(a.shape)
+    cc = np.ascontiguousarray
+    kernel.fma_arrays(cc(a).reshape(-1), cc(b).reshape(-1), cc(c).reshape(-1), out.reshape(-1))
+    return out
+
+
+def fma_emulated(a, b, c) -> np.ndarray:
+    """:func:`fma` in numpy alone (the error-free transformation of the module docstring)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     c = np.asarray(c, dtype=np.float64)
@@ -66,11 +84,12 @@ def fma(a, b, c) -> np.ndarray:
         if bump.any():
             v = np.where(bump, np.nextafter(v, np.where(err > 0, np.inf, -np.inf)), v)
         out = th + v
-        # outside the range where the transformation is exact: see the module docstring
-        aa, ab, ac, au = np.abs(a), np.abs(b), np.abs(c), np.abs(uh)
-        finite = np.isfinite(a) & np.isfinite(b) & np.isfinite(c)
-        odd = ~finite | (aa > _HUGE) | (ab > _HUGE) | (ac > _HUGE) | ((au < _TINY) & (uh != 0)) | \
-            ((ac < _TINY) & (c != 0)) | ((a == 0) | (b == 0))
+        # outside the range where the transformation is exact (see the module docstring): a
+        # non-finite input or overflow shows in ``out``; a zero result may need the sign of an
+        # exact zero; a tiny product (or zero factor) or a tiny non-zero ``c`` leaves the range
+        ac = np.abs(c)
+        odd = ~np.isfinite(out) | (out == 0) | (np.abs(uh) < _TINY) | ((ac < _TINY) & (c != 0)) | (ac > _HUGE) | \
+            (np.abs(a) > _HUGE) | (np.abs(b) > _HUGE)
     if odd.any():
         out = np.array(out, copy=True)
         idx = np.flatnonzero(odd)

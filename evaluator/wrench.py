@@ -46,13 +46,31 @@ def wrench_scores(points: np.ndarray, directions: np.ndarray, center: np.ndarray
         # them, fma(v2, a2, fma(v1, a1, v0·a0)) per axis a (explicit: never the host's BLAS)
         rel = np.asarray(center, dtype=np.float64) - p
         g = np.asarray(gravity, dtype=np.float64)
-        cx, cy, cz = (fma(rel[:, 2], v[:, 2], fma(rel[:, 1], v[:, 1], rel[:, 0] * v[:, 0])) for v in (x, y, z))
-        gx, gy, gz = (fma(g[2], v[:, 2], fma(g[1], v[:, 1], g[0] * v[:, 0])) for v in (x, y, z))
+        K = p.shape[0]
+        A = np.concatenate([rel, rel, rel, np.broadcast_to(g, (K, 3)), np.broadcast_to(g, (K, 3)),
+                            np.broadcast_to(g, (K, 3))])
+        B = np.concatenate([x, y, z, x, y, z])
+        cx, cy, cz, gx, gy, gz = np.split(dot3_rows(A, B), 6)
         tau_y = gx * cz - gz * cx
         tau_z = -gx * cy + gy * cx
         tau = np.maximum(np.abs(tau_y), np.abs(tau_z))
         tau[np.isnan(tau_y) | np.isnan(tau_z)] = np.nan
         return 1.0 - np.minimum(tau / P.WRENCH_LIMIT, 1.0)
+
+
+def dot3_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a_i · b_i`` of (K,3) float64 arrays as the FMA chain
+    ``fma(a2, b2, fma(a1, b1, a0·b0))`` (the compiled ``dot3_rows`` when active)."""
+    from . import kernels
+
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    kernel = kernels.active()
+    if kernel is None:
+        return fma(a[:, 2], b[:, 2], fma(a[:, 1], b[:, 1], a[:, 0] * b[:, 0]))
+    out = np.empty(a.shape[0])
+    kernel.dot3_rows(a, b, out)
+    return out
 
 
 def _row_norms(v: np.ndarray) -> np.ndarray:

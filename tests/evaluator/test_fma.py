@@ -9,7 +9,11 @@ from fractions import Fraction
 
 import numpy as np
 
-from evaluator.fma import fma
+import pytest
+
+from evaluator import kernels
+from evaluator.fma import fma as fma_dispatch
+from evaluator.fma import fma_emulated
 
 _LIBM = ctypes.CDLL(ctypes.util.find_library("m"))
 _LIBM.fma.restype = ctypes.c_double
@@ -45,7 +49,18 @@ def _adversarial(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     return a, b, c
 
 
-def test_fma_equals_c_fma_on_millions_of_inputs():
+#: both forms: the numpy emulation (the numpy path's) and the compiled loop (when built)
+IMPLS = {"emulated": fma_emulated}
+if kernels.active() is not None:
+    IMPLS["compiled"] = fma_dispatch
+
+
+@pytest.fixture(params=sorted(IMPLS))
+def fma(request):
+    return IMPLS[request.param]
+
+
+def test_fma_equals_c_fma_on_millions_of_inputs(fma):
     rng = np.random.default_rng(25)
     for _ in range(4):  # 4 × 250 000 random, then 4 × 250 000 adversarial
         n = 250_000
@@ -55,7 +70,7 @@ def test_fma_equals_c_fma_on_millions_of_inputs():
         np.testing.assert_array_equal(_bits(fma(a, b, c)), _bits(_c_fma(a, b, c)))
 
 
-def test_fma_special_and_out_of_range_inputs():
+def test_fma_special_and_out_of_range_inputs(fma):
     """Signed zeros, subnormal and huge operands (the exact-fraction fallback), infinities, NaN."""
     tiny, huge = 2.0 ** -1000, 2.0 ** 950
     a = np.array([0.0, -0.0, 1.5, tiny, tiny, 3 * tiny, huge, huge, np.inf, np.inf, np.nan, 1.0, 5e-324, -0.0])
@@ -67,7 +82,7 @@ def test_fma_special_and_out_of_range_inputs():
     np.testing.assert_array_equal(_bits(got[ok]), _bits(want[ok]))
 
 
-def test_fma_is_one_rounding_not_two():
+def test_fma_is_one_rounding_not_two(fma):
     """The emulation is the exact value rounded once (rational arithmetic), where the plain
     ``a·b + c`` rounds twice and differs."""
     rng = np.random.default_rng(7)

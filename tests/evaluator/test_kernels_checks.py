@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from evaluator import kernels
-from evaluator.fma import fma
+from evaluator.fma import fma, fma_emulated
 from evaluator.exact import REDUCE_BLOCK, center_of, official_cloud
 from evaluator.seal import BIN_EDGES, bin_of
 
@@ -129,6 +129,16 @@ def homo_args() -> dict:
     return dict(h=h, T3=np.ascontiguousarray(rng.normal(size=(4, 3))), out=np.full((12, 3), -7.0))
 
 
+def fma_args() -> dict:
+    rng = np.random.default_rng(8)
+    return dict(a=rng.normal(size=9), b=rng.normal(size=9), c=rng.normal(size=9), out=np.full(9, -7.0))
+
+
+def dot3_args() -> dict:
+    rng = np.random.default_rng(10)
+    return dict(a=rng.normal(size=(7, 3)), b=rng.normal(size=(7, 3)), out=np.full(7, -7.0))
+
+
 #: kernel name -> (builder of its arguments in call order, the output arguments)
 KERNELS: dict[str, tuple[Callable[[], dict], tuple[str, ...]]] = {
     "seal_profiles": (seal_args, ("heights", "failed")),
@@ -140,6 +150,8 @@ KERNELS: dict[str, tuple[Callable[[], dict], tuple[str, ...]]] = {
     "cluster_spheres": (spheres_args, ("cluster_spheres", "group_spheres")),
     "segment_boxes": (boxes_args, ("lo", "hi")),
     "homo_product": (homo_args, ("out",)),
+    "fma_arrays": (fma_args, ("out",)),
+    "dot3_rows": (dot3_args, ("out",)),
 }
 
 
@@ -209,6 +221,15 @@ def test_valid_calls_give_the_reference_answers():
     for k in range(1, 4):
         want = fma(a["h"][:, k : k + 1], a["T3"][k], want)
     np.testing.assert_array_equal(a["out"], want)
+
+    a = dot3_args()
+    call("dot3_rows", a)
+    x, y = a["a"], a["b"]
+    np.testing.assert_array_equal(a["out"], fma_emulated(x[:, 2], y[:, 2], fma_emulated(x[:, 1], y[:, 1], x[:, 0] * y[:, 0])))
+
+    a = fma_args()
+    call("fma_arrays", a)
+    np.testing.assert_array_equal(a["out"], fma_emulated(a["a"], a["b"], a["c"]))
 
     a = boxes_args()
     call("segment_boxes", a)
