@@ -109,12 +109,16 @@ class VoxelIndex:
             from .exact import transform_f32
 
             return transform_f32(self.points[idx], T).astype(np.float64)
-        homo = np.empty((idx.size, 4))
-        homo[:, 0] = self.xyz[0][idx]
-        homo[:, 1] = self.xyz[1][idx]
-        homo[:, 2] = self.xyz[2][idx]
-        homo[:, 3] = 1.0
-        return (homo @ np.asarray(T).T)[:, :3]
+        # rounded as the reference machine's product (FMA chain, then the translation: the
+        # compiled kernels' to_camera), never by the host's BLAS
+        from .fma import fma
+
+        x, y, z = self.xyz[0][idx], self.xyz[1][idx], self.xyz[2][idx]
+        T = np.asarray(T, dtype=np.float64)
+        out = np.empty((idx.size, 3))
+        for i in range(3):
+            out[:, i] = fma(z, T[i, 2], fma(y, T[i, 1], x * T[i, 0])) + T[i, 3]
+        return out
 
     def gather(self, voxels: np.ndarray) -> np.ndarray:
         """Indices into ``self.points`` of every point of the given voxels."""
