@@ -33,4 +33,6 @@ def test_golden_copy_is_complete_and_verified(golden_dir: Path):
             assert (golden_dir / case / rel).is_file(), (case, rel)
         assert (golden_dir / case / "dataset" / "dense_point_clouds").is_dir()
     total = sum((store.HERE / e["archive"]).stat().st_size for e in manifest["cases"].values())
-    assert total <= 25 * 2**20, f"golden data {total / 2**20:.1f} MiB > 25 MiB"
+    # tiny + tiny-f32 thinned to every 4th view (22 MiB) and edges-f32 whole (19.3 MiB: its dense
+    # clouds are deflated .npz members, stored byte for byte, so they compress no further)
+    assert total <= 45 * 2**20, f"golden data {total / 2**20:.1f} MiB > 45 MiB"
