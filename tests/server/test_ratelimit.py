@@ -43,17 +43,25 @@ def test_empty_windows_are_dropped(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_key_cap_holds_and_refuses_new_keys_not_known_ones() -> None:
+    # a window no loop below outlasts, however loaded the machine: nothing expires during the spray
+    rl, limit = Limiter(max_keys=100), Limit("t", 5, 600)
+    for i in range(100):
+        assert rl.hit(limit, f"name-{i}") == 0
+    assert rl.hit(limit, "newcomer") == 600  # refused for a window: counters are neither evicted nor reset
+    assert rl.hit(limit, "name-7") == 0  # a key it holds still counts
+    for i in range(30_000):
+        assert rl.hit(limit, f"spray-{i}") > 0
+    assert rl.keys() == 100
+    assert isinstance(rl.storage, BoundedMemoryStorage) and rl.storage.full == 30_001
+
+
+def test_expired_windows_make_room_at_the_key_cap() -> None:
     rl, limit = Limiter(max_keys=100), Limit("t", 5, 1)
     for i in range(100):
         assert rl.hit(limit, f"name-{i}") == 0
-    assert rl.hit(limit, "newcomer") == 1  # refused for a window: counters are neither evicted nor reset
-    assert rl.hit(limit, "name-7") == 0  # a key it holds still counts
-    for i in range(30_000):
-        rl.hit(limit, f"spray-{i}")
-    assert rl.keys() <= 100  # (windows that expired meanwhile made room for a few sprayed keys)
-    assert isinstance(rl.storage, BoundedMemoryStorage) and rl.storage.full >= 29_000
     time.sleep(1.1)
-    assert rl.hit(limit, "newcomer") == 0  # expired windows make room
+    assert rl.hit(limit, "newcomer") == 0  # the cap sweeps the expired windows before refusing
+    assert rl.keys() == 1
 
 
 def test_service_limits_come_from_settings() -> None:
