@@ -13,9 +13,17 @@ to whichever process has fewer than 3 tests queued. A work unit is one test, or 
   finish together instead of one of them starting a two-minute test at the end.
 
 Neither changes what a test does or checks: the order of the tests inside a module is kept.
+
+Every test that needs a stack (a server or worker process, redis, PostgreSQL, Chromium, a fresh
+clone) is also marked ``stack`` here, without anyone having to remember it: by the fixtures it uses
+(:data:`STACK_FIXTURES`, the whole fixture closure), by the markers it carries (:data:`STACK_MARKERS`)
+or because its module uses one of the helpers that start processes (:data:`STACK_HELPERS`).
+``bin/run-tests --fast`` runs the rest (``-m "not stack"``).
 """
 
 from __future__ import annotations
+
+import types
 
 import pytest
 
@@ -44,6 +52,43 @@ LONGEST_FIRST = [
 ]
 
 
+#: fixtures that start (or need) a redis server, PostgreSQL, worker processes, a server stack or Chromium
+STACK_FIXTURES = frozenset({
+    "redis_server", "redis_url", "postgres_server", "postgres_url", "_postgres_template", "worker_factory",
+    "stack", "case", "browser", "page",
+})
+#: markers that say the same (``database_url[postgres]`` carries ``postgres``; the fresh clone ``slow``)
+STACK_MARKERS = frozenset({"slow", "e2e", "browser", "postgres"})
+#: helper modules whose callables start processes: a test module that imports anything from them
+#: is a stack module as a whole (the helpers are called inside test bodies, not through fixtures)
+STACK_HELPERS = frozenset({"tests.server.live", "tests.security.stack", "tests.security.auth_load"})
+#: single process-starting callables imported by name from a module that also has harmless helpers
+STACK_CALLABLES = frozenset({("tests.fixtures.services", "start_worker"), ("tests.fixtures.services", "RedisServer")})
+
+
+def _uses_a_stack_helper(module: object) -> bool:
+    """Does the test module hold a stack helper module, or anything defined in one, in its globals?"""
+    for value in vars(module).values():
+        if isinstance(value, types.ModuleType):
+            owner, name = value.__name__, None
+        else:
+            owner, name = getattr(value, "__module__", None), getattr(value, "__name__", None)
+        if not isinstance(owner, str):
+            continue
+        if owner in STACK_HELPERS or (owner, name) in STACK_CALLABLES or owner.split(".")[0] == "playwright":
+            return True
+    return False
+
+
+def _needs_a_stack(item: pytest.Item) -> bool:
+    if STACK_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+        return True
+    if any(mark.name in STACK_MARKERS for mark in item.iter_markers()):
+        return True
+    module = getattr(item, "module", None)
+    return module is not None and _uses_a_stack_helper(module)
+
+
 def _module(item: pytest.Item) -> str:
     return item.nodeid.split("::", 1)[0]
 
@@ -56,8 +101,14 @@ def _shares_a_fixture(item: pytest.Item) -> bool:
     return any(defs and defs[-1].scope in ("module", "class", "package") for defs in info.name2fixturedefs.values())
 
 
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects on the marker
+def pytest_itemcollected(item: pytest.Item) -> None:
+    if _needs_a_stack(item):
+        item.add_marker(pytest.mark.stack)
+
+
 @pytest.hookimpl(trylast=True)  # after pytest has grouped the tests by their parametrised fixtures
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:  # noqa: ARG001
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     grouped = {_module(item) for item in items if _shares_a_fixture(item)}
     for item in items:
         if _module(item) in grouped:
