@@ -67,7 +67,7 @@ def _kernels_file() -> str | None:
 
 
 @pytest.hookimpl(optionalhook=True)
-def pytest_testnodedown(node, error):  # noqa: ARG001 - xdist controller: a worker has finished
+def pytest_testnodedown(node, error):  # xdist controller: a worker has finished
     output = getattr(node, "workeroutput", {})
     if "parity_digests" in output:
         _merge(output["parity_digests"])

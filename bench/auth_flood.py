@@ -21,9 +21,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.fixtures.services import service_env  # noqa: E402
-from tests.security import auth_load as L  # noqa: E402
-from tests.security.stack import Meter, ServerProcess  # noqa: E402
+from tests.fixtures.services import service_env  # noqa: E402 -- imported once the repository is on sys.path
+from tests.security import auth_load as L  # noqa: E402 -- imported once the repository is on sys.path
+from tests.security.stack import Meter, ServerProcess  # noqa: E402 -- imported once the repository is on sys.path
 
 PASSWORD = "correct horse battery"
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from evaluator.baselines.normal_std import normal_std_view  # noqa: E402
-from evaluator.baselines.views import ViewImages, load_view_images  # noqa: E402
+from evaluator.baselines.normal_std import normal_std_view
+from evaluator.baselines.views import ViewImages, load_view_images
 
 
 def main() -> int:
@@ -33,7 +33,7 @@ def main() -> int:
         from tests.baselines.analytic import render
 
         scene = render(1280, 720, noise=0.001)
-        load = lambda: ViewImages(scene.depth, scene.label, scene.intrinsics)  # noqa: E731
+        load = lambda: ViewImages(scene.depth, scene.label, scene.intrinsics)  # noqa: E731 -- a named one-line key/helper reads better than a def here
         what = "analytic 1280x720"
     else:
         cached = load_view_images(args.data, args.scene, args.camera, args.view)

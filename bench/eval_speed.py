@@ -167,9 +167,9 @@ def _run_scene(kind: str, root: str, dump: str, camera: str, scene: int, views: 
     ds = Dataset(root, index_cache=False if kind == "nocache" else None)
     gt = ds.load_scene(scene, camera)
     for o in gt.objects:  # what the first views would build lazily without the cache
-        o.dense_index, o.model_clusters  # noqa: B018
+        o.dense_index, o.model_clusters  # noqa: B018 -- the attribute access itself builds the cached index (what is timed)
         if kind == "numpy":
-            o.dense_index.tree  # noqa: B018
+            o.dense_index.tree  # noqa: B018 -- the attribute access itself builds the cached index (what is timed)
     setup_wall, setup_cpu = time.perf_counter() - w0, time.process_time() - c0
     out = []
     if kind != "build":  # as evaluate() and the worker score a scene
@@ -235,7 +235,7 @@ def compare_trees(a, common: tuple, tmp: Path) -> dict:
             runs[tree].append(_tree_run(tree, common, caches[tree]))
     mine, theirs = runs[here], runs[base]
     same = bool(np.array_equal(np.array(mine[0]["res"]), np.array(theirs[0]["res"])))
-    med = lambda rs, k: float(np.median([r[k] for r in rs]))  # noqa: E731
+    med = lambda rs, k: float(np.median([r[k] for r in rs]))  # noqa: E731 -- a named one-line key/helper reads better than a def here
     return {
         "baseline_tree": str(base), "rounds": a.rounds,
         "this_ms_per_view_min": min(r["ms_wall"] for r in mine), "this_ms_per_view_median": med(mine, "ms_wall"),

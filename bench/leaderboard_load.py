@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from suctionboard.launcher import free_port  # noqa: E402
+from suctionboard.launcher import free_port  # noqa: E402 -- imported once the repository is on sys.path
 
 
 
@@ -142,7 +142,7 @@ def main() -> int:
             lat, errors, elapsed = asyncio.run(drive(port, path, args.seconds, args.connections))
             lat.sort()
             n = len(lat)
-            p = lambda q: lat[min(n - 1, int(q * n))] * 1000  # noqa: E731
+            p = lambda q: lat[min(n - 1, int(q * n))] * 1000  # noqa: E731 -- a named one-line key/helper reads better than a def here
             print(f"leaderboard: {rows} rows, {size / 1024:.0f} KiB body (gzip served){' csv' if args.csv else ''}")
             print(f"{args.workers} uvicorn workers, {args.connections} keep-alive connections, {elapsed:.1f} s: "
                   f"{n / elapsed:.0f} req/s, p50 {p(0.50):.1f} ms, p99 {p(0.99):.1f} ms, max {lat[-1] * 1000:.1f} ms, "

@@ -46,7 +46,7 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
-from tests.fixtures.services import RedisServer, free_port, service_env, start_worker, wait_for  # noqa: E402
+from tests.fixtures.services import RedisServer, free_port, service_env, start_worker, wait_for  # noqa: E402 -- imported once the repository is on sys.path
 
 
 def _cli(env: dict[str, str], *args: str) -> str:
@@ -141,7 +141,7 @@ class PeakRSS:
                     self.peak_kib = max(self.peak_kib, _rss_kib(p, "VmHWM"))
             self._stop.wait(0.2)
 
-    def __enter__(self) -> "PeakRSS":
+    def __enter__(self) -> PeakRSS:
         self._thread.start()
         return self
 
@@ -188,7 +188,7 @@ def run_once(n_workers: int, dataset: Path, archive: Path, camera: str, timeout:
         _cli(env, "admin", "add-benchmark", "--name", "bench", "--root", str(dataset),
              *(["--build-index"] if build_index else []))
         add_s = time.perf_counter() - t_add
-        server_log = open(base / "server.log", "wb")  # noqa: SIM115
+        server_log = open(base / "server.log", "wb")
         server = subprocess.Popen([sys.executable, "-m", "suctionboard.cli", "serve", "--port", str(port),
                                    "--no-upgrade"], env=env, cwd=REPO_ROOT, stdout=server_log,
                                   stderr=subprocess.STDOUT, start_new_session=True)

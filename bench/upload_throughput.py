@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from suctionboard.launcher import free_port  # noqa: E402
+from suctionboard.launcher import free_port  # noqa: E402 -- imported once the repository is on sys.path
 
 
 

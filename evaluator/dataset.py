@@ -54,11 +54,11 @@ class Manifest:
     extra: dict = field(default_factory=dict)
 
     @classmethod
-    def official(cls) -> "Manifest":
+    def official(cls) -> Manifest:
         return cls()
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Manifest":
+    def from_dict(cls, d: dict) -> Manifest:
         known = {f for f in cls.__dataclass_fields__}
         kw = {k: v for k, v in d.items() if k in known}
         extra = dict(d.get("extra", {}))

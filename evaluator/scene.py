@@ -172,7 +172,7 @@ class _ViewScene:
     _spheres: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
-    def of(cls, plan: "_ScenePlan", poses: np.ndarray, kernel=None) -> "_ViewScene":
+    def of(cls, plan: _ScenePlan, poses: np.ndarray, kernel=None) -> _ViewScene:
         """The view's models: each object's homogeneous model (from ``plan``) times its pose
         ``poses[i]`` ((n,4,3): the first three columns of each float32 pose's transpose, as
         float64: :attr:`_ScenePlan.poses_t3`), the official way (:func:`geometry.transform_points`:
@@ -352,8 +352,8 @@ class _PendingView:
     frame_ok: np.ndarray | None = None
 
 
-def _until_rims(suctions: np.ndarray, gt: SceneGT, plan: "_ScenePlan", kernel, view: int,
-                keep_nms: bool) -> "ViewDetail | _PendingView":
+def _until_rims(suctions: np.ndarray, gt: SceneGT, plan: _ScenePlan, kernel, view: int,
+                keep_nms: bool) -> ViewDetail | _PendingView:
     """§4.1–§4.4 and §4.6 of one view, and the lines its seal needs (a :class:`_PendingView`), or
     its final :class:`ViewDetail` when no seal is needed (no rows, no models)."""
     arr = np.asarray(suctions)
@@ -421,7 +421,7 @@ def _collide(kernel, gt: SceneGT, plan: _ScenePlan, pts: np.ndarray, dirs: np.nd
     return collision_batch(pts, dirs, cand[inbox], owner[inbox])
 
 
-def _lines_and_wrench(gt: SceneGT, plan: "_ScenePlan", view: int, n_rows: int, kept: np.ndarray,
+def _lines_and_wrench(gt: SceneGT, plan: _ScenePlan, view: int, n_rows: int, kept: np.ndarray,
                       kept_obj: np.ndarray, collision: np.ndarray, surv: np.ndarray, keep_nms: bool,
                       T_tc: np.ndarray) -> _PendingView:
     """Wrench (§4.6) of the kept rows that do not collide, and their lines in each object's frame
@@ -553,7 +553,7 @@ class _ObjectLines:
 _RIM_ORDER_CELL = 0.008
 
 
-def _rim_profiles_batch(kernel, gt: SceneGT, plan: "_ScenePlan", views: list[_PendingView]) -> None:
+def _rim_profiles_batch(kernel, gt: SceneGT, plan: _ScenePlan, views: list[_PendingView]) -> None:
     """:func:`evaluator.seal.rim_heights` of the non-colliding rows of several views, with the
     compiled kernel, written into each :class:`_PendingView`: every view's rows concatenated, then
     one kernel call per object over all its suctions (each with its view's pose and pre-selection

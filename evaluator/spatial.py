@@ -60,7 +60,7 @@ class VoxelIndex:
         return arrays, scalars
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], scalars: dict) -> "VoxelIndex":
+    def from_arrays(cls, arrays: dict[str, np.ndarray], scalars: dict) -> VoxelIndex:
         """The index :meth:`to_arrays` described, on those arrays as given (e.g. read-only
         memory maps: nothing is copied)."""
         self = cls.__new__(cls)

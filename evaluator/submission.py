@@ -63,7 +63,7 @@ class ArrayLimits:
     max_data_bytes_unbounded: int = 64 << 20
 
     @classmethod
-    def structural(cls) -> "ArrayLimits":
+    def structural(cls) -> ArrayLimits:
         return cls(max_rows=None, min_columns=None, max_columns=None, require_2d=False, dtypes=None)
 
     @property
@@ -153,7 +153,7 @@ def _parse_npy_header(fh: io.BufferedIOBase, info: zipfile.ZipInfo, name: str, l
         raise _refuse("bad_header", name, "the .npy header has an invalid shape or fortran_order")
     try:
         dtype = np.lib.format.descr_to_dtype(d["descr"])
-    except Exception as exc:  # noqa: BLE001 - TypeError/ValueError on unknown type strings
+    except Exception as exc:  # noqa: BLE001 -- TypeError/ValueError on unknown type strings
         raise _refuse("non_numeric", name, f"unknown dtype {str(d['descr'])[:40]!r} ({type(exc).__name__})") from None
     head = NpyHeader(tuple(shape), dtype.str, fortran, header_bytes, math.prod(shape) * dtype.itemsize,
                      int(info.file_size), int(info.compress_size))
@@ -207,7 +207,7 @@ def _open_npz(data: bytes, name: str, limits: ArrayLimits) -> tuple[zipfile.ZipF
         raise _refuse(code, name, f"not a readable .npz file ({exc})" if code == "unreadable" else f".npz with {exc}") from None
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
-    except Exception as exc:  # noqa: BLE001 - BadZipFile, ValueError, OSError, ...
+    except Exception as exc:  # noqa: BLE001 -- BadZipFile, ValueError, OSError, ...
         raise _refuse("unreadable", name, f"not a readable .npz file ({exc.__class__.__name__}: {exc})") from None
     names = zf.namelist()
     key = P.ARRAY_KEY + ".npy"
@@ -233,7 +233,7 @@ def read_npy_header(data: bytes, name: str, limits: ArrayLimits | None = None) -
             return _parse_npy_header(fh, info, name, limits)[0]
     except ArrayRefused:
         raise
-    except Exception as exc:  # noqa: BLE001 - zlib.error, BadZipFile, NotImplementedError, RuntimeError (encrypted)
+    except Exception as exc:  # noqa: BLE001 -- zlib.error, BadZipFile, NotImplementedError, RuntimeError (encrypted)
         raise _refuse("unreadable", name, f"not a readable .npz file ({exc.__class__.__name__}: {exc})") from None
     finally:
         zf.close()
@@ -259,7 +259,7 @@ def load_npz_array(data: bytes | io.BufferedIOBase, name: str, limits: ArrayLimi
                 got += n
     except ArrayRefused:
         raise
-    except Exception as exc:  # noqa: BLE001 - zlib.error, BadZipFile (CRC), NotImplementedError, RuntimeError, ...
+    except Exception as exc:  # noqa: BLE001 -- zlib.error, BadZipFile (CRC), NotImplementedError, RuntimeError, ...
         raise _refuse("unreadable", name, f"not a readable .npz file ({exc.__class__.__name__}: {exc})") from None
     finally:
         zf.close()
@@ -274,7 +274,7 @@ class BoundedTarInfo(tarfile.TarInfo):
 
     max_record_bytes = 64 * 1024
 
-    def _proc_member(self, tarfile_obj):  # type: ignore[no-untyped-def]
+    def _proc_member(self, tarfile_obj):
         if self.type in (tarfile.GNUTYPE_LONGNAME, tarfile.GNUTYPE_LONGLINK, tarfile.XHDTYPE, tarfile.XGLTYPE,
                          tarfile.SOLARIS_XHDTYPE) and self.size > self.max_record_bytes:
             raise TarHeaderTooLarge(self.type, self.size, self.max_record_bytes)
@@ -324,7 +324,7 @@ class SubmissionReader:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "SubmissionReader":
+    def __enter__(self) -> SubmissionReader:
         return self
 
     def __exit__(self, *exc) -> None:

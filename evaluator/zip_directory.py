@@ -101,7 +101,7 @@ def entries(fh: BinaryIO, directory: Directory, max_entries: int) -> Iterator[En
                                 too_many=True)
     directory.check_place()
     fh.seek(directory.offset)
-    reader = io.BufferedReader(_Bounded(fh, directory.size), _CHUNK)  # type: ignore[arg-type]
+    reader = io.BufferedReader(_Bounded(fh, directory.size), _CHUNK)
     left, seen = directory.size, 0
     while left > 0:
         head = reader.read(_CENTRAL.size)
@@ -164,7 +164,7 @@ class _Bounded(io.RawIOBase):
     def readable(self) -> bool:
         return True
 
-    def readinto(self, buf) -> int:  # type: ignore[no-untyped-def]
+    def readinto(self, buf) -> int:
         n = min(len(buf), self.left)
         if n <= 0:
             return 0

@@ -138,7 +138,20 @@ def may_inspect_scene(benchmark: BenchmarkInfo, scene_id: int, viewer: Viewer | 
 
 
 __all__ = [
-    "ADMIN_FIELDS", "BenchmarkInfo", "DETAIL_LEVELS", "SubmissionInfo", "Viewer", "can_edit", "can_manage_token",
-    "can_see_report", "can_view", "is_owner", "may_inspect_scene", "may_score_hidden", "scene_split",
-    "split_of", "TRAIN_SPLIT", "train_scenes_of",
+    "ADMIN_FIELDS",
+    "DETAIL_LEVELS",
+    "TRAIN_SPLIT",
+    "BenchmarkInfo",
+    "SubmissionInfo",
+    "Viewer",
+    "can_edit",
+    "can_manage_token",
+    "can_see_report",
+    "can_view",
+    "is_owner",
+    "may_inspect_scene",
+    "may_score_hidden",
+    "scene_split",
+    "split_of",
+    "train_scenes_of",
 ]

@@ -109,7 +109,7 @@ def check_login(session: Session, name: str, password: str, settings: Settings) 
     return user
 
 
-async def check_login_async(user: User | None, password: str, settings: Settings, slot: "HashSlot") -> bool:
+async def check_login_async(user: User | None, password: str, settings: Settings, slot: HashSlot) -> bool:
     """:func:`check_login`'s rules for a user already looked up, the hashes awaited in ``slot``
     (the HTTP layer's form: no request thread waits for a hash). True when the password matches;
     the hash is then replaced when it was stored in the typed form or with other parameters."""

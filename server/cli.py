@@ -11,7 +11,7 @@ import sys
 from server.models import DEFAULT_DETAIL_LEVEL, DETAIL_LEVELS
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     db = subparsers.add_parser("db", help="database migrations")
     db_sub = db.add_subparsers(dest="db_command", metavar="ACTION")
     db_sub.required = True

@@ -73,7 +73,7 @@ class Policy:
     ladder_margin: float = 0.01
 
     @classmethod
-    def of(cls, level: str, user: User | None, settings: Settings | None) -> "Policy":
+    def of(cls, level: str, user: User | None, settings: Settings | None) -> Policy:
         """The policy of a benchmark at detail ``level`` for ``user`` (admins: everything)."""
         admin = user is not None and bool(user.is_admin)
         shows = EVERYTHING if admin else LEVELS.get(level, LEVELS["none"])
@@ -169,5 +169,17 @@ def mostly_empty(report: dict[str, Any], detail_level: str, settings: Settings) 
             "ground truth)")
 
 
-__all__ = ["EVERYTHING", "LEVELS", "mostly_empty", "Policy", "Shows", "disclose", "metric_cell", "rounded", "scene_view", "shown_interval",
-           "shown_value", "split_view"]
+__all__ = [
+    "EVERYTHING",
+    "LEVELS",
+    "Policy",
+    "Shows",
+    "disclose",
+    "metric_cell",
+    "mostly_empty",
+    "rounded",
+    "scene_view",
+    "shown_interval",
+    "shown_value",
+    "split_view",
+]

@@ -204,4 +204,4 @@ def feedback(session: Session, sub: Any, results: Results, fraction: float, marg
     return ladder_view(results, None if best is None else best[1])
 
 
-__all__ = ["OPTION_NAMES", "feedback", "ladder", "ladder_view", "scores_of", "options_of", "part_metrics", "private_scenes", "public_part", "set_options"]
+__all__ = ["OPTION_NAMES", "feedback", "ladder", "ladder_view", "options_of", "part_metrics", "private_scenes", "public_part", "scores_of", "set_options"]

@@ -129,7 +129,7 @@ def order_and_rank(rows: list[dict[str, Any]], sort: str, split: str, order: str
     """
     valued = [r for r in rows if _sort_value(r, sort, split) is not None]
     missing = [r for r in rows if _sort_value(r, sort, split) is None]
-    tie_break = lambda r: (r["method_name"].strip().lower(), r["submission_id"])  # noqa: E731
+    tie_break = lambda r: (r["method_name"].strip().lower(), r["submission_id"])  # noqa: E731 -- a named one-line key/helper reads better than a def here
     valued.sort(key=tie_break)
     valued.sort(key=lambda r: _sort_value(r, sort, split), reverse=(order == "desc"))  # stable: ties keep tie_break
     missing.sort(key=tie_break)

@@ -100,7 +100,7 @@ def _jsonable(errors: Any) -> Any:
 
     try:
         return jsonable_encoder(errors)
-    except Exception:  # noqa: BLE001
+    except Exception:  # noqa: BLE001 -- any error while encoding the validation details: answer without them
         return None
 
 

@@ -57,7 +57,7 @@ def detail_at_least(level: str, least: DetailLevel) -> bool:
 
 def utcnow() -> dt.datetime:
     """Current time, timezone-aware UTC."""
-    return dt.datetime.now(dt.timezone.utc)
+    return dt.datetime.now(dt.UTC)
 
 
 class UTCDateTime(TypeDecorator[dt.datetime]):
@@ -70,16 +70,16 @@ class UTCDateTime(TypeDecorator[dt.datetime]):
         if value is None:
             return None
         if value.tzinfo is None:
-            value = value.replace(tzinfo=dt.timezone.utc)
-        value = value.astimezone(dt.timezone.utc)
+            value = value.replace(tzinfo=dt.UTC)
+        value = value.astimezone(dt.UTC)
         return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
 
     def process_result_value(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
         if value is None:
             return None
         if value.tzinfo is None:
-            return value.replace(tzinfo=dt.timezone.utc)
-        return value.astimezone(dt.timezone.utc)
+            return value.replace(tzinfo=dt.UTC)
+        return value.astimezone(dt.UTC)
 
 
 class Base(DeclarativeBase):
@@ -330,9 +330,31 @@ class SceneAttempt(Base):
 
 
 __all__ = [
-    "ACTIVE_STATUSES", "AGGREGATION_STEP", "ApiToken", "AuditEntry", "Base", "Benchmark", "BenchmarkOptions",
+    "ACTIVE_STATUSES",
+    "AGGREGATION_STEP",
     "DEFAULT_DETAIL_LEVEL",
-    "DETAIL_LEVELS", "DetailLevel", "FULL_DETAIL", "PER_SCENE_DETAIL", "RESULT_SPLITS", "STATUSES", "SceneAttempt",
-    "SceneResult", "SplitResult", "Status", "Submission", "SubmissionEvent", "TERMINAL_STATUSES", "UTCDateTime", "User",
-    "VALIDATION_STEP", "WebSession", "detail_at_least", "utcnow",
+    "DETAIL_LEVELS",
+    "FULL_DETAIL",
+    "PER_SCENE_DETAIL",
+    "RESULT_SPLITS",
+    "STATUSES",
+    "TERMINAL_STATUSES",
+    "VALIDATION_STEP",
+    "ApiToken",
+    "AuditEntry",
+    "Base",
+    "Benchmark",
+    "BenchmarkOptions",
+    "DetailLevel",
+    "SceneAttempt",
+    "SceneResult",
+    "SplitResult",
+    "Status",
+    "Submission",
+    "SubmissionEvent",
+    "UTCDateTime",
+    "User",
+    "WebSession",
+    "detail_at_least",
+    "utcnow",
 ]

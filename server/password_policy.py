@@ -29,43 +29,11 @@ MAX_PASSWORD = 1024
 #: fewest different characters a password must hold
 MIN_DISTINCT = 5
 
-_COMMON = """
-password passw0rd passwort motdepasse contrasena wachtwoord salasana haslo parola senha
-123456 1234567 12345678 123456789 1234567890 0123456789 987654321 0987654321 111111 000000 123123
-654321 666666 121212 112233 159753 147258369 123321 789456 456789 741852963 102030 101010
-qwerty qwertyuiop qwertz qwertzuiop azerty azertyuiop asdfgh asdfghjkl zxcvbn zxcvbnm qazwsx
-qweasd qweasdzxc 1qaz2wsx 1q2w3e 1q2w3e4r 1q2w3e4r5t zaq12wsx asdf qwer abc abcd abcde abcdef
-abcdefg abcdefgh abcdefghij abc123 abcd1234 a1b2c3 a1b2c3d4 aa123456 iloveyou loveyou love
-letmein welcome welcomehome hello hellothere helloworld monkey dragon master shadow sunshine
-princess football baseball basketball soccer hockey superman batman spiderman starwars pokemon
-freedom whatever trustno1 trustnoone secret secretpassword changeme changeit default guest
-login logmein access admin administrator root toor user username test tester testing demo
-sample example temp temporary nothing none null qwerty123 password1 password123 iloveyou1
-michael jennifer jordan hunter ranger buster thomas robert daniel charlie andrew joshua
-matthew ashley jessica amanda michelle nicole summer winter spring autumn flower computer
-internet google facebook twitter microsoft apple samsung cisco oracle linux windows ubuntu
-server database mysql postgres redis docker github gitlab suctionboard suctionnet graspnet
-benchmark leaderboard robot robotics suction gripper grasp vacuum research student university
-professor science engineer engineering cheese cookie chocolate pepper banana orange purple
-killer pussy fuckyou fuckoff asshole bitch biteme 696969 ginger hannah harley jordan23 lakers
-maggie mustang ferrari porsche corvette mercedes yankees cowboys eagles steelers packers
-liverpool chelsea arsenal barcelona realmadrid juventus bayern manchester united tigger
-zaq1xsw2 qwerty1 qwerty12 qwerty1234 asdf1234 zxcv1234 pass pass123 pass1234 passpass
-mypassword yourpassword newpassword oldpassword nopassword mysecret letmein1 welcome1
-admin123 admin1234 root123 rootroot adminadmin administrator1 superuser supervisor support
-sysadmin system manager office business company private personal family friends forever
-lovely beautiful angel baby babygirl sweet sweetheart precious blessed jesus christ god
-heaven matrix trinity neo merlin wizard magic gandalf frodo hobbit zelda mario sonic
-minecraft fortnite roblox warcraft diablo starcraft counterstrike playstation xbox nintendo
-""".split()
+_COMMON = ["password", "passw0rd", "passwort", "motdepasse", "contrasena", "wachtwoord", "salasana", "haslo", "parola", "senha", "123456", "1234567", "12345678", "123456789", "1234567890", "0123456789", "987654321", "0987654321", "111111", "000000", "123123", "654321", "666666", "121212", "112233", "159753", "147258369", "123321", "789456", "456789", "741852963", "102030", "101010", "qwerty", "qwertyuiop", "qwertz", "qwertzuiop", "azerty", "azertyuiop", "asdfgh", "asdfghjkl", "zxcvbn", "zxcvbnm", "qazwsx", "qweasd", "qweasdzxc", "1qaz2wsx", "1q2w3e", "1q2w3e4r", "1q2w3e4r5t", "zaq12wsx", "asdf", "qwer", "abc", "abcd", "abcde", "abcdef", "abcdefg", "abcdefgh", "abcdefghij", "abc123", "abcd1234", "a1b2c3", "a1b2c3d4", "aa123456", "iloveyou", "loveyou", "love", "letmein", "welcome", "welcomehome", "hello", "hellothere", "helloworld", "monkey", "dragon", "master", "shadow", "sunshine", "princess", "football", "baseball", "basketball", "soccer", "hockey", "superman", "batman", "spiderman", "starwars", "pokemon", "freedom", "whatever", "trustno1", "trustnoone", "secret", "secretpassword", "changeme", "changeit", "default", "guest", "login", "logmein", "access", "admin", "administrator", "root", "toor", "user", "username", "test", "tester", "testing", "demo", "sample", "example", "temp", "temporary", "nothing", "none", "null", "qwerty123", "password1", "password123", "iloveyou1", "michael", "jennifer", "jordan", "hunter", "ranger", "buster", "thomas", "robert", "daniel", "charlie", "andrew", "joshua", "matthew", "ashley", "jessica", "amanda", "michelle", "nicole", "summer", "winter", "spring", "autumn", "flower", "computer", "internet", "google", "facebook", "twitter", "microsoft", "apple", "samsung", "cisco", "oracle", "linux", "windows", "ubuntu", "server", "database", "mysql", "postgres", "redis", "docker", "github", "gitlab", "suctionboard", "suctionnet", "graspnet", "benchmark", "leaderboard", "robot", "robotics", "suction", "gripper", "grasp", "vacuum", "research", "student", "university", "professor", "science", "engineer", "engineering", "cheese", "cookie", "chocolate", "pepper", "banana", "orange", "purple", "killer", "pussy", "fuckyou", "fuckoff", "asshole", "bitch", "biteme", "696969", "ginger", "hannah", "harley", "jordan23", "lakers", "maggie", "mustang", "ferrari", "porsche", "corvette", "mercedes", "yankees", "cowboys", "eagles", "steelers", "packers", "liverpool", "chelsea", "arsenal", "barcelona", "realmadrid", "juventus", "bayern", "manchester", "united", "tigger", "zaq1xsw2", "qwerty1", "qwerty12", "qwerty1234", "asdf1234", "zxcv1234", "pass", "pass123", "pass1234", "passpass", "mypassword", "yourpassword", "newpassword", "oldpassword", "nopassword", "mysecret", "letmein1", "welcome1", "admin123", "admin1234", "root123", "rootroot", "adminadmin", "administrator1", "superuser", "supervisor", "support", "sysadmin", "system", "manager", "office", "business", "company", "private", "personal", "family", "friends", "forever", "lovely", "beautiful", "angel", "baby", "babygirl", "sweet", "sweetheart", "precious", "blessed", "jesus", "christ", "god", "heaven", "matrix", "trinity", "neo", "merlin", "wizard", "magic", "gandalf", "frodo", "hobbit", "zelda", "mario", "sonic", "minecraft", "fortnite", "roblox", "warcraft", "diablo", "starcraft", "counterstrike", "playstation", "xbox", "nintendo"]
 COMMON_PASSWORDS = frozenset(_COMMON)
 
 #: user names refused at sign-up (compared after :func:`fold_name`)
-RESERVED_NAMES = frozenset("""
-admin administrator admins adm root superuser su sudo sysadmin system sys support helpdesk help
-staff moderator mod operator owner webmaster postmaster hostmaster abuse security official
-suctionboard suctionnet server api cli anonymous nobody null none guest info noreply
-""".split())
+RESERVED_NAMES = frozenset(["admin", "administrator", "admins", "adm", "root", "superuser", "su", "sudo", "sysadmin", "system", "sys", "support", "helpdesk", "help", "staff", "moderator", "mod", "operator", "owner", "webmaster", "postmaster", "hostmaster", "abuse", "security", "official", "suctionboard", "suctionnet", "server", "api", "cli", "anonymous", "nobody", "null", "none", "guest", "info", "noreply"])
 #: folded prefixes refused as well (``admin2``, ``adm1n-team``, ``administrator-x``); other reserved
 #: names are refused alone or with trailing digits (``root``, ``r00t1``)
 RESERVED_PREFIXES = ("admin", "sysadmin", "superuser", "suctionboard", "moderator")

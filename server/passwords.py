@@ -101,7 +101,7 @@ class HashPool:
     def release(self) -> None:
         self._admitted.release()
 
-    def submit(self, fn: Callable[..., T], *args: Any) -> "Future[T]":
+    def submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         return self._executor.submit(fn, *args)
 
 
@@ -144,7 +144,7 @@ class HashSlot:
         self.settings = settings
         self._pool = pool(settings)
 
-    async def __aenter__(self) -> "HashSlot":
+    async def __aenter__(self) -> HashSlot:
         self._pool.admit()
         return self
 

@@ -66,7 +66,7 @@ def revoke_submission(submission_id: int, run: int, settings: Settings | None = 
     try:
         celery_client(settings).control.revoke(task_id(submission_id, run))
         return True
-    except Exception:  # noqa: BLE001 - best effort; the worker re-checks status before doing work
+    except Exception:  # noqa: BLE001 -- best effort; the worker re-checks status before doing work
         return False
 
 
@@ -85,7 +85,7 @@ def enqueue_or_fail(session: Any, submissions: list[Any], enqueue: Enqueuer) -> 
     for i, sub in enumerate(submissions):
         try:
             enqueue(sub.id, sub.run)
-        except Exception as exc:  # noqa: BLE001 - any broker error: fail visibly instead of waiting forever
+        except Exception as exc:  # noqa: BLE001 -- any broker error: fail visibly instead of waiting forever
             reason = f"could not hand the submission to the worker queue (broker unavailable): {type(exc).__name__}: {exc}"
             log.error("enqueue of submission %s run %s failed: %s", sub.id, sub.run, exc)
             for left in submissions[i:]:

@@ -164,7 +164,7 @@ class ServiceLimits:
     view3d_user: Limit
 
     @classmethod
-    def from_settings(cls, s: "Settings") -> "ServiceLimits":
+    def from_settings(cls, s: Settings) -> ServiceLimits:
         w = s.rate_limit_window_seconds
         return cls(
             login_ip=Limit("login-ip", s.login_attempts_per_ip, w),
@@ -181,6 +181,6 @@ class ServiceLimits:
         )
 
 
-def limiter_for(settings: "Settings") -> Limiter:
+def limiter_for(settings: Settings) -> Limiter:
     """A limiter on ``settings.rate_limit_storage_url`` (one per app, made in ``create_app``)."""
     return Limiter(settings.rate_limit_storage_url, settings.rate_limit_max_keys)

@@ -208,7 +208,7 @@ def _unauthorized(message: str) -> HTTPException:
     return HTTPException(status.HTTP_401_UNAUTHORIZED, detail=message, headers={"WWW-Authenticate": "Bearer"})
 
 
-def get_session(request: Request):  # type: ignore[no-untyped-def]
+def get_session(request: Request):
     """FastAPI dependency: one SQLAlchemy session per request (closed afterwards)."""
     session: Session = request.app.state.sessionmaker()
     try:

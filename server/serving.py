@@ -22,10 +22,10 @@ from server.settings import Settings
 MAX_HEADER_BYTES = 64 * 1024
 
 
-from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol  # noqa: E402
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol  # noqa: E402 -- imported after the header limit it is configured with
 
 
-class GuardedHttpToolsProtocol(HttpToolsProtocol):  # type: ignore[misc]
+class GuardedHttpToolsProtocol(HttpToolsProtocol):
     """uvicorn's httptools protocol plus a header deadline (``settings.http_header_timeout``, read
     from the environment of the serving process) and a header size cap (:data:`MAX_HEADER_BYTES`).
     Module-level so ``--workers N`` can import it by name in each process."""

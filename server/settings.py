@@ -155,7 +155,7 @@ class Settings(BaseSettings):
         return ",".join(items)
 
     @model_validator(mode="after")
-    def _derive_paths(self) -> "Settings":
+    def _derive_paths(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{(Path(self.data_dir) / 'suctionboard.db').as_posix()}"
         if self.storage_dir is None:

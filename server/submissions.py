@@ -47,7 +47,7 @@ class QuotaExceeded(Exception):
 
 def day_start(now: dt.datetime) -> dt.datetime:
     """Midnight UTC of ``now``'s day (quota window start)."""
-    return now.astimezone(dt.timezone.utc).replace(hour=0, minute=0, second=0, microsecond=0)
+    return now.astimezone(dt.UTC).replace(hour=0, minute=0, second=0, microsecond=0)
 
 
 def check_quota(session: Session, user: User, benchmark: Benchmark, settings: Settings,

@@ -80,7 +80,7 @@ async def guarded_stream(stream: AsyncIterator[bytes], limits: BodyLimits) -> As
             chunk = await asyncio.wait_for(it.__anext__(), timeout=min(limits.idle_timeout, left))
         except StopAsyncIteration:
             return
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise UploadError(408, f"no upload data for {min(limits.idle_timeout, left):g} s (or the upload took longer "
                                    f"than {limits.max_seconds:g} s)") from None
         received += len(chunk)
@@ -110,7 +110,7 @@ async def batched(stream: AsyncIterator[bytes], size: int = WRITE_BATCH,
         yield bytes(buf)
 
 
-async def _in_thread(fn, *args) -> None:  # type: ignore[no-untyped-def]
+async def _in_thread(fn, *args) -> None:
     """``fn(*args)`` in a worker thread (disk writes, hashing, fsync: never on the event loop)."""
     await to_thread.run_sync(functools.partial(fn, *args))
 
@@ -224,7 +224,7 @@ class _MultipartState:
     def on_end(self) -> None:
         self.finished = True
 
-    def callbacks(self) -> dict:  # type: ignore[type-arg]
+    def callbacks(self) -> dict:
         return {name: getattr(self, name) for name in (
             "on_part_begin", "on_header_field", "on_header_value", "on_header_end", "on_headers_finished",
             "on_part_data", "on_part_end", "on_end")}
@@ -269,7 +269,7 @@ async def receive_upload(
             if state.sink is not None:
                 await _in_thread(state.sink.abort)
             raise
-        except Exception as exc:  # python-multipart raises its own errors on malformed bodies
+        except Exception as exc:  # noqa: BLE001 -- python-multipart raises its own errors on malformed bodies
             if state.sink is not None:
                 await _in_thread(state.sink.abort)
             raise UploadError(400, f"malformed multipart body: {exc}") from None

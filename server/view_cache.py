@@ -61,7 +61,7 @@ class OutcomeKey:
                 "submission_id": self.submission_id, "run": self.run, "requester": self.requester}
 
     @classmethod
-    def from_dict(cls, key: dict[str, Any]) -> "OutcomeKey":
+    def from_dict(cls, key: dict[str, Any]) -> OutcomeKey:
         """The key sent to the worker (:meth:`to_dict`), with its types checked."""
         sid, who = key.get("submission_id"), key.get("requester")
         return cls(str(key["benchmark"]), int(key["scene_id"]), str(key["camera"]), int(key["view"]),

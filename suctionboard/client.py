@@ -55,7 +55,7 @@ def with_retries(call, retry_for: float, *, what: str, retry_statuses: tuple[int
     while True:
         try:
             resp = call()
-        except Exception as exc:  # noqa: BLE001 - only network errors are retried
+        except Exception as exc:  # only network errors are retried
             if not _transport_error(exc) or time.monotonic() + delay > deadline:
                 raise
             print(f"warning: {what}: {type(exc).__name__}: {exc}; retrying in {delay:.1f} s", file=sys.stderr)
@@ -93,7 +93,7 @@ class _ProgressFile:
     def close(self) -> None:
         self._fh.close()
 
-    def __enter__(self) -> "_ProgressFile":
+    def __enter__(self) -> _ProgressFile:
         return self
 
     def __exit__(self, *_exc) -> None:

@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                      + (f", {len(bad)} did not finish: {bad}" if bad else ""), benchmark=name)
         print(f"demo ready: {len(final) - len(bad)} baseline entries on the leaderboard", flush=True)
         return 0
-    except Exception as exc:  # noqa: BLE001 - reported to the page and the log, then the process ends
+    except Exception as exc:  # noqa: BLE001 -- reported to the page and the log, then the process ends
         write_status(data_dir, "failed", f"{type(exc).__name__}: {exc}"[:500], benchmark=name)
         print(f"demo set-up failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
         return 1

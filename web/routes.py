@@ -233,7 +233,7 @@ def cached_outcomes(request: Request, key: OutcomeKey) -> tuple[dict[str, Any] |
     if claim_pending(cache_dir, key):
         try:
             _send_to_worker(request, key)
-        except Exception:  # noqa: BLE001 - broker down: say so, try again on a later request
+        except Exception:  # noqa: BLE001 -- broker down: say so, try again on a later request
             (cache_dir / (key.file_name() + ".pending")).unlink(missing_ok=True)
             return None, "outcomes unavailable: the worker queue is unreachable"
     return None, PENDING_NOTE

@@ -14,7 +14,7 @@ from typing import Any
 from celery import Celery
 from celery.signals import beat_init, worker_process_init
 
-from server.queue import AGGREGATE_TASK, PROCESS_TASK, REAP_TASK, SCENE_TASK  # noqa: F401  (names: server/queue.py)
+from server.queue import AGGREGATE_TASK, PROCESS_TASK, REAP_TASK, SCENE_TASK  # noqa: F401 -- names: server/queue.py
 from server.settings import Settings, get_settings
 
 #: seconds added to the hard time limit to get the Redis visibility timeout (an unacked message

@@ -7,7 +7,7 @@ import os
 import socket
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "worker", help="run an evaluation worker (Celery) against the configured broker and database",
         description="Run a Celery worker that validates and scores submissions. Broker, database and "
@@ -42,7 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     from worker.app import app
 
     app.loader.import_default_modules()
-    import worker.tasks  # noqa: F401  - registers the tasks
+    import worker.tasks  # noqa: F401 -- registers the tasks
 
     app.worker_main(build_argv(args))
     return 0

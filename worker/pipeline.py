@@ -39,7 +39,7 @@ from worker import results, view_store
 from worker.cache import process_cache
 from worker.errors import TRANSIENT_ERRORS, PermanentFailure, Stop, SubmissionFailed, TransientStepError, is_transient
 
-__all__ = ["Job", "Plan", "PermanentFailure", "Stop", "SubmissionFailed", "fail", "finish", "prepare", "score"]
+__all__ = ["Job", "PermanentFailure", "Plan", "Stop", "SubmissionFailed", "fail", "finish", "prepare", "score"]
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ def with_db_retry(settings: Settings, fn: Callable[[], T], what: str) -> T:
     while True:
         try:
             return fn()
-        except Exception as exc:  # noqa: BLE001 - re-raised unless transient
+        except Exception as exc:  # re-raised unless transient
             if not is_transient(exc) or time.monotonic() + delay > deadline:
                 raise
             log.warning("%s: transient database error, retrying in %.1f s: %s", what, delay,
@@ -142,12 +142,12 @@ class Attempt:
             try:
                 with session_scope(self.settings) as s:
                     results.renew_lease(s, self.submission_id, self.run, self.step, lease_deadline(self.settings))
-            except Exception as exc:  # noqa: BLE001 - a hiccup: the next renewal tries again
+            except Exception as exc:  # noqa: BLE001 -- a hiccup: the next renewal tries again
                 log.warning("submission %s run %s: lease of step %s not renewed: %s", self.submission_id,
                             self.run, self.step, str(exc).splitlines()[0][:200])
 
     @contextmanager
-    def running(self) -> Iterator["Attempt"]:
+    def running(self) -> Iterator[Attempt]:
         renewer = threading.Thread(target=self._renew_loop, name=f"lease-{self.submission_id}-{self.step}",
                                    daemon=True)
         renewer.start()
@@ -168,7 +168,7 @@ class Attempt:
     def _release_alone(self, cause: BaseException | None) -> None:
         try:
             _end_scene_attempt(self.settings, self.submission_id, self.run, self.step)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             if is_transient(exc):
                 raise TransientStepError(self.step, exc) from (cause or exc)
             raise
@@ -372,7 +372,7 @@ def _run_validator(settings: Settings, job: Job) -> Any:
         if writer is not None:
             writer.abort()
         raise
-    except Exception as exc:  # noqa: BLE001 - the validator reports content problems; this is a broken file
+    except Exception as exc:  # the validator reports content problems; this is a broken file
         if writer is not None:
             writer.abort()
         raise PermanentFailure(f"archive could not be read: {type(exc).__name__}: {exc}") from exc
@@ -504,7 +504,7 @@ class _Watchdog:
         try:
             with session_scope(self.settings) as s:
                 current = _current(s, self.submission_id, self.run, self.statuses)
-        except Exception as exc:  # noqa: BLE001 - a database hiccup must not abort the work
+        except Exception as exc:  # a database hiccup must not abort the work
             if not is_transient(exc):
                 raise
             log.warning("submission %s run %s: status check skipped: %s", self.submission_id, self.run,
@@ -553,7 +553,7 @@ def _score_scene(settings: Settings, job: Job, scene_id: int) -> tuple[np.ndarra
     return res, {k: float(v) for k, v in metrics_of(res).items()}, json_safe(result.breakdown())
 
 
-def _score_from_store(settings: Settings, job: Job, scene_id: int, gt: Any, watchdog: "_Watchdog") -> Any:
+def _score_from_store(settings: Settings, job: Job, scene_id: int, gt: Any, watchdog: _Watchdog) -> Any:
     """``score_scene`` over the rows of this run's view store, or None when there is no valid
     store for the scene (or a view's bytes fail their checksum: the caller reads the archive)."""
     from evaluator.scene import score_scene

@@ -222,7 +222,7 @@ def sweep(settings: Settings, enqueue: Callable[[int, int], object],
     if broker_marker is not None:
         try:
             actions += requeue_after_broker_loss(settings, broker_marker, enqueue)
-        except Exception as exc:  # noqa: BLE001 - broker away right now: the next sweep checks again
+        except Exception as exc:  # noqa: BLE001 -- broker away right now: the next sweep checks again
             log.warning("sweep: broker check skipped: %s", exc)
     actions += reap_stuck(settings, enqueue)
     return actions

@@ -54,7 +54,7 @@ def sweep_view_stores(settings: Any) -> int:
 
     try:
         removed = view_store.sweep(view_store.store_root(settings.archives_dir), live_runs)
-    except Exception as exc:  # noqa: BLE001 - database away or a folder vanished meanwhile: next time
+    except Exception as exc:  # noqa: BLE001 -- database away or a folder vanished meanwhile: next time
         log.warning("view store sweep failed: %s", str(exc).splitlines()[0][:300])
         return 0
     if removed:
@@ -66,7 +66,7 @@ def _loop(interval: float, stop: threading.Event) -> None:
     while True:
         try:
             sweep_once()
-        except Exception as exc:  # noqa: BLE001 - database or broker away: try again next time
+        except Exception as exc:  # noqa: BLE001 -- database or broker away: try again next time
             log.warning("sweep failed (next try in %.0f s): %s", interval, str(exc).splitlines()[0][:300])
         if stop.wait(interval):
             return

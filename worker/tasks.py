@@ -44,7 +44,7 @@ def _failed(settings: Settings, submission_id: int, run: int, reason: str) -> No
     """Fail the run with ``reason`` and report the task as failed (unless it was already terminal)."""
     try:
         changed = pipeline.fail(settings, submission_id, run, reason)
-    except Exception:  # noqa: BLE001 - e.g. the submissions table itself is missing
+    except Exception:  # e.g. the submissions table itself is missing
         log.exception("submission %s run %s: could not record the failure: %s", submission_id, run, reason)
         raise SubmissionFailed(reason) from None
     if changed:
@@ -67,7 +67,7 @@ def _guard(task: Task, submission_id: int, run: int, what: str, fn: Any, *args: 
     except SoftTimeLimitExceeded:
         _failed(settings, submission_id, run, f"{what} exceeded the soft time limit of {settings.task_soft_time_limit} s")
         return None
-    except Exception as exc:  # noqa: BLE001 - never leave a submission stuck on a bug
+    except Exception as exc:  # never leave a submission stuck on a bug
         if is_transient(exc):
             release = exc.step if isinstance(exc, TransientStepError) else None
             retries = task.request.retries

@@ -45,7 +45,7 @@ def baseline_rows(root: Path, scene_id: int, camera: str, view: int) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=4)
-def _dataset(root: str):  # type: ignore[no-untyped-def]
+def _dataset(root: str):
     from evaluator.dataset import Dataset
 
     return Dataset(root, cache_bytes=DATASET_CACHE_BYTES)
@@ -155,5 +155,5 @@ def view_outcomes(key: dict[str, Any]) -> None:
     """Celery entry point (the web endpoint sends it by name with ``kwargs={"key": ...}``)."""
     try:
         compute_view_outcomes(get_settings(), key)
-    except Exception:  # noqa: BLE001 - a view is a convenience; log, the pending marker expires
+    except Exception:  # a view is a convenience; log, the pending marker expires
         log.exception("3-D view outcomes for %s failed", key)

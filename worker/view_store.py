@@ -131,7 +131,7 @@ class ViewStoreWriter:
                                 zlib.crc32(rows.data) if nbytes else 0))
             self._offset += nbytes
             self.bytes += nbytes
-        except Exception as exc:  # noqa: BLE001 - disk full, a folder swept away...: never fails validation
+        except Exception as exc:  # noqa: BLE001 -- disk full, a folder swept away...: never fails validation
             self._give_up(f"write failed: {type(exc).__name__}: {exc}")
 
     def _close_scene(self) -> None:
@@ -160,7 +160,7 @@ class ViewStoreWriter:
             if final.exists():
                 _remove(final)
             os.rename(self.tmp, final)
-        except Exception as exc:  # noqa: BLE001 - the run is then scored from the archive
+        except Exception as exc:  # noqa: BLE001 -- the run is then scored from the archive
             self._give_up(f"commit failed: {type(exc).__name__}: {exc}")
             return None
         log.info("submission %s run %s: view store of %d scene(s), %.1f MB", self.submission_id, self.run,
@@ -195,7 +195,7 @@ class SceneViews:
     index: dict[int, tuple[int, int, int, int]]  # view -> (offset, rows, itemsize, crc)
     _fd: int = -1
 
-    def __enter__(self) -> "SceneViews":
+    def __enter__(self) -> SceneViews:
         self._fd = os.open(self.path, os.O_RDONLY)
         return self
 

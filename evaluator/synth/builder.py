@@ -19,7 +19,7 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +46,7 @@ class ObjectAssets:
     model_points: np.ndarray
 
 
-@lru_cache(maxsize=None)
+@cache
 def object_mesh(obj_id: int) -> Mesh:
     """The catalogue mesh of one object (deterministic; cached per process, meshes are small)."""
     return catalogue.build_mesh(obj_id)

@@ -26,12 +26,12 @@ class Mesh:
     vertices: np.ndarray
     triangles: np.ndarray
 
-    def transformed(self, matrix: np.ndarray) -> "Mesh":
+    def transformed(self, matrix: np.ndarray) -> Mesh:
         """The mesh with vertices mapped by the 4x4 homogeneous ``matrix``."""
         v = self.vertices @ matrix[:3, :3].T + matrix[:3, 3]
         return Mesh(v, self.triangles)
 
-    def scaled(self, factors: np.ndarray | float) -> "Mesh":
+    def scaled(self, factors: np.ndarray | float) -> Mesh:
         return Mesh(self.vertices * np.asarray(factors, dtype=np.float64), self.triangles)
 
     @property
@@ -40,14 +40,14 @@ class Mesh:
         return self.vertices.max(axis=0) - self.vertices.min(axis=0)
 
 
-def as_trimesh(mesh: Mesh) -> "trimesh.Trimesh":
+def as_trimesh(mesh: Mesh) -> trimesh.Trimesh:
     """The mesh as an unprocessed ``trimesh.Trimesh`` (same vertices and triangles, same order)."""
     import trimesh
 
     return trimesh.Trimesh(mesh.vertices, mesh.triangles, process=False)
 
 
-def _from_trimesh(t: "trimesh.Trimesh") -> Mesh:
+def _from_trimesh(t: trimesh.Trimesh) -> Mesh:
     return Mesh(np.asarray(t.vertices, dtype=np.float64).reshape(-1, 3),
                 np.asarray(t.faces, dtype=np.int64).reshape(-1, 3))
 

@@ -109,7 +109,7 @@ def drop_points_inside_other_hulls(mesh: Mesh, points: np.ndarray, tol: float = 
             continue
         try:
             eq = ConvexHull(verts).equations  # (K,4): n.x + d <= 0 inside
-        except Exception:  # degenerate (flat) piece
+        except Exception:  # noqa: BLE001 -- Qhull raises its own error (or ValueError) on a degenerate (flat) piece
             continue
         lo, hi = verts.min(axis=0) - tol, verts.max(axis=0) + tol
         cand = np.flatnonzero(keep & np.all((points > lo) & (points < hi), axis=1))

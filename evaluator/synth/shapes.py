@@ -14,7 +14,7 @@ import numpy as np
 from evaluator.synth.mesh import Mesh, clean, grid_mesh, merge
 
 
-def _primitive(t: "trimesh.Trimesh") -> Mesh:  # noqa: F821 (trimesh imported lazily)
+def _primitive(t: trimesh.Trimesh) -> Mesh:  # noqa: F821 -- trimesh imported lazily
     return Mesh(np.asarray(t.vertices, dtype=np.float64), np.asarray(t.faces, dtype=np.int64))
 
 _FACES = (  # (normal axis, sign, column axis, row axis) with column x row = outward normal

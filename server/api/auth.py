@@ -87,7 +87,7 @@ async def signup(
     return SignupOut(user=user_out(user), active=active, message=msg)
 
 
-def _release_after(fn, session: Session, *args):  # type: ignore[no-untyped-def]
+def _release_after(fn, session: Session, *args):
     """``fn(session, *args)``, then end the transaction: no pooled database connection is held while
     the request waits for the hashing pool (the leaderboard's requests need them)."""
     try:
@@ -180,7 +180,7 @@ def current_session(auth: Auth | None = Depends(optional_auth)) -> SessionOut:
     """Who is logged in (``user`` null when anonymous) and the session's CSRF token."""
     if auth is None:
         return SessionOut(user=None)
-    return SessionOut(user=user_out(auth.user), via=auth.via,  # type: ignore[arg-type]
+    return SessionOut(user=user_out(auth.user), via=auth.via,
                       csrf_token=auth.web_session.csrf_token if auth.web_session is not None else None)
 
 
@@ -195,7 +195,7 @@ def _store_password(request: Request, response: Response, session: Session, auth
         set_session_cookie(response, secret, settings, request)
         csrf_token = row.csrf_token
     session.commit()
-    return PasswordChangeOut(user=user_out(user), via=auth.via, csrf_token=csrf_token,  # type: ignore[arg-type]
+    return PasswordChangeOut(user=user_out(user), via=auth.via, csrf_token=csrf_token,
                              tokens_revoked=revoked)
 
 

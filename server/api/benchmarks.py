@@ -25,7 +25,7 @@ def benchmark_out(b: Benchmark, settings: Settings) -> BenchmarkOut:
     return BenchmarkOut(
         name=b.name, protocol_id=(b.manifest or {}).get("protocol"), cameras=list(b.cameras),
         splits={k: list(v) for k, v in b.splits.items()}, scene_counts={k: len(v) for k, v in b.splits.items()},
-        views_per_scene=b.views_per_scene, gt_sha256=b.gt_sha256, detail_level=b.detail_level,  # type: ignore[arg-type]
+        views_per_scene=b.views_per_scene, gt_sha256=b.gt_sha256, detail_level=b.detail_level,
         created_at=b.created_at, max_rows=settings.max_rows_per_view,
     )
 

@@ -13,7 +13,7 @@ from server.models import Benchmark
 from server.queue import Enqueuer
 from server.ratelimit import Limit, Limiter, ServiceLimits, limiter_for
 from server.schemas import ErrorOut
-from server.security import get_session  # noqa: F401  (re-export)
+from server.security import get_session  # noqa: F401 -- re-export
 from server.settings import Settings, get_settings
 
 

@@ -25,7 +25,7 @@ def health(session: Session = Depends(get_session)) -> HealthOut:
     try:
         session.execute(text("SELECT 1"))
         database = "ok"
-    except Exception as exc:  # noqa: BLE001 - reported, not raised
+    except Exception as exc:  # noqa: BLE001 -- reported, not raised
         database = f"error: {type(exc).__name__}"
     return HealthOut(status="ok", version=evaluator_version, protocol_id=PROTOCOL_ID, database=database)
 

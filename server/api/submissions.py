@@ -101,7 +101,7 @@ async def create_submission(
         boards_changed(request)
     if outcome.refused is not None:
         return JSONResponse(status_code=503, content={"detail": unavailable_detail([sub.id], outcome.refused)})
-    return SubmissionCreated(id=sub.id, status=sub.status, reused_from=sub.reused_from_id,  # type: ignore[arg-type]
+    return SubmissionCreated(id=sub.id, status=sub.status, reused_from=sub.reused_from_id,
                              message=outcome.message, url=f"/api/v1/submissions/{sub.id}")
 
 

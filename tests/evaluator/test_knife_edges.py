@@ -34,7 +34,7 @@ BAR = (0.16, 0.03, 0.015)
 DELTAS = (0.0, 1e-15, 1e-12, 1e-9)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def bar_scene(float32: bool):
     shape = H.box_shape(BAR, top_density=3.0, side_density=0.3, model_density=0.5, seed=21)
     o2t = [H.rigid(H.rot_z(0.35), (0.0, 0.0, 0.0))]
@@ -90,7 +90,7 @@ def _bisect(f, lo: float, hi: float, target: float) -> tuple[float, float]:
 FAMILIES = {"lever": ((0.0, 0.07), P.THRESHOLDS), "tilt": ((0.0, 0.44), (0.4, 0.6, 0.8))}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def knife_edge_cases(float32: bool) -> list[tuple[str, float, float, float, float]]:
     """(family, λ, threshold, δ, official q) of every constructed suction."""
     gt, o2t = bar_scene(float32)
@@ -155,7 +155,7 @@ def test_knife_edges_decided_as_official(float32):
 OFFSET = np.array([30.0, -20.0, 10.0])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def offset_bar_scene():
     """:func:`bar_scene` (float64) with the object frame's origin moved by :data:`OFFSET`: the
     same bar at the same place on the table, only its coordinates are large."""

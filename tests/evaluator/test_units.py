@@ -615,7 +615,7 @@ def test_written_dataset_loads_back(tmp_path):
         # the stored cloud keeps the file's order; ``dense`` holds the same points, in voxel order
         # when it comes from the index cache (ObjectGT documents both)
         np.testing.assert_array_equal(gt.objects[o].stored, shape.dense)
-        by_row = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731
+        by_row = lambda a: a[np.lexsort(a.T[::-1])]  # noqa: E731 -- a named one-line key/helper reads better than a def here
         np.testing.assert_array_equal(by_row(np.asarray(gt.objects[o].dense)), by_row(shape.dense))
         np.testing.assert_array_equal(gt.objects[o].model, voxel_down_sample(shape.model, 0.005))
     for v in range(3):

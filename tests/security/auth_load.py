@@ -136,7 +136,7 @@ class Probe:
                     self.errors[r.status_code] += 1
                 self._stop.wait(self.interval)
 
-    def __enter__(self) -> "Probe":
+    def __enter__(self) -> Probe:
         self._thread.start()
         return self
 
@@ -144,7 +144,7 @@ class Probe:
         self._stop.set()
         self._thread.join(timeout=60)
 
-    def merge(self, other: "Probe") -> None:
+    def merge(self, other: Probe) -> None:
         """Pool another (finished) probe's figures into this one."""
         self.latencies += other.latencies
         self.errors += other.errors

@@ -122,7 +122,7 @@ class ServerProcess:
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = log
-        out = open(log, "ab")  # noqa: SIM115 - owned by the child
+        out = open(log, "ab")  # owned by the child
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "suctionboard.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),

@@ -202,7 +202,7 @@ def _read_all(s: socket.socket, limit_s: float) -> tuple[bytes, float]:
             if not chunk:
                 break
             out += chunk
-    except (TimeoutError, socket.timeout):
+    except TimeoutError:
         raise AssertionError(f"connection still open after {limit_s} s (got {out[:200]!r})") from None
     except ConnectionResetError:
         pass
@@ -258,7 +258,7 @@ def test_trickling_upload_below_the_minimum_rate_is_cut_off(case: Stack) -> None
             if out:
                 out += _read_all(s, 10)[0]  # the rest of the response, then the server closes
                 break
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             pass
     s.close()
     assert out.startswith(b"HTTP/1.1 408") and b"slower than the minimum" in out, out[:300]

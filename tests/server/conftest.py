@@ -3,4 +3,4 @@
 The database fixtures come from ``tests.fixtures.postgres`` (a plugin of the root conftest).
 """
 
-from tests.server.helpers import env  # noqa: F401
+from tests.server.helpers import env  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)

@@ -24,7 +24,7 @@ def add(settings: Settings, who: str = "alice", method: str = "Net", ap: float =
         sub = Submission(owner_id=owner.id, benchmark_id=bench.id, camera="realsense", splits=list(bench.splits),
                          method_name=method, sha256=f"{s.query(Submission).count():064x}", size_bytes=1,
                          progress_total=4, is_public=public, hidden=hidden,
-                         submitted_at=submitted_at or dt.datetime.now(dt.timezone.utc))
+                         submitted_at=submitted_at or dt.datetime.now(dt.UTC))
         s.add(sub)
         s.flush()
         record_created(s, sub)

@@ -10,7 +10,7 @@ import pytest
 
 from server import audit
 from server.models import ApiToken, AuditEntry, Benchmark, User, WebSession
-from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, accounts_env, build, sqlite_accounts_env  # noqa: F401
+from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, accounts_env, build, sqlite_accounts_env  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)
 from tests.server.helpers import zip_archive
 
 
@@ -156,7 +156,7 @@ def test_session_expiry(sqlite_accounts_env: AccountsEnv) -> None:
         row = s.query(WebSession).one()
         assert dt.timedelta(seconds=env.settings.session_lifetime_seconds - 60) < row.expires_at - row.created_at \
             <= dt.timedelta(seconds=env.settings.session_lifetime_seconds)
-        row.expires_at = dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=1)
+        row.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
     assert b.request("GET", f"{API}/me").status_code == 401
     assert b.request("GET", f"{API}/auth/session").json()["user"] is None
     with env.session() as s:

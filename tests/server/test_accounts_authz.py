@@ -13,7 +13,7 @@ import pytest
 
 from server.models import User, WebSession
 from server.security import hash_token
-from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, accounts_env, sqlite_accounts_env  # noqa: F401
+from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, accounts_env, sqlite_accounts_env  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)
 
 WHO = ("anonymous", "user", "other", "disabled", "admin")
 NAMES = {"user": "alice", "other": "bob", "disabled": "dave", "admin": "admin"}
@@ -85,7 +85,7 @@ def _disabled_session(env: AccountsEnv, b: Browser) -> None:
     with env.session() as s:
         dave = s.query(User).filter_by(name="dave").one()
         s.add(WebSession(id=hash_token(secret), user_id=dave.id, csrf_token="c" * 43,
-                         expires_at=dt.datetime.now(dt.timezone.utc) + dt.timedelta(hours=1)))
+                         expires_at=dt.datetime.now(dt.UTC) + dt.timedelta(hours=1)))
     b.plant_session_cookie(secret)
     b.csrf = "c" * 43
 

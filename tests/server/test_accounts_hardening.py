@@ -9,7 +9,7 @@ import unicodedata
 import pytest
 
 from server.models import ApiToken, User
-from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, sqlite_accounts_env  # noqa: F401
+from tests.server.accounts_helpers import API, PASSWORD, AccountsEnv, Browser, sqlite_accounts_env  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)
 
 
 def _me(env: AccountsEnv, token: str) -> int:

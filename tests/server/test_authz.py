@@ -135,7 +135,7 @@ def test_bad_tokens_are_401(env: Env, problem: str) -> None:
         with env.session() as s:
             row = s.query(ApiToken).filter_by(token_hash=hash_token(token)).one()
             if problem == "expired":
-                row.expires_at = dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=1)
+                row.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
             else:
                 row.revoked = True
     r = env.client.get("/api/v1/me", headers={"Authorization": f"Bearer {token}"})

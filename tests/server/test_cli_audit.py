@@ -13,7 +13,7 @@ from sqlalchemy import select
 from server.settings import get_settings
 from suctionboard.cli import main
 from tests.server.accounts_helpers import FAST_HASHING
-from tests.server.test_cli import _dataset, cli_env  # noqa: F401
+from tests.server.test_cli import _dataset, cli_env  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)
 
 
 def _audit() -> list[tuple[str, str, str]]:
@@ -24,7 +24,7 @@ def _audit() -> list[tuple[str, str, str]]:
         return [(a.actor_name, a.action, a.target) for a in s.scalars(select(AuditEntry).order_by(AuditEntry.id))]
 
 
-def test_cli_admin_changes_are_audited(cli_env: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,  # noqa: F811
+def test_cli_admin_changes_are_audited(cli_env: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                        capsys: pytest.CaptureFixture[str]) -> None:
     for key, value in FAST_HASHING.items():
         monkeypatch.setenv(f"SUCTIONBOARD_{key.upper()}", str(value))
@@ -47,7 +47,7 @@ def test_cli_admin_changes_are_audited(cli_env: str, tmp_path: Path, monkeypatch
     assert len(_audit()) == 6
 
 
-def test_each_start_up_replaces_its_own_token(cli_env: str, tmp_path: Path,  # noqa: F811
+def test_each_start_up_replaces_its_own_token(cli_env: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     from fastapi.testclient import TestClient
 

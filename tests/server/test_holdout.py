@@ -24,7 +24,7 @@ from server.models import Benchmark, BenchmarkOptions, SceneResult, SplitResult,
 from server.states import record_created, transition
 from tests.server.helpers import BENCH, SPLITS, make_settings, seed
 
-T0 = dt.datetime(2026, 12, 1, 12, 0, tzinfo=dt.timezone.utc)
+T0 = dt.datetime(2026, 12, 1, 12, 0, tzinfo=dt.UTC)
 SCENES = [(scene, split) for split, ids in SPLITS.items() for scene in ids]
 
 
@@ -88,7 +88,7 @@ def test_ladder_feedback_and_board(site) -> None:  # type: ignore[no-untyped-def
         assert client.patch(f"/api/v1/admin/benchmarks/{BENCH}/options", headers=auth.get(who or "", {}),
                             json={"ladder": True}).status_code in (401, 403)
     assert _set(client, auth["admin"], ladder=True)["ladder"] is True
-    flat = lambda ap: dict.fromkeys([sc for sc, _ in SCENES], ap)  # noqa: E731
+    flat = lambda ap: dict.fromkeys([sc for sc, _ in SCENES], ap)  # noqa: E731 -- a named one-line key/helper reads better than a def here
     first = add(settings, "alice", "Probe", flat(0.40), T0)
     small = add(settings, "alice", "probe", flat(0.4049), T0 + dt.timedelta(hours=1))  # same method, +0.0049
     private = add(settings, "alice", "PROBE", flat(0.4071), T0 + dt.timedelta(hours=2), public=False)

@@ -100,8 +100,8 @@ def test_equal_values_share_a_rank_and_rows_without_a_value_come_last(env: Env) 
 
 
 def test_on_equal_ap_the_earlier_submission_wins(env: Env) -> None:
-    t0 = dt.datetime(2026, 12, 1, 12, 0, tzinfo=dt.timezone.utc)
-    later = add(env, method="Net", ap=50.0, ap08=45.0, submitted_at=t0 + dt.timedelta(hours=1))
+    t0 = dt.datetime(2026, 12, 1, 12, 0, tzinfo=dt.UTC)
+    add(env, method="Net", ap=50.0, ap08=45.0, submitted_at=t0 + dt.timedelta(hours=1))
     earlier = add(env, method="NET", ap=50.0, ap08=5.0, submitted_at=t0)  # higher id, submitted first
     assert shown(env) == [earlier]
     assert shown(env, sort="AP_0.8") == [earlier]

@@ -77,4 +77,4 @@ def test_a_case_scored_twice_with_different_results_is_recorded_as_differing():
     spec.loader.exec_module(plugin)
     plugin._merge({"a-compiled": "1" * 64, "b-compiled": "2" * 64})
     plugin._merge({"a-compiled": "1" * 64, "b-compiled": "3" * 64})  # b from another worker, different
-    assert plugin._DIGESTS == {"a-compiled": "1" * 64, "b-compiled": f"differ: {'2' * 64} {'3' * 64}"}
+    assert {"a-compiled": "1" * 64, "b-compiled": f"differ: {'2' * 64} {'3' * 64}"} == plugin._DIGESTS

@@ -118,7 +118,7 @@ def test_fresh_clone_runs_service_and_populates_leaderboard(tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-                raise AssertionError("Ctrl-C did not stop bin/run-service within 60 s")
+                raise AssertionError("Ctrl-C did not stop bin/run-service within 60 s") from None
         log.close()
     # nothing it started keeps running
     time.sleep(1)

@@ -31,7 +31,7 @@ def _scenes(manifest: dict) -> list[int]:
 def test_manifest(manifest, tiny_dataset):
     from evaluator.dataset import Manifest, ground_truth_sha256
 
-    assert MANIFEST_KEYS <= set(manifest)
+    assert set(manifest) >= MANIFEST_KEYS
     assert manifest["protocol"] == P.PROTOCOL_ID and manifest["preset"] == "tiny" and manifest["seed"] == 0
     assert set(manifest["cameras"]) == set(P.CAMERAS)
     assert set(manifest["splits"]) == {"train", *P.TEST_SPLITS}

@@ -22,7 +22,7 @@ LAPTOP = {"width": 1280, "height": 860}
 PHONE = {"width": 390, "height": 844}
 
 
-from tests.fixtures.services import free_port  # noqa: E402
+from tests.fixtures.services import free_port  # noqa: E402 -- kept next to the fixtures that use it
 
 
 class ServerThread:
@@ -39,7 +39,7 @@ class ServerThread:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def __enter__(self) -> "ServerThread":
+    def __enter__(self) -> ServerThread:
         self.thread.start()
         deadline = time.monotonic() + 15
         while not self.server.started:
@@ -95,7 +95,7 @@ def wait_until(pg, expression: str, timeout: float = 30_000) -> None:  # type: i
         try:
             if pg.evaluate(expression):
                 return
-        except Exception as exc:  # noqa: BLE001 - the element may not exist yet
+        except Exception as exc:  # the element may not exist yet
             if "Target" in str(exc) and "closed" in str(exc):
                 raise
         if time.monotonic() > deadline:

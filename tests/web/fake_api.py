@@ -222,7 +222,7 @@ def build_app(state: FakeApi, lookup: Any = None) -> FastAPI:
 
     @app.get("/api/v1/leaderboards/{benchmark}")
     def leaderboard(benchmark: str, camera: str = "realsense", split: str = "all", sort: str = "AP",
-                    order: str = "desc", format: str = "json"):  # noqa: A002
+                    order: str = "desc", format: str = "json"):
         if benchmark != BENCHMARK:
             raise HTTPException(404, "unknown benchmark")
         rows = state.leaderboard_rows(camera, split, sort, order)

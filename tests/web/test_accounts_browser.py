@@ -252,7 +252,7 @@ def test_admin_console_flows_and_csrf(tmp_path: Path, browser) -> None:  # type:
 
             with db.session_scope(settings) as s:
                 for row in s.query(WebSession).all():
-                    row.expires_at = dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=1)
+                    row.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(seconds=1)
             page.goto(f"{server.url}/admin")
             assert page.url == f"{server.url}/login?next=/admin"
             assert page.locator("#nav-login").count() == 1

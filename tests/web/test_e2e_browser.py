@@ -27,7 +27,7 @@ def zip_tree(src: Path, dest: Path) -> Path:
 
 
 @pytest.fixture
-def live_site(tmp_path: Path, tiny_dataset: Path, redis_url: str, worker_factory):  # type: ignore[no-untyped-def]  # noqa: F811
+def live_site(tmp_path: Path, tiny_dataset: Path, redis_url: str, worker_factory):  # type: ignore[no-untyped-def]
     from server import db
     from server.benchmarks import register_benchmark
     from server.main import create_app

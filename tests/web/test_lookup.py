@@ -42,7 +42,7 @@ def lookup(tmp_path: Path, tiny_dataset: Path):  # type: ignore[no-untyped-def]
 
     with db.session_scope(settings) as s:
         row = s.scalar(select(ApiToken).where(ApiToken.token_hash == hash_token(expired)))
-        row.expires_at = dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=1)
+        row.expires_at = dt.datetime.now(dt.UTC) - dt.timedelta(days=1)
     yield ServerLookup(db.session_factory(settings)), tokens, subs, expired
     db.dispose_engines()
 

@@ -97,7 +97,7 @@ class _Framer:
         body = f'<iframe id="f" src="{target}" width="800" height="600"></iframe>'.encode()
 
         class Handler(BaseHTTPRequestHandler):
-            def do_GET(self) -> None:  # noqa: N802
+            def do_GET(self) -> None:
                 self.send_response(200)
                 self.send_header("Content-Type", "text/html")
                 self.send_header("Content-Length", str(len(body)))

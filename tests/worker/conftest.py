@@ -17,7 +17,7 @@ FAULT_WORKER = Path(__file__).with_name("fault_worker.py")
 
 
 @pytest.fixture
-def sqlite_url(_sqlite_template: Path, tmp_path: Path) -> Iterator[str]:  # noqa: F811
+def sqlite_url(_sqlite_template: Path, tmp_path: Path) -> Iterator[str]:
     """A fresh migrated SQLite database file for one test."""
     path = tmp_path / "suctionboard.db"
     shutil.copyfile(_sqlite_template, path)
@@ -66,7 +66,7 @@ def make_settings(tmp: Path, database_url: str, broker_url: str, **overrides: An
 def service_factory(tmp_path: Path, tiny_dataset: Path) -> Callable[..., Service]:
     """``service_factory(database_url, broker_url, **settings)`` -> a :class:`Service` with the tiny benchmark."""
 
-    def make(database_url: str, broker_url: str, **overrides: Any) -> Service:  # noqa: F811
+    def make(database_url: str, broker_url: str, **overrides: Any) -> Service:
         settings, env = make_settings(tmp_path, database_url, broker_url, **overrides)
         svc = Service(settings, env, tmp_path)
         svc.benchmark_id = helpers.register_benchmark(settings, tiny_dataset)

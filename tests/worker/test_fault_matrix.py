@@ -397,7 +397,7 @@ def _oom_runs(cases: list[Case], worker_factory, archive: Path, reference: dict[
 
 # ------------------------------------------------------------------------------------ server kill
 def _start_server(env: dict[str, str], port: int, log: Path) -> subprocess.Popen[bytes]:
-    out = open(log, "ab")  # noqa: SIM115 - owned by the child
+    out = open(log, "ab")  # owned by the child
     try:
         proc = subprocess.Popen([sys.executable, "-m", "suctionboard.cli", "serve", "--host", "127.0.0.1",
                                  "--port", str(port), "--no-upgrade"],

@@ -22,7 +22,7 @@ from sqlalchemy.exc import InternalError, OperationalError, ProgrammingError
 from server.db import session_scope
 from server.models import VALIDATION_STEP, SceneAttempt, Submission, utcnow
 from tests.fixtures.services import free_port
-from tests.server.helpers import BENCH, Env, env, fake_finish, zip_archive  # noqa: F401
+from tests.server.helpers import BENCH, Env, env, fake_finish, zip_archive  # noqa: F401 -- pytest fixtures imported for their names (and helpers re-exported)
 from tests.worker import helpers
 from tests.worker.checks import assert_finished_like_reference
 from worker import pipeline, reaper, results, tasks
@@ -206,7 +206,7 @@ def test_database_hiccups_never_count_as_crashes(svc, tiny_zip: Path, monkeypatc
 
 
 class _FakeTask:
-    class request:  # noqa: N801 - mimics celery's Task.request
+    class request:  # mimics celery's Task.request
         retries = 0
         kwargs: dict[str, Any] = {}
 
@@ -282,7 +282,7 @@ def _status(env: Env, sid: int) -> tuple[str, str | None]:
         return sub.status, sub.status_reason
 
 
-def test_upload_rerun_and_bulk_rerun_answer_503_and_fail_when_the_broker_is_down(env: Env) -> None:  # noqa: F811
+def test_upload_rerun_and_bulk_rerun_answer_503_and_fail_when_the_broker_is_down(env: Env) -> None:
     ok = [env.upload(zip_archive(seed=i), who=w) for i, w in enumerate(["alice", "bob"])]
     ids = [int(r.json()["id"]) for r in ok]
     for sid in ids:

@@ -1,7 +1,7 @@
 """Initial schema: users, tokens, benchmarks, submissions, events, scene and split results.
 
 Revision ID: 0001
-Revises: 
+Revises:
 Create Date: 2026-12-13 19:02:40.299101
 """
 from __future__ import annotations
