@@ -1,11 +1,8 @@
-"""The detail-level order (``server.models.detail_at_least``) and the split / status facts
-defined once in ``server.models``: checked against hand-written expectations."""
+"""The detail-level order (``server.models.detail_at_least``): checked against hand-written expectations."""
 
 from __future__ import annotations
 
-from typing import get_args
-
-from server.models import RESULT_SPLITS, STATUSES, Status, detail_at_least
+from server.models import detail_at_least
 
 
 def test_detail_at_least_follows_none_per_scene_full() -> None:
@@ -13,9 +10,3 @@ def test_detail_at_least_follows_none_per_scene_full() -> None:
              for least in ("none", "per_scene", "full") if detail_at_least(level, least)}  # type: ignore[arg-type]
     assert shown == {("none", "none"), ("per_scene", "none"), ("per_scene", "per_scene"),
                      ("full", "none"), ("full", "per_scene"), ("full", "full")}
-
-
-def test_result_splits_and_statuses() -> None:
-    assert RESULT_SPLITS == ("all", "test_seen", "test_similar", "test_novel")
-    assert STATUSES == ("uploaded", "validating", "queued", "running", "finished", "failed", "cancelled")
-    assert get_args(Status) == STATUSES

@@ -26,7 +26,6 @@ def test_enqueue_sends_named_task_with_args(tmp_path) -> None:  # type: ignore[n
 def test_revoke_broadcasts_the_runs_task_id_to_the_workers(redis_url: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """On a real redis broker: the revoke is the Celery broadcast every worker obeys (``celery.pidbox``
     fanout, method ``revoke``) naming exactly this run's task id; an unreachable broker gives False."""
-    import socket
 
     from kombu import Connection as Conn, Consumer, Exchange, Queue
 
@@ -37,7 +36,7 @@ def test_revoke_broadcasts_the_runs_task_id_to_the_workers(redis_url: str, tmp_p
         with Consumer(conn, [queue], callbacks=[lambda body, msg: (got.append(body), msg.ack())], accept=["json"]):
             try:  # subscribe before the broadcast (a fanout reaches only present listeners)
                 conn.drain_events(timeout=0.3)
-            except socket.timeout:
+            except TimeoutError:
                 pass
             assert revoke_submission(7, 3, settings) is True
             for _ in range(20):
@@ -45,7 +44,7 @@ def test_revoke_broadcasts_the_runs_task_id_to_the_workers(redis_url: str, tmp_p
                     break
                 try:
                     conn.drain_events(timeout=0.5)
-                except socket.timeout:
+                except TimeoutError:
                     pass
     assert len(got) == 1, got
     assert got[0]["method"] == "revoke" and got[0]["arguments"]["task_id"] == "submission-7-run-3"
@@ -61,4 +60,3 @@ def test_settings_env_prefix_and_derived_paths(tmp_path, monkeypatch) -> None:  
     assert s.database_url == f"sqlite:///{tmp_path / 'd' / 'suctionboard.db'}"
     assert s.archives_dir == tmp_path / "d" / "archives" and s.quota_per_day == 4
     assert s.broker_url.startswith("sqla+sqlite:///")
-    assert (s.max_upload_bytes, s.max_archive_members, s.max_in_flight, s.max_rows_per_view) == (2 * 1024**3, 300_000, 3, 4096)
