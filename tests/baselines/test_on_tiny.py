@@ -13,6 +13,8 @@ from evaluator.protocol import TEST_SPLITS
 from evaluator.submission import open_submission, view_member
 from evaluator.validate import validate_submission
 
+pytestmark = pytest.mark.slow  # bin/run-tests --fast leaves it out: it runs the three baselines over the tiny preset
+
 BASELINE_NAMES = ("normal-std", "random", "oracle")
 
 

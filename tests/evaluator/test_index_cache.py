@@ -18,6 +18,8 @@ from evaluator.evaluate import score_submission_scene
 from evaluator.submission import open_submission
 from tests.golden import store
 
+pytestmark = pytest.mark.slow  # bin/run-tests --fast leaves it out: it builds and rebuilds the scene index caches
+
 CASE = next(c for c in store.cases() if c.case == "tiny" and c.name == "clean")
 SCENE, CAMERA = 100, "realsense"
 

@@ -23,6 +23,8 @@ from evaluator.submission import open_submission, parse_member
 from tests.fixtures.results_schema import assert_valid_results
 from tests.golden import store
 
+pytestmark = pytest.mark.slow  # bin/run-tests --fast leaves it out: it scores every golden and edge case (the longest evaluator module; the full run and .ci/no-fma run it)
+
 CASES = store.cases()
 
 

@@ -13,6 +13,8 @@ import scipy.io
 from evaluator import protocol as P
 from evaluator.synth.presets import Preset
 
+pytestmark = pytest.mark.slow  # bin/run-tests --fast leaves it out: it renders and generates scenes
+
 MICRO = Preset(name="micro", splits={"test_seen": [104]}, views=2, image_size=(96, 54),
                objects_per_scene=(3, 3), all_objects=False)
 
