@@ -43,11 +43,6 @@ def user_out(user: User) -> AccountOut:
                    has_password=user.password_hash is not None, created_at=user.created_at)
 
 
-def client_ip(request: Request) -> str:
-    """The client address of the limits: :func:`server.security.client_address` (trusted proxies)."""
-    return client_address(request)
-
-
 def _busy(exc: passwords.HashingBusy) -> HTTPException:
     return HTTPException(503, headers={"Retry-After": str(exc.retry_after)}, detail=str(exc))
 
@@ -68,7 +63,7 @@ async def signup(
     if not settings.signup_enabled:
         raise HTTPException(403, detail="sign-up is closed on this server; ask an administrator")
     # the address first: a request over its address's limit creates no per-name window
-    rl.require(rl.limits.signup_ip, client_ip(request))
+    rl.require(rl.limits.signup_ip, client_address(request))
     rl.require(rl.limits.signup_name, body.name.strip().lower())
     try:
         _, _, password = await run_in_threadpool(_release_after, accounts.check_sign_up, session, body.name,
@@ -135,7 +130,7 @@ async def login(
     The hash runs in the hashing pool (awaited; 503 + Retry-After when it is full, before any
     attempt is counted); the request thread pool only does the database work."""
     check_presession_csrf(request)
-    ip, name = client_ip(request), body.name.strip().lower()
+    ip, name = client_address(request), body.name.strip().lower()
     try:
         async with passwords.HashSlot(settings) as slot:
             _admit_guess(rl, name, ip)
